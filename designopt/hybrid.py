@@ -1,0 +1,416 @@
+"""Event-driven (hybrid) simulation on SUNDIALS integrators, with exact derivatives through the events.
+
+A firing cycle is a chain of phases (pre-start, projectile in the bore, after-effect, carrier
+return, ...), each with its own smooth right-hand side, ended by a guard g(x, p) falling through
+zero (projectile at the muzzle, carrier back in battery). Time is a state, so every phase is
+autonomous. Each phase is integrated time-scaled, x' = Delta f(x, p) on tau in [0, 1], by CVODES or
+IDAS through ``casadi.integrator``; the phase duration Delta is an integrator parameter.
+
+Two passes:
+
+* ``simulate`` (numbers): integrate each phase on a dense grid over its maximum duration, find
+  the first armed crossing of its guard, refine it by Newton's method on the flow
+  (d g / d Delta = grad g . f), and record the segment (phase, start state, duration).
+* ``graph`` (CasADi MX): rebuild the same chain symbolically in the parameters p with the
+  durations found above as inputs, and correct each duration by one Newton step
+  Delta = Delta_0 - g(x(Delta_0)) / (grad g . f). Its value is Delta_0 (g is ~0 there) and its
+  derivative is the implicit-function-theorem sensitivity d Delta / dp = -(dg/dp) / g_dot, so AD
+  of the graph (forward or adjoint, through CVODES's sensitivities) differentiates event times,
+  and everything downstream of them, exactly. Peaks (maxima of an output over some phases) are
+  located in the forward pass and enter the graph by splitting their segment at the argmax; their
+  derivative is then the envelope-theorem one.
+
+No step of the integrator can skip a pulse: pulses here are states started at a phase boundary,
+and every phase also bounds the step (``max_step_s``), see shared/reference/casadi.md pitfall 1.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Optional, Sequence
+
+import casadi as ca
+import numpy as np
+
+
+#: the event search integrates a phase in this many chunks of its maximum duration, stopping at the
+#: first chunk with a crossing (so it never integrates far past the event)
+_CHUNKS = 10
+
+
+class SimulationError(RuntimeError):
+    """An integration or event search failed; the message names the phase, time and state."""
+
+
+@dataclass(frozen=True)
+class Phase:
+    """One smooth regime of the hybrid system.
+
+    rhs(x, p) -> dx/dt; guard(x, p) -> g, the phase ends when g falls to <= 0 where
+    armed(x, p) > 0; transition(x, p) -> x+ is applied at the end (identity if None).
+    """
+
+    name: str
+    rhs: ca.Function
+    guard: ca.Function
+    max_duration_s: float
+    max_step_s: float
+    armed: Optional[ca.Function] = None
+    transition: Optional[ca.Function] = None
+    samples: int = 200
+
+
+@dataclass(frozen=True)
+class Peak:
+    """The maximum of expr(x, p) over each contiguous run of ``phases`` in a schedule."""
+
+    name: str
+    expr: ca.Function
+    phases: tuple[str, ...]
+
+
+@dataclass
+class Segment:
+    phase: str
+    t_start: float
+    x_start: np.ndarray
+    duration: float
+
+
+@dataclass
+class PeakHit:
+    name: str
+    segment: int
+    fraction: float  # tau of the argmax within the segment
+    t: float
+    value: float
+
+
+@dataclass
+class Trajectory:
+    """Result of the numeric pass: dense samples plus the event structure."""
+
+    t: np.ndarray                # (n,)
+    x: np.ndarray                # (n_x, n), physical units
+    phase_index: np.ndarray      # (n,) index into ``segments`` of each sample
+    segments: list[Segment]
+    peaks: list[PeakHit]
+    x_final: np.ndarray
+    stats: dict = field(default_factory=dict)
+
+    def event_times(self) -> np.ndarray:
+        return np.array([s.t_start + s.duration for s in self.segments])
+
+
+class HybridSystem:
+    """A set of phases over one state vector, compiled once into integrators.
+
+    x_scale: nominal magnitude of each state; integration runs in x / x_scale so one absolute
+    tolerance serves states from 1e-6 kg to 1e8 Pa.
+    """
+
+    def __init__(self, phases: Sequence[Phase], peaks: Sequence[Peak], x_scale, n_p: int, *,
+                 method: str = "cvodes", rtol: float = 1e-8, atol: float = 1e-9, state_names=()):
+        if method not in ("cvodes", "idas"):
+            raise ValueError(f"unknown integrator method {method!r}; expected 'cvodes' or 'idas'")
+        self.phases = {ph.name: ph for ph in phases}
+        self.peaks = list(peaks)
+        self.x_scale = np.asarray(x_scale, dtype=float).ravel()
+        self.n_x = self.x_scale.size
+        self.n_p = n_p
+        self.method = method
+        self.rtol, self.atol = rtol, atol
+        self.state_names = tuple(state_names)
+        self._end: dict[str, ca.Function] = {}
+        self._dense: dict[str, ca.Function] = {}
+        self._search: dict[str, ca.Function] = {}
+        self._rate: dict[str, ca.Function] = {}
+        self._peak_rate: dict[tuple[str, str], ca.Function] = {}
+        for ph in phases:
+            self._compile(ph)
+        self._graphs: dict[tuple, ca.Function] = {}
+
+    # -- compilation ---------------------------------------------------------------------------
+    def _compile(self, ph: Phase) -> None:
+        xs = ca.SX.sym("xs", self.n_x)        # scaled state
+        p = ca.SX.sym("p", self.n_p)
+        dur = ca.SX.sym("duration")
+        scale = ca.DM(self.x_scale)
+        x = xs * scale
+        f = ph.rhs(x, p)
+        dae = {"x": xs, "p": ca.vertcat(p, dur), "ode": dur * f / scale}
+        opts = {"reltol": self.rtol, "abstol": self.atol, "max_num_steps": 1_000_000,
+                "max_step_size": ph.max_step_s / ph.max_duration_s}
+        if self.method == "cvodes":
+            opts["second_order_correction"] = False
+            opts["fsens_err_con"] = True
+        # the search integrates chunks of max_duration / _CHUNKS: its step bound in tau is larger
+        search_opts = dict(opts, max_step_size=ph.max_step_s * _CHUNKS / ph.max_duration_s)
+        grid = list(np.linspace(0, 1, ph.samples + 1)[1:])
+        self._end[ph.name] = ca.integrator(f"{ph.name}_end", self.method, dae, 0.0, [1.0], opts)
+        self._dense[ph.name] = ca.integrator(f"{ph.name}_dense", self.method, dae, 0.0, grid, opts)
+        self._search[ph.name] = ca.integrator(f"{ph.name}_search", self.method, dae, 0.0, grid, search_opts)
+        xp = ca.SX.sym("x", self.n_x)
+        g = ph.guard(xp, p)
+        self._rate[ph.name] = ca.Function(f"{ph.name}_grate", [xp, p],
+                                          [g, ca.jtimes(g, xp, ph.rhs(xp, p)), ph.rhs(xp, p)])
+        for pk in self.peaks:
+            if ph.name in pk.phases:
+                e = pk.expr(xp, p)
+                de = ca.jtimes(e, xp, ph.rhs(xp, p))
+                self._peak_rate[(pk.name, ph.name)] = ca.Function(
+                    f"{pk.name}_{ph.name}_rate", [xp, p], [e, de, ca.jtimes(de, xp, ph.rhs(xp, p))])
+
+    def _integrate(self, name: str, x0, p, duration, dense: bool, search: bool = False):
+        F = self._search[name] if search else self._dense[name] if dense else self._end[name]
+        try:
+            res = F(x0=np.asarray(x0) / self.x_scale, p=np.concatenate([np.asarray(p).ravel(), [duration]]))
+        except RuntimeError as err:
+            raise SimulationError(
+                f"integrator failed in phase '{name}' starting at t = {x0[0]:.6g} s "
+                f"from state {self._describe(x0)}: {str(err).splitlines()[-1]}") from None
+        return np.asarray(res["xf"]) * self.x_scale[:, None]
+
+    def _describe(self, x) -> str:
+        names = self.state_names or [f"x{i}" for i in range(len(x))]
+        return ", ".join(f"{n}={v:.6g}" for n, v in zip(names, np.asarray(x).ravel()))
+
+    # -- numeric pass --------------------------------------------------------------------------
+    def simulate(self, x0, p, schedule: Sequence[str], dense_output: bool = True) -> Trajectory:
+        p = np.asarray(p, dtype=float).ravel()
+        x = np.asarray(x0, dtype=float).ravel()
+        segments: list[Segment] = []
+        ts, xs, idx = [np.array([x[0]])], [x[:, None]], [np.array([0])]
+        for k, name in enumerate(schedule):
+            ph = self.phases[name]
+            duration = self._find_event(ph, x, p)
+            segments.append(Segment(name, float(x[0]), x.copy(), duration))
+            if dense_output:
+                xd = self._integrate(name, x, p, duration, dense=True)
+                ts.append(xd[0]); xs.append(xd); idx.append(np.full(xd.shape[1], k))
+            x_end = self._integrate(name, x, p, duration, dense=False)[:, -1]
+            x = np.asarray(ph.transition(x_end, p)).ravel() if ph.transition is not None else x_end
+        traj = Trajectory(np.concatenate(ts), np.hstack(xs), np.concatenate(idx), segments, [], x)
+        traj.peaks = self._find_peaks(traj, p, schedule) if dense_output else []
+        return traj
+
+    def _find_event(self, ph: Phase, x0, p) -> float:
+        """Duration until the guard's first armed crossing: chunked dense search, then Newton."""
+        h = ph.max_duration_s / (ph.samples * _CHUNKS)
+        x_left, elapsed = np.asarray(x0, dtype=float), 0.0
+        for _ in range(_CHUNKS):
+            xd = self._integrate(ph.name, x_left, p, h * ph.samples, dense=True, search=True)
+            xd = np.hstack([x_left[:, None], xd])
+            g = np.asarray(ph.guard.map(xd.shape[1])(xd, p)).ravel()
+            armed = (np.asarray(ph.armed.map(xd.shape[1])(xd, p)).ravel() > 0 if ph.armed is not None
+                     else np.ones_like(g, dtype=bool))
+            hits = np.nonzero((g[:-1] > 0) & (g[1:] <= 0) & (armed[:-1] | armed[1:]))[0]
+            if hits.size:
+                k = int(hits[0])
+                return elapsed + k * h + self._refine_event(ph, xd[:, k], p, h, g[k], g[k + 1])
+            x_left, elapsed = xd[:, -1], elapsed + h * ph.samples
+        raise SimulationError(
+            f"phase '{ph.name}' did not end within {ph.max_duration_s:g} s "
+            f"(guard {g[-1]:.4g} at t = {xd[0, -1]:.6g} s, state {self._describe(xd[:, -1])})")
+
+    def _refine_event(self, ph: Phase, x_left, p, h, g_left, g_right) -> float:
+        """Newton's method on g(x(delta)) = 0 over one sample interval, d g / d delta = grad g . f."""
+        delta = h * g_left / (g_left - g_right)
+        for _ in range(30):
+            xe = self._integrate(ph.name, x_left, p, delta, dense=False)[:, -1]
+            gv, gdot = (float(v) for v in self._rate[ph.name](xe, p)[:2])
+            delta_new = min(max(delta - (gv / gdot if gdot != 0 else 0.0), 0.0), h)
+            converged = abs(delta_new - delta) <= 1e-13 * h
+            delta = delta_new
+            if converged:
+                break
+        return delta
+
+    def _find_peaks(self, traj: Trajectory, p, schedule) -> list[PeakHit]:
+        hits = []
+        for pk in self.peaks:
+            runs, current = [], []
+            for i, name in enumerate(schedule):
+                if name in pk.phases:
+                    current.append(i)
+                elif current:
+                    runs.append(current); current = []
+            if current:
+                runs.append(current)
+            for run in runs:
+                mask = np.isin(traj.phase_index, run)
+                mask[0] = mask[0] and 0 in run
+                cols = np.nonzero(mask)[0]
+                vals = np.asarray(pk.expr.map(cols.size)(traj.x[:, cols], p)).ravel()
+                j = cols[int(np.argmax(vals))]
+                seg_i = int(traj.phase_index[j])
+                seg = traj.segments[seg_i]
+                in_seg = cols[traj.phase_index[cols] == seg_i]
+                # bracket: the samples either side of the best one, or the segment's ends
+                if j == in_seg[0]:
+                    lo, x_lo = 0.0, seg.x_start
+                else:
+                    lo, x_lo = traj.t[j - 1] - seg.t_start, traj.x[:, j - 1]
+                hi = seg.duration if j == in_seg[-1] else traj.t[j + 1] - seg.t_start
+                tau = self._refine_peak(pk, seg, p, lo, x_lo, hi) / seg.duration
+                xe = self._integrate(seg.phase, seg.x_start, p, tau * seg.duration, dense=False)[:, -1] \
+                    if tau > 0 else seg.x_start
+                hits.append(PeakHit(pk.name, seg_i, tau, seg.t_start + tau * seg.duration,
+                                    float(pk.expr(xe, p))))
+        return hits
+
+    def _refine_peak(self, pk: Peak, seg: Segment, p, lo: float, x_lo, hi: float) -> float:
+        """Local time of the maximum within [lo, hi]: bisection on the sign of d expr / dt.
+
+        The samples bracket the maximum but may straddle a fast transition (a part engaging),
+        so Newton alone is not safe. Returns the bracket end when the maximum is at a boundary.
+        """
+        rate = self._peak_rate[(pk.name, seg.phase)]
+
+        t0 = lo
+
+        def slope(t_local):
+            x = self._integrate(seg.phase, x_lo, p, t_local - t0, dense=False)[:, -1] if t_local > t0 else x_lo
+            return float(rate(x, p)[1])
+
+        s_lo, s_hi = slope(lo), slope(hi)
+        if s_lo <= 0 and s_hi <= 0:
+            return lo
+        if s_lo >= 0 and s_hi >= 0:
+            return hi
+        while hi - lo > 1e-12 * max(seg.duration, 1e-300) + 1e-15:
+            mid = 0.5 * (lo + hi)
+            if slope(mid) > 0:
+                lo = mid
+            else:
+                hi = mid
+        return 0.5 * (lo + hi)
+
+    # -- differentiable pass -------------------------------------------------------------------
+    def graph(self, schedule: Sequence[str], peak_names: Sequence[tuple[str, int]]) -> ca.Function:
+        """MX Function (x0, p, durations, peak_fractions) -> (x_ends, x_peaks, t_events).
+
+        ``peak_names`` lists (peak name, segment index) pairs in the order of the peak_fractions
+        input; x_ends[:, k] is the state after segment k's transition, x_peaks[:, j] the state at
+        peak j. Built once per event structure and cached.
+        """
+        key = (tuple(schedule), tuple(peak_names))
+        if key in self._graphs:
+            return self._graphs[key]
+        n_seg = len(schedule)
+        x0 = ca.MX.sym("x0", self.n_x)
+        p = ca.MX.sym("p", self.n_p)
+        dur0 = ca.MX.sym("durations", n_seg)
+        frac = ca.MX.sym("peak_fractions", len(peak_names))
+        scale = ca.DM(self.x_scale)
+        x = x0
+        ends, t_events, peaks_x = [], [], [None] * len(peak_names)
+        for k, name in enumerate(schedule):
+            ph = self.phases[name]
+            # states at the peaks inside this segment (envelope theorem: no correction needed)
+            for j, (_, seg) in enumerate(peak_names):
+                if seg == k:
+                    xs = self._end[name](x0=x / scale, p=ca.vertcat(p, frac[j] * dur0[k]))["xf"] * scale
+                    peaks_x[j] = ca.if_else(frac[j] > 0, xs, x)
+            xe = self._end[name](x0=x / scale, p=ca.vertcat(p, dur0[k]))["xf"] * scale
+            g, gdot, f = self._rate[name](xe, p)
+            d_dur = -g / gdot
+            x_end = xe + f * d_dur
+            t_events.append(x_end[0])
+            x = ph.transition(x_end, p) if ph.transition is not None else x_end
+            ends.append(x)
+        fn = ca.Function("hybrid_graph", [x0, p, dur0, frac],
+                         [ca.horzcat(*ends), ca.horzcat(*peaks_x) if peaks_x else ca.MX(self.n_x, 0),
+                          ca.vertcat(*t_events)],
+                         ["x0", "p", "durations", "peak_fractions"], ["x_ends", "x_peaks", "t_events"])
+        self._graphs[key] = fn
+        return fn
+
+    @staticmethod
+    def graph_inputs(traj: Trajectory):
+        """The (durations, peak_fractions, peak_names) that ``graph`` needs for a trajectory."""
+        durations = np.array([s.duration for s in traj.segments])
+        fractions = np.array([pk.fraction for pk in traj.peaks])
+        names = [(pk.name, pk.segment) for pk in traj.peaks]
+        return durations, fractions, names
+
+
+class HybridFunction(ca.Callback):
+    """theta -> outputs through a hybrid simulation, as a CasADi Function with an exact Jacobian.
+
+    ``outputs(x_ends, x_peaks, t_events, p, traj)`` builds the MX output vector from the graph's
+    symbols; ``traj`` gives the event structure (segment phases, which peak is where). Each new
+    theta runs the numeric pass once (cached), then evaluates the graph; the Jacobian evaluates
+    the graph's AD Jacobian at the same event times. nlpsol may call f and its gradient
+    separately: the cache makes that one simulation, not two.
+    """
+
+    def __init__(self, name, system: HybridSystem, x0: ca.Function, schedule, outputs, n_out: int, opts=None):
+        ca.Callback.__init__(self)
+        self.system, self.x0_fun, self.schedule, self.outputs_fn, self.n_out = system, x0, list(schedule), outputs, n_out
+        self._cache: dict[bytes, tuple] = {}
+        self._fns: dict[tuple, tuple[ca.Function, ca.Function]] = {}
+        self.construct(name, opts or {})
+
+    def get_n_in(self): return 1
+    def get_n_out(self): return 1
+    def get_sparsity_in(self, i): return ca.Sparsity.dense(self.system.n_p, 1)
+    def get_sparsity_out(self, i): return ca.Sparsity.dense(self.n_out, 1)
+
+    def trajectory(self, theta) -> Trajectory:
+        return self._evaluate(theta)[0]
+
+    def _evaluate(self, theta):
+        theta = np.asarray(theta, dtype=float).ravel()
+        key = theta.tobytes()
+        if key not in self._cache:
+            if len(self._cache) > 8:
+                self._cache.clear()
+            x0 = np.asarray(self.x0_fun(theta)).ravel()
+            traj = self.system.simulate(x0, theta, self.schedule)
+            durations, fractions, names = HybridSystem.graph_inputs(traj)
+            value_fn, jac_fn = self._functions(traj, names)
+            self._cache[key] = (traj, durations, fractions, value_fn, jac_fn)
+        return self._cache[key]
+
+    def _functions(self, traj: Trajectory, names):
+        key = tuple(names)
+        if key not in self._fns:
+            g = self.system.graph(self.schedule, names)
+            p = ca.MX.sym("p", self.system.n_p)
+            dur = ca.MX.sym("d", len(self.schedule))
+            frac = ca.MX.sym("f", len(names))
+            res = g(x0=self.x0_fun(p), p=p, durations=dur, peak_fractions=frac)
+            out = self.outputs_fn(res["x_ends"], res["x_peaks"], res["t_events"], p, traj)
+            value = ca.Function("graph_value", [p, dur, frac], [out])
+            jac = ca.Function("graph_jacobian", [p, dur, frac], [ca.jacobian(out, p)])
+            self._fns[key] = (value, jac)
+        return self._fns[key]
+
+    def eval(self, arg):
+        traj, dur, frac, value_fn, _ = self._evaluate(arg[0])
+        return [value_fn(np.asarray(arg[0]).ravel(), dur, frac)]
+
+    def jacobian_at(self, theta):
+        _, dur, frac, _, jac_fn = self._evaluate(theta)
+        return np.asarray(jac_fn(np.asarray(theta).ravel(), dur, frac))
+
+    def has_jacobian(self): return True
+
+    def get_jacobian(self, name, inames, onames, opts):
+        parent = self
+
+        class _Jac(ca.Callback):
+            def __init__(self):
+                ca.Callback.__init__(self)
+                self.construct(name, {})
+            def get_n_in(self): return 2
+            def get_n_out(self): return 1
+            def get_sparsity_in(self, i):
+                return ca.Sparsity.dense(parent.system.n_p, 1) if i == 0 else ca.Sparsity.dense(parent.n_out, 1)
+            def get_sparsity_out(self, i): return ca.Sparsity.dense(parent.n_out, parent.system.n_p)
+            def eval(self, arg):
+                return [parent.jacobian_at(arg[0])]
+
+        self._jac = _Jac()  # keep a reference: CasADi does not own Python callbacks
+        return self._jac
