@@ -84,6 +84,7 @@ class PeakHit:
     fraction: float  # tau of the argmax within the segment
     t: float
     value: float
+    x: np.ndarray   # state at the peak
 
 
 @dataclass
@@ -100,6 +101,14 @@ class Trajectory:
 
     def event_times(self) -> np.ndarray:
         return np.array([s.t_start + s.duration for s in self.segments])
+
+    def x_ends(self) -> np.ndarray:
+        """State after each segment's transition (column k), as the graph's ``x_ends``."""
+        starts = [s.x_start for s in self.segments[1:]] + [self.x_final]
+        return np.column_stack(starts)
+
+    def x_peaks(self) -> np.ndarray:
+        return np.column_stack([pk.x for pk in self.peaks]) if self.peaks else np.zeros((self.x.shape[0], 0))
 
 
 class HybridSystem:
@@ -256,7 +265,7 @@ class HybridSystem:
                 xe = self._integrate(seg.phase, seg.x_start, p, tau * seg.duration, dense=False)[:, -1] \
                     if tau > 0 else seg.x_start
                 hits.append(PeakHit(pk.name, seg_i, tau, seg.t_start + tau * seg.duration,
-                                    float(pk.expr(xe, p))))
+                                    float(pk.expr(xe, p)), np.asarray(xe).ravel()))
         return hits
 
     def _refine_peak(self, pk: Peak, seg: Segment, p, lo: float, x_lo, hi: float) -> float:
@@ -278,12 +287,26 @@ class HybridSystem:
             return lo
         if s_lo >= 0 and s_hi >= 0:
             return hi
-        while hi - lo > 1e-12 * max(seg.duration, 1e-300) + 1e-15:
-            mid = 0.5 * (lo + hi)
-            if slope(mid) > 0:
-                lo = mid
+        # Illinois (modified regula falsi): bracketing like bisection, superlinear like the secant
+        side, previous = 0, None
+        for _ in range(60):
+            mid = hi - s_hi * (hi - lo) / (s_hi - s_lo)
+            s_mid = slope(mid)
+            if previous is not None and abs(mid - previous) <= 1e-13 * max(seg.duration, 1e-300):
+                return mid
+            previous = mid
+            if s_mid > 0:
+                lo, s_lo = mid, s_mid
+                if side == -1:
+                    s_hi *= 0.5
+                side = -1
             else:
-                hi = mid
+                hi, s_hi = mid, s_mid
+                if side == 1:
+                    s_lo *= 0.5
+                side = 1
+            if hi - lo <= 1e-12 * max(seg.duration, 1e-300) or s_mid == 0:
+                return mid
         return 0.5 * (lo + hi)
 
     # -- differentiable pass -------------------------------------------------------------------
@@ -411,6 +434,16 @@ class HybridFunction(ca.Callback):
             def get_sparsity_out(self, i): return ca.Sparsity.dense(parent.n_out, parent.system.n_p)
             def eval(self, arg):
                 return [parent.jacobian_at(arg[0])]
+
+            # Second derivatives are taken as zero: a Hessian of a least-squares objective built
+            # on this Function is then the Gauss-Newton one, J^T J (exact in the residuals' curvature-free part).
+            def has_jacobian(self): return True
+
+            def get_jacobian(self, name2, inames, onames, opts):
+                n_p, n_out = parent.system.n_p, parent.n_out
+                args = [ca.MX.sym("x", n_p), ca.MX.sym("out", n_out), ca.MX.sym("jac", n_out, n_p)]
+                zeros = [ca.MX(n_out * n_p, n_p), ca.MX(n_out * n_p, n_out)]
+                return ca.Function(name2, args, zeros, inames, onames)
 
         self._jac = _Jac()  # keep a reference: CasADi does not own Python callbacks
         return self._jac

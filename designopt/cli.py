@@ -1,0 +1,120 @@
+"""designopt command line: a thin table of subcommands over the library.
+
+Exit status: 0 success, 2 bad input (config, arguments, run directory), 3 a failed computation
+(integrator, event search), 4 an optimizer that did not converge; 130 on Ctrl-C.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from designopt import __version__
+from designopt.config import load_config
+from designopt.hybrid import SimulationError
+from designopt.rundir import RunDir, RunDirError, prepare_run_dir
+from designopt.schema import ConfigError
+
+
+class CommandFailed(Exception):
+    """A computation ran but did not succeed; ``status`` is the exit code."""
+
+    def __init__(self, message: str, status: int = 4):
+        super().__init__(message)
+        self.status = status
+
+
+def _common(p: argparse.ArgumentParser, *, out=True, json_flag=True):
+    p.add_argument("config", type=Path, help="YAML config file")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE",
+                   help="override a config value (repeatable), validated like the file")
+    if out:
+        p.add_argument("--out", type=Path, default=None,
+                       help="run directory (default results/<config-stem>-<UTC timestamp>)")
+        p.add_argument("--force", action="store_true", help="write into an existing non-empty --out")
+    if json_flag:
+        p.add_argument("--json", action="store_true", help="print summary.json to stdout and nothing else there")
+
+
+def _prepare(args):
+    """Validate the config and the run directory before anything is written."""
+    overrides = list(args.overrides)
+    if getattr(args, "rounds", None) is not None:
+        overrides.append(f"firing.rounds={args.rounds}")
+    cfg, plain = load_config(args.config, overrides)
+    out = prepare_run_dir(args.out, args.config, force=args.force)
+    return cfg, plain, RunDir(out)
+
+
+def _say(args, *lines):
+    """Human-readable output: stdout normally, stderr with --json (stdout is then the JSON)."""
+    stream = sys.stderr if getattr(args, "json", False) else sys.stdout
+    for line in lines:
+        print(line, file=stream)
+
+
+def cmd_weapon(args) -> int:
+    from designopt.weapon_cmd import run_weapon_command
+    cfg, plain, rundir = _prepare(args)
+    summary = run_weapon_command(cfg, plain, rundir, args, say=lambda *l: _say(args, *l))
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    return 0
+
+
+def cmd_calibrate(args) -> int:
+    from designopt.weapon_cmd import run_calibrate_command
+    cfg, plain, rundir = _prepare(args)
+    summary = run_calibrate_command(cfg, plain, rundir, args, say=lambda *l: _say(args, *l))
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    if not summary["success"]:
+        raise CommandFailed(f"calibration did not converge (IPOPT: {summary['status']}); the last iterate is in "
+                            f"{rundir.path / 'calibrated.yaml'}. Try wider bounds, a better start or more "
+                            f"calibration.max_iter.")
+    return 0
+
+
+COMMANDS = {
+    "weapon": (cmd_weapon, "the weapon's firing cycle on a rigid mount"),
+    "calibrate": (cmd_calibrate, "fit weapon parameters to target metrics with IPOPT"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="designopt", description="Firing-stability design of a combat robot.")
+    parser.add_argument("--version", action="version", version=f"designopt {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True)
+    for name, (_, help_text) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        _common(p)
+        if name == "weapon":
+            p.add_argument("--rounds", type=int, default=None, help="rounds to fire (overrides firing.rounds)")
+    return parser
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    args.argv = ["designopt", *argv]
+    try:
+        return COMMANDS[args.command][0](args)
+    except (ConfigError, RunDirError) as err:
+        print(f"designopt: {err}", file=sys.stderr)
+        return 2
+    except SimulationError as err:
+        print(f"designopt: simulation failed: {err}", file=sys.stderr)
+        return 3
+    except CommandFailed as err:
+        print(f"designopt: {err}", file=sys.stderr)
+        return err.status
+    except KeyboardInterrupt:
+        print("designopt: interrupted; files already written are complete (atomic writes)", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
+

@@ -1,0 +1,78 @@
+"""The top-level config: one YAML file (optionally ``extends:`` another) bound to typed sections.
+
+``load_config(path, overrides)`` reads, merges, applies ``--set`` overrides and validates; it
+returns the bound ``Config`` and the resolved plain data (what a run directory records).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal, Optional
+
+from designopt.model.weapon import Weapon
+from designopt.schema import ConfigError, apply_overrides, bind, load_yaml, param, section_field, to_plain
+
+
+@dataclass(frozen=True, kw_only=True)
+class Firing:
+    rounds: int = param(doc="rounds fired (1: single shot; N: an N-round burst)", default=1, ge=1, le=50)
+    mode: Literal["automatic", "fixed_interval"] = param(
+        doc="automatic: the next round fires when the carrier is back in battery; "
+            "fixed_interval: every interval_s", default="automatic")
+    interval_s: Optional[float] = param(unit="s", doc="time between rounds in fixed_interval mode", default=None,
+                                        gt=0, le=10)
+
+    def check(self) -> None:
+        if self.mode == "fixed_interval" and self.interval_s is None:
+            raise ValueError("interval_s", "a number > 0 [s] when mode is fixed_interval")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Integration:
+    method: Literal["cvodes", "idas"] = param(doc="SUNDIALS integrator (casadi.integrator plugin)", default="cvodes")
+    rtol: float = param(unit="-", doc="relative tolerance", default=1e-8, gt=0, le=1e-2)
+    atol: float = param(unit="-", doc="absolute tolerance on the scaled states (each state / its nominal size)",
+                        default=1e-9, gt=0, le=1e-2)
+    max_step_scale: float = param(unit="-", doc="multiplier on the per-phase bound of the integrator step", default=1.0,
+                                  gt=0, le=100)
+
+
+@dataclass(frozen=True, kw_only=True)
+class FreeParameter:
+    path: str = param(doc="config key path of the parameter, e.g. weapon.ballistics.burn_coefficient")
+    lower: float = param(doc="lower bound (the parameter's unit)")
+    upper: float = param(doc="upper bound (the parameter's unit)")
+
+    def check(self) -> None:
+        if self.upper <= self.lower:
+            raise ValueError("upper", f"a bound greater than lower = {self.lower}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Calibration:
+    parameters: tuple[FreeParameter, ...] = section_field(doc="parameters to fit, with bounds")
+    targets: dict[str, float] = param(doc="metric name -> target value (SI), e.g. p_max_Pa: 347.11e+6")
+    weights: dict[str, float] = param(doc="metric name -> weight of its squared relative error", default={}, ge=0)
+    max_iter: int = param(doc="IPOPT iteration limit", default=100, ge=1)
+    tol: float = param(unit="-", doc="IPOPT tolerance on the scaled problem", default=1e-7, gt=0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Config:
+    weapon: Weapon = section_field(doc="the rifle: ballistics, gas system, automatic mechanism")
+    firing: Firing = section_field(doc="firing mode", default=Firing())
+    integration: Integration = section_field(doc="integrator settings", default=Integration())
+    calibration: Optional[Calibration] = section_field(doc="what `designopt calibrate` fits", default=None)
+
+
+def load_config(path, overrides=()) -> tuple[Config, dict]:
+    """Read, merge (``extends:``), override (``--set``) and validate a config file."""
+    path = Path(path)
+    data = load_yaml(path)
+    if overrides:
+        data = apply_overrides(data, list(overrides))
+    cfg = bind(Config, data, file=str(path))
+    return cfg, to_plain(cfg)
+
+
+__all__ = ["Config", "ConfigError", "Firing", "Integration", "Calibration", "FreeParameter", "load_config"]

@@ -1,0 +1,118 @@
+"""The `weapon` and `calibrate` commands: compute, then write the run directory."""
+from __future__ import annotations
+
+import contextlib
+import io
+import os
+import time
+
+import numpy as np
+
+from designopt import __version__, plots
+from designopt.config import Config
+from designopt.model import rigid_mount as rm
+from designopt.rundir import RunDir
+from designopt.schema import to_plain
+from designopt.weapon_run import PAPER_VALUES, ROUND_METRICS, WeaponModel, energy_balance, time_history
+
+
+def comparison_table(metrics: dict, reference: dict, title=("quantity", "computed", "paper", "rel. error")) -> list[str]:
+    """Rows 'name  computed  reference  relative error' for the metrics that have a reference."""
+    lines = [f"{title[0]:<18} {title[1]:>14} {title[2]:>14} {title[3]:>10}"]
+    for name, ref in reference.items():
+        val = metrics[name]
+        lines.append(f"{name:<18} {val:>14.6g} {ref:>14.6g} {100 * (val - ref) / ref:>9.3f}%")
+    return lines
+
+
+def run_weapon_command(cfg: Config, plain: dict, rundir: RunDir, args, say) -> dict:
+    rounds = cfg.firing.rounds
+    t0 = time.perf_counter()
+    model = WeaponModel.build(cfg)
+    traj = model.simulate(rounds)
+    per_round = model.numeric_metrics(traj, rounds)
+    wall = time.perf_counter() - t0
+    sha = rundir.write_provenance(plain, args.config.read_text(), args.argv)
+    summary = dict(per_round[0])
+    summary.update({
+        "rounds": rounds,
+        "per_round": per_round if rounds > 1 else None,
+        "energy_balance_residual": energy_balance(model, traj),
+        "wall_time_s": wall,
+        "config_sha256": sha,
+        "designopt_version": __version__,
+    })
+    header, rows, sig = time_history(model, traj)
+    rundir.write_csv("history.csv", header, rows)
+    columns = {name: traj.x[i] for i, name in enumerate(rm.STATES)}
+    columns.update({name: sig[i] for i, (name, _) in enumerate(rm.SIGNALS)})
+    bore_phases = [k for k, s in enumerate(traj.segments[:len(model.mount.round_phases)])
+                   if s.phase in ("pre_start", "bore_closed", "bore_open")]
+    columns["t_bore_mask"] = np.isin(traj.phase_index, bore_phases)
+    figs = plots.weapon_plots(traj.t, columns, traj.segments[len(model.mount.round_phases) - 1].t_start
+                              + traj.segments[len(model.mount.round_phases) - 1].duration)
+    for name, fig in figs.items():
+        rundir.save_figure(name, fig, dpi=110)
+    plots.close(figs)
+    rundir.write_json("summary.json", summary)
+    say(f"designopt weapon: {rounds} round(s), {wall:.2f} s; run directory {rundir.path}",
+        *comparison_table(summary, PAPER_VALUES),
+        f"{'rate_rpm':<18} {summary['rate_rpm']:>14.6g} {876.0:>14.6g} {100 * (summary['rate_rpm'] - 876) / 876:>9.3f}%",
+        f"{'impulse_recoil_Ns':<18} {summary['impulse_recoil_Ns']:>14.6g}")
+    return summary
+
+
+def run_calibrate_command(cfg: Config, plain: dict, rundir: RunDir, args, say) -> dict:
+    from designopt.problems.calibration import calibrate
+    sha = rundir.write_provenance(plain, args.config.read_text(), args.argv)
+    log_file = rundir.log_path("ipopt.log")
+    # IPOPT prints from C: capture file descriptor 1 into the run's log, then echo it
+    log_text = _capture_fd_output(lambda: calibrate(cfg), log_file)
+    result = log_text[0]
+    text = log_file.read_text() if log_file.exists() else ""
+    say(text.rstrip())
+    calibrated = result.calibrated_config(cfg)
+    calibrated_plain = to_plain(calibrated)
+    calibrated_plain["calibration"] = plain.get("calibration")
+    rundir.write_yaml("calibrated.yaml", {k: v for k, v in calibrated_plain.items() if v is not None})
+    rows = ["| metric | target | initial | calibrated | rel. error |", "|---|---:|---:|---:|---:|"]
+    for name, target in result.targets.items():
+        rows.append(f"| {name} | {target:.6g} | {result.achieved_initial[name]:.6g} | {result.achieved[name]:.6g} "
+                    f"| {100 * (result.achieved[name] - target) / target:.4f} % |")
+    prows = ["| parameter | lower | initial | calibrated | upper |", "|---|---:|---:|---:|---:|"]
+    for i, path in enumerate(result.paths):
+        prows.append(f"| {path} | {result.lower[i]:.6g} | {result.initial[i]:.6g} | {result.final[i]:.8g} "
+                     f"| {result.upper[i]:.6g} |")
+    rundir.write_text("calibration.md", "\n".join(
+        ["# Calibration", "", f"IPOPT status: {result.status}, {result.iterations} iterations, "
+         f"{result.wall_time_s:.1f} s.", "", *rows, "", *prows, ""]))
+    summary = {
+        "status": result.status, "success": result.success, "iterations": result.iterations,
+        "wall_time_s": result.wall_time_s, "objective_initial": result.objective_initial,
+        "objective_final": result.objective,
+        "parameters": {p: {"lower": float(result.lower[i]), "initial": float(result.initial[i]),
+                           "final": float(result.final[i]), "upper": float(result.upper[i])}
+                       for i, p in enumerate(result.paths)},
+        "targets": result.targets, "achieved_initial": result.achieved_initial, "achieved": result.achieved,
+        "standard_errors": result.standard_errors,
+        "config_sha256": sha, "designopt_version": __version__,
+    }
+    rundir.write_json("summary.json", summary)
+    say(*rows, *prows, f"calibrated config: {rundir.path / 'calibrated.yaml'}")
+    return summary
+
+
+def _capture_fd_output(fn, log_file):
+    """Run fn() with the process's stdout (fd 1, where IPOPT writes) redirected to log_file."""
+    log_file.parent.mkdir(parents=True, exist_ok=True)
+    with open(log_file, "w") as log, contextlib.redirect_stdout(io.StringIO()):
+        import sys
+        sys.stdout.flush()
+        saved = os.dup(1)
+        try:
+            os.dup2(log.fileno(), 1)
+            return (fn(),)
+        finally:
+            sys.stdout.flush()
+            os.dup2(saved, 1)
+            os.close(saved)

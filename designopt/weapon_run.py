@@ -1,0 +1,165 @@
+"""`designopt weapon`: the firing cycle on a rigid mount, its metrics, time histories and plots."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from designopt.config import Config
+from designopt.hybrid import HybridFunction, Trajectory
+from designopt.model import ballistics as ib_model
+from designopt.model import rigid_mount as rm
+from designopt.schema import ConfigError, get_path, replace_path
+
+#: the paper's model values (shared/paper/NOTES.md, headline table) for the comparison table
+PAPER_VALUES = {"p_max_Pa": 347.11e6, "v_muzzle_m_s": 865.93, "t_cycle_s": 0.0685,
+                "bolt_v_max_m_s": 6.286, "bolt_stroke_m": 0.1127}
+
+#: per-round metrics, in summary order, with units
+ROUND_METRICS = (
+    ("p_max_Pa", "Pa", "maximum space-mean bore pressure"),
+    ("p_breech_max_Pa", "Pa", "maximum breech pressure (Lagrange gradient)"),
+    ("v_muzzle_m_s", "m/s", "projectile velocity at the muzzle"),
+    ("t_in_bore_s", "s", "time from shot start to shot exit"),
+    ("p_muzzle_Pa", "Pa", "space-mean bore pressure at shot exit"),
+    ("p_muzzle_breech_Pa", "Pa", "breech pressure at shot exit (p_00 of eq. 27)"),
+    ("bravin_b_1_s", "1/s", "Bravin coefficient b of the after-effect"),
+    ("after_effect_s", "s", "after-effect duration tau (eq. 28)"),
+    ("impulse_in_bore_Ns", "N s", "gas impulse on the barrel in the bore, I_01 (eq. 26)"),
+    ("impulse_after_effect_Ns", "N s", "after-effect impulse I_02 (eq. 27, to tau)"),
+    ("p_chamber_max_Pa", "Pa", "maximum gas-chamber pressure"),
+    ("t_cycle_s", "s", "firing cycle: ignition to the carrier stopped in battery"),
+    ("rate_rpm", "1/min", "cyclic rate 60 / t_cycle"),
+    ("bolt_v_max_m_s", "m/s", "maximum carrier velocity"),
+    ("bolt_stroke_m", "m", "maximum carrier rearward travel"),
+    ("impulse_recoil_Ns", "N s", "integral of F_sum (eq. 23) over the cycle"),
+)
+
+
+def symbolic(cfg: Config, paths):
+    """Replace the values at ``paths`` by SX symbols: (config with symbols, p, numeric values)."""
+    p = ca.SX.sym("p", len(paths))
+    values = np.array([float(get_path(cfg, path, file="parameters")) for path in paths])
+    for i, path in enumerate(paths):
+        if not path.startswith("weapon."):
+            raise ConfigError("parameters", path, path, "a key path under weapon.")
+        cfg = replace_path(cfg, path, p[i], file="parameters")
+    return cfg, p, values
+
+
+@dataclass
+class WeaponModel:
+    """The compiled rigid-mount system plus the metric graph for ``paths`` as free parameters."""
+
+    cfg: Config
+    mount: rm.RigidMount
+    paths: tuple
+    theta: np.ndarray
+    p: ca.SX
+
+    @classmethod
+    def build(cls, cfg: Config, paths=()):
+        cfg_sym, p, theta = symbolic(cfg, list(paths))
+        integ = cfg.integration
+        mount = rm.build(cfg_sym.weapon, p, method=integ.method, rtol=integ.rtol, atol=integ.atol,
+                         step_scale=integ.max_step_scale)
+        return cls(cfg, mount, tuple(paths), theta, p)
+
+    def schedule(self, rounds: int):
+        return self.mount.schedule(rounds)
+
+    def simulate(self, rounds: int, theta=None) -> Trajectory:
+        theta = self.theta if theta is None else np.asarray(theta, dtype=float)
+        x0 = np.asarray(self.mount.x0(theta)).ravel()
+        return self.mount.system.simulate(x0, theta, self.schedule(rounds))
+
+    def metrics(self, x_ends, x_peaks, t_events, p, traj: Trajectory, round_index: int = 0) -> dict:
+        """Per-round metrics as CasADi expressions of the graph outputs (DM or MX alike)."""
+        ib = self.mount.weapon.ballistics
+        ae = self.mount.weapon.after_effect
+        phases = list(self.mount.round_phases)
+        first = round_index * len(phases)
+        seg = {name: first + i for i, name in enumerate(phases)}
+        peak = {pk.name: j for j, pk in enumerate(traj.peaks)
+                if first <= pk.segment < first + len(phases)}
+        I = rm.STATES.index
+        x_start = x_ends[:, first - 1] if first > 0 else self.mount.x0(p)
+        t_start = x_start[0]
+        bore_fn = self.mount.signals["bore_open"]
+        at_exit = x_ends[:, seg["bore_open"]]
+        exit_signals = bore_fn(at_exit, p)
+        p_peak = x_peaks[:, peak["p_max"]]
+        shot_start = t_events[seg["pre_start"]] if "pre_start" in seg else t_start
+        b = at_exit[I("bravin_b")]
+        p00 = at_exit[I("exit_breech_pressure")]
+        tau = ib_model.after_effect_duration(p00, b, ae)
+        i01 = at_exit[I("impulse_barrel")] - x_start[I("impulse_barrel")]
+        t_cycle = t_events[seg["return"]] - t_start
+        return {
+            "p_max_Pa": bore_fn(p_peak, p)[0],
+            "p_breech_max_Pa": bore_fn(p_peak, p)[1],
+            "v_muzzle_m_s": at_exit[I("projectile_velocity")],
+            "t_in_bore_s": t_events[seg["bore_open"]] - shot_start,
+            "p_muzzle_Pa": exit_signals[0],
+            "p_muzzle_breech_Pa": p00,
+            "bravin_b_1_s": b,
+            "after_effect_s": tau,
+            "impulse_in_bore_Ns": i01,
+            "impulse_after_effect_Ns": ib_model.after_effect_impulse(p00, b, tau, ib),
+            "p_chamber_max_Pa": self._p_chamber(x_peaks[:, peak["p_chamber_max"]], p),
+            "t_cycle_s": t_cycle,
+            "rate_rpm": 60 / t_cycle,
+            "bolt_v_max_m_s": x_peaks[I("carrier_velocity"), peak["bolt_v_max"]],
+            "bolt_stroke_m": x_ends[I("carrier_travel"), seg["rearward"]],
+            "impulse_recoil_Ns": x_ends[I("impulse_receiver"), seg["return"]] - x_start[I("impulse_receiver")],
+        }
+
+    def _p_chamber(self, x, p):
+        return self.mount.signals["rearward"](x, p)[2]
+
+    def numeric_metrics(self, traj: Trajectory, rounds: int) -> list[dict]:
+        out = []
+        for r in range(rounds):
+            m = self.metrics(ca.DM(traj.x_ends()), ca.DM(traj.x_peaks()), ca.DM(traj.event_times()),
+                             ca.DM(self.theta), traj, r)
+            out.append({k: float(v) for k, v in m.items()})
+        return out
+
+    def metric_function(self, names, rounds: int = 1) -> HybridFunction:
+        """theta -> [metric names of round 1] as a CasADi Function with an exact Jacobian."""
+        def outputs(x_ends, x_peaks, t_events, p, traj):
+            m = self.metrics(x_ends, x_peaks, t_events, p, traj, 0)
+            return ca.vertcat(*[m[n] for n in names])
+        return HybridFunction("weapon_metrics", self.mount.system, self.mount.x0, self.schedule(rounds),
+                              outputs, len(names))
+
+
+def energy_balance(model: WeaponModel, traj: Trajectory) -> float:
+    """Relative residual of the in-bore energy balance at shot exit (first round).
+
+    Released f omega psi / (k - 1) against the gas internal energy p (W_psi + S l) / (k - 1) plus the
+    work S int p v dt done on the projectile (which Resal's equation books as phi q v^2 / 2).
+    """
+    ib = model.mount.weapon.ballistics
+    k_exit = list(model.mount.round_phases).index("bore_open")
+    x = traj.x_ends()[:, k_exit]
+    I = rm.STATES.index
+    z, v, l = x[I("z")], x[I("projectile_velocity")], x[I("projectile_travel")]
+    released = float(ib_model.released_energy(z, ib))
+    internal = float(ib_model.gas_internal_energy(z, v, l, ib))
+    work = x[I("work_on_projectile")]
+    return (internal + work - released) / released
+
+
+def time_history(model: WeaponModel, traj: Trajectory):
+    """(header, rows) of the CSV: time, every state and the force/pressure signals, with units."""
+    units = {"t": "s", "z": "-", "projectile_velocity": "m/s", "projectile_travel": "m", "gas_mass": "kg",
+             "gas_energy": "J", "exit_breech_pressure": "Pa", "bravin_b": "1/s", "exit_time": "s",
+             "exit_port_pressure": "Pa", "exit_gas_RT": "J/kg", "carrier_travel": "m",
+             "carrier_velocity": "m/s", "impulse_barrel": "N s", "impulse_receiver": "N s",
+             "work_on_projectile": "J"}
+    sig = rm.signals_along(model.mount, traj, model.theta)
+    header = [f"{n} [{units[n]}]" for n in rm.STATES] + [f"{n} [{u}]" for n, u in rm.SIGNALS]
+    rows = np.vstack([traj.x, sig]).T
+    return header, rows, sig
