@@ -54,7 +54,7 @@ def main():
         cal_cfg = replace_path(cal_cfg, fp.path, min(1.08 * value, 0.5 * (value + fp.upper)))
 
     def calibration():
-        result = calibrate(cal_cfg, log=lambda *a: None)
+        result = calibrate(cal_cfg, echo=False)
         assert result.success, result.status
         calibration.iterations = result.iterations
 

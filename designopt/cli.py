@@ -37,12 +37,14 @@ def _common(p: argparse.ArgumentParser, *, out=True, json_flag=True):
         p.add_argument("--json", action="store_true", help="print summary.json to stdout and nothing else there")
 
 
-def _prepare(args):
-    """Validate the config and the run directory before anything is written."""
+def _prepare(args, check=None):
+    """Validate the config (and any command-specific ``check``) and the run directory before anything is written."""
     overrides = list(args.overrides)
     if getattr(args, "rounds", None) is not None:
         overrides.append(f"firing.rounds={args.rounds}")
     cfg, plain = load_config(args.config, overrides)
+    if check is not None:
+        check(cfg)
     out = prepare_run_dir(args.out, args.config, force=args.force)
     return cfg, plain, RunDir(out)
 
@@ -64,8 +66,9 @@ def cmd_weapon(args) -> int:
 
 
 def cmd_calibrate(args) -> int:
+    from designopt.problems.calibration import check_calibration
     from designopt.weapon_cmd import run_calibrate_command
-    cfg, plain, rundir = _prepare(args)
+    cfg, plain, rundir = _prepare(args, check=lambda cfg: check_calibration(cfg, str(args.config)))
     summary = run_calibrate_command(cfg, plain, rundir, args, say=lambda *l: _say(args, *l))
     if args.json:
         print(json.dumps(summary, indent=2))

@@ -54,7 +54,7 @@ class Calibration:
     targets: dict[str, float] = param(doc="metric name -> target value (SI), e.g. p_max_Pa: 347.11e+6")
     weights: dict[str, float] = param(doc="metric name -> weight of its squared relative error", default={}, ge=0)
     max_iter: int = param(doc="IPOPT iteration limit", default=100, ge=1)
-    tol: float = param(unit="-", doc="IPOPT tolerance on the scaled problem", default=1e-7, gt=0)
+    tol: float = param(unit="-", doc="IPOPT tolerance (dual infeasibility of the scaled least-squares problem)", default=1e-6, gt=0)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -148,7 +148,7 @@ class HybridSystem:
         x = xs * scale
         f = ph.rhs(x, p)
         dae = {"x": xs, "p": ca.vertcat(p, dur), "ode": dur * f / scale}
-        opts = {"reltol": self.rtol, "abstol": self.atol, "max_num_steps": 1_000_000,
+        opts = {"reltol": self.rtol, "abstol": self.atol, "max_num_steps": 100_000,
                 "max_step_size": ph.max_step_s / ph.max_duration_s}
         if self.method == "cvodes":
             opts["second_order_correction"] = False

@@ -1,9 +1,6 @@
 """The `weapon` and `calibrate` commands: compute, then write the run directory."""
 from __future__ import annotations
 
-import contextlib
-import io
-import os
 import time
 
 import numpy as np
@@ -65,12 +62,8 @@ def run_weapon_command(cfg: Config, plain: dict, rundir: RunDir, args, say) -> d
 def run_calibrate_command(cfg: Config, plain: dict, rundir: RunDir, args, say) -> dict:
     from designopt.problems.calibration import calibrate
     sha = rundir.write_provenance(plain, args.config.read_text(), args.argv)
-    log_file = rundir.log_path("ipopt.log")
-    # IPOPT prints from C: capture file descriptor 1 into the run's log, then echo it
-    log_text = _capture_fd_output(lambda: calibrate(cfg), log_file)
-    result = log_text[0]
-    text = log_file.read_text() if log_file.exists() else ""
-    say(text.rstrip())
+    # IPOPT writes its iteration log to the run directory itself, and to the terminal unless --json
+    result = calibrate(cfg, log_file=rundir.log_path("ipopt.log"), echo=not args.json)
     calibrated = result.calibrated_config(cfg)
     calibrated_plain = to_plain(calibrated)
     calibrated_plain["calibration"] = plain.get("calibration")
@@ -100,19 +93,3 @@ def run_calibrate_command(cfg: Config, plain: dict, rundir: RunDir, args, say) -
     rundir.write_json("summary.json", summary)
     say(*rows, *prows, f"calibrated config: {rundir.path / 'calibrated.yaml'}")
     return summary
-
-
-def _capture_fd_output(fn, log_file):
-    """Run fn() with the process's stdout (fd 1, where IPOPT writes) redirected to log_file."""
-    log_file.parent.mkdir(parents=True, exist_ok=True)
-    with open(log_file, "w") as log, contextlib.redirect_stdout(io.StringIO()):
-        import sys
-        sys.stdout.flush()
-        saved = os.dup(1)
-        try:
-            os.dup2(log.fileno(), 1)
-            return (fn(),)
-        finally:
-            sys.stdout.flush()
-            os.dup2(saved, 1)
-            os.close(saved)

@@ -29,7 +29,7 @@ ROUND_METRICS = (
     ("impulse_in_bore_Ns", "N s", "gas impulse on the barrel in the bore, I_01 (eq. 26)"),
     ("impulse_after_effect_Ns", "N s", "after-effect impulse I_02 (eq. 27, to tau)"),
     ("p_chamber_max_Pa", "Pa", "maximum gas-chamber pressure"),
-    ("t_cycle_s", "s", "firing cycle: ignition to the carrier stopped in battery"),
+    ("t_cycle_s", "s", "firing cycle: ignition to the next ignition (battery + lock time)"),
     ("rate_rpm", "1/min", "cyclic rate 60 / t_cycle"),
     ("bolt_v_max_m_s", "m/s", "maximum carrier velocity"),
     ("bolt_stroke_m", "m", "maximum carrier rearward travel"),
@@ -62,8 +62,9 @@ class WeaponModel:
     def build(cls, cfg: Config, paths=()):
         cfg_sym, p, theta = symbolic(cfg, list(paths))
         integ = cfg.integration
+        interval = cfg.firing.interval_s if cfg.firing.mode == "fixed_interval" else None
         mount = rm.build(cfg_sym.weapon, p, method=integ.method, rtol=integ.rtol, atol=integ.atol,
-                         step_scale=integ.max_step_scale)
+                         step_scale=integ.max_step_scale, interval_s=interval)
         return cls(cfg, mount, tuple(paths), theta, p)
 
     def schedule(self, rounds: int):
@@ -95,7 +96,7 @@ class WeaponModel:
         p00 = at_exit[I("exit_breech_pressure")]
         tau = ib_model.after_effect_duration(p00, b, ae)
         i01 = at_exit[I("impulse_barrel")] - x_start[I("impulse_barrel")]
-        t_cycle = t_events[seg["return"]] - t_start
+        t_cycle = t_events[first + len(phases) - 1] - t_start
         return {
             "p_max_Pa": bore_fn(p_peak, p)[0],
             "p_breech_max_Pa": bore_fn(p_peak, p)[1],
@@ -112,7 +113,7 @@ class WeaponModel:
             "rate_rpm": 60 / t_cycle,
             "bolt_v_max_m_s": x_peaks[I("carrier_velocity"), peak["bolt_v_max"]],
             "bolt_stroke_m": x_ends[I("carrier_travel"), seg["rearward"]],
-            "impulse_recoil_Ns": x_ends[I("impulse_receiver"), seg["return"]] - x_start[I("impulse_receiver")],
+            "impulse_recoil_Ns": x_ends[I("impulse_receiver"), first + len(phases) - 1] - x_start[I("impulse_receiver")],
         }
 
     def _p_chamber(self, x, p):
@@ -156,7 +157,7 @@ def time_history(model: WeaponModel, traj: Trajectory):
     """(header, rows) of the CSV: time, every state and the force/pressure signals, with units."""
     units = {"t": "s", "z": "-", "projectile_velocity": "m/s", "projectile_travel": "m", "gas_mass": "kg",
              "gas_energy": "J", "exit_breech_pressure": "Pa", "bravin_b": "1/s", "exit_time": "s",
-             "exit_port_pressure": "Pa", "exit_gas_RT": "J/kg", "carrier_travel": "m",
+             "exit_port_pressure": "Pa", "exit_gas_RT": "J/kg", "round_start_time": "s", "battery_time": "s", "carrier_travel": "m",
              "carrier_velocity": "m/s", "impulse_barrel": "N s", "impulse_receiver": "N s",
              "work_on_projectile": "J"}
     sig = rm.signals_along(model.mount, traj, model.theta)

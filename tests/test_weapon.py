@@ -142,7 +142,10 @@ def test_halving_tolerances_changes_summary_by_less_than_0p1_percent(cfg, run):
 
 
 def test_metric_jacobian_matches_central_differences(cfg):
-    """Event times and peaks are differentiated exactly: AD against central FD (h = 1e-3 rel)."""
+    """Event times and peaks are differentiated exactly: AD against central FD.
+
+    h = 1 % of each parameter: smaller steps drown in the integrator's tolerance-level noise
+    (at h = 1e-4 the FD of t_cycle scatters by 25 %), larger ones in curvature."""
     paths = ["weapon.ballistics.burn_coefficient", "weapon.gas_system.discharge_coefficient",
              "weapon.mechanism.spring_preload_N"]
     names = ["p_max_Pa", "v_muzzle_m_s", "t_cycle_s", "bolt_v_max_m_s", "bolt_stroke_m"]
@@ -151,7 +154,7 @@ def test_metric_jacobian_matches_central_differences(cfg):
     theta = model.theta
     J = F.jacobian_at(theta)
     for j in range(len(paths)):
-        h = 1e-3 * theta[j]
+        h = 1e-2 * theta[j]
         tp, tm = theta.copy(), theta.copy()
         tp[j] += h; tm[j] -= h
         fd = (np.asarray(F(tp)).ravel() - np.asarray(F(tm)).ravel()) / (2 * h)

@@ -10,14 +10,16 @@ positive rearward, 0 in battery; ``velocity`` V = dX/dt.
   automatic mechanism, M(X) dV/dt + M'(X) V^2 / 2 = F(X, V).
 * Return spring F_PP = P0 + k0 X (eq. 31 as corrected in NOTES item 5), pushing the carrier forward.
 * The rear buffer (end of the rearward stroke, F_RZP of eq. 32) and the front stop (return to
-  battery, F_RPP of eq. 33) are compliant contacts (NOTES item 6): Hunt-Crossley,
-  F = k d^n (1 + 3 (1 - e) / 2 * d_dot / v_ref), clipped at zero so a contact never pulls; e is the
-  coefficient of restitution at impact speed v_ref.
+  battery, F_RPP of eq. 33) are compliant contacts (NOTES item 6) with Hunt-Crossley hysteresis
+  damping in the form of Flores et al. (Multibody Syst. Dyn. 25, 2011, 357-375), valid for low
+  restitution too: F = k d^n (1 + 8 (1 - e) / (5 e) * d_dot / v_ref), clipped at zero so a
+  contact never pulls; e is the coefficient of restitution at impact speed v_ref.
 * Guide friction mu_F, smoothed Coulomb: -F_f tanh(V / v_f).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import casadi as ca
 
@@ -35,6 +37,9 @@ class DrivenPart:
     engaged_to_m: float = param(unit="m", doc="carrier travel at which it stops being driven", gt=0)
     resisting_force_N: float = param(unit="N", doc="force the part opposes to the motion (e.g. hammer spring), reduced by K_i / eta_i",
                                      default=0.0, ge=0)
+    resists: Literal["rearward", "forward", "both"] = param(
+        doc="stroke on which the force acts: rearward (hammer cocking), forward (feeding a round), both",
+        default="both")
 
     def check(self) -> None:
         if self.engaged_to_m <= self.engaged_from_m:
@@ -61,6 +66,8 @@ class Mechanism:
     friction_N: float = param(unit="N", doc="guide (Coulomb) friction force on the carrier", default=0.0, ge=0)
     friction_speed_m_s: float = param(unit="m/s", doc="speed over which friction is smoothed", default=0.05, gt=0)
     smoothing_m: float = param(unit="m", doc="travel over which a driven part engages", default=5e-4, gt=0)
+    lock_time_s: float = param(unit="s", doc="automatic fire: from the carrier in battery to the next ignition "
+                                             "(locking, hammer fall, primer)", gt=0, le=0.05)
 
 
 def engagement(travel, part: DrivenPart, mech: Mechanism):
@@ -83,9 +90,9 @@ def return_spring_force(travel, mech: Mechanism):
 
 
 def contact_force(depth, depth_rate, c: Contact):
-    """Hunt-Crossley compliant contact force (N, >= 0) for penetration ``depth`` (NOTES item 6)."""
+    """Compliant contact force (N, >= 0) for penetration ``depth`` (NOTES item 6; Flores 2011)."""
     d = ca.fmax(depth, 0)
-    damping = 1 + 1.5 * (1 - c.restitution) * depth_rate / c.reference_speed_m_s
+    damping = 1 + 8 * (1 - c.restitution) / (5 * c.restitution) * depth_rate / c.reference_speed_m_s
     return ca.fmax(c.stiffness * d ** c.exponent * damping, 0)
 
 
@@ -100,11 +107,16 @@ def front_stop_force(travel, velocity, mech: Mechanism):
 
 
 def resisting_force(travel, velocity, mech: Mechanism):
-    """Friction and the driven parts' reduced resisting forces, N, opposing the motion."""
+    """Friction and the driven parts' reduced resisting forces, N, opposing the motion.
+
+    A part's force F_i K_i / eta_i acts over its travel window, on the stroke it is stated for.
+    """
     direction = ca.tanh(velocity / mech.friction_speed_m_s)
+    stroke = {"both": 1.0, "rearward": 0.5 * (1 + direction), "forward": 0.5 * (1 - direction)}
     f = mech.friction_N
     for part in mech.driven_parts:
-        f = f + part.resisting_force_N * part.transmission_ratio / part.efficiency * engagement(travel, part, mech)
+        f = f + (part.resisting_force_N * part.transmission_ratio / part.efficiency
+                 * engagement(travel, part, mech) * stroke[part.resists])
     return f * direction
 
 

@@ -19,6 +19,7 @@ from designopt.model.mechanism import rest_travel
 STATES = ("t",) + wm.WEAPON_STATES + ("carrier_travel", "carrier_velocity",
                                       "impulse_barrel", "impulse_receiver", "work_on_projectile")
 SCALES = (1e-2,) + wm.WEAPON_SCALES + (0.1, 5.0, 5.0, 5.0, 1e3)
+
 N_W = len(wm.WEAPON_STATES)
 
 #: signals written to the time-history CSV, with units
@@ -26,9 +27,12 @@ SIGNALS = (("p_mean", "Pa"), ("p_breech", "Pa"), ("p_chamber", "Pa"), ("F_sum", 
            ("F_barrel", "N"), ("F_piston", "N"), ("F_buffer", "N"), ("F_front", "N"))
 
 # phase durations: generous bounds for the event search (s), and the integrator's step bound
-_MAX_DURATION = {"pre_start": 2e-3, "bore_closed": 2e-3, "bore_open": 2e-3, "rearward": 0.06, "return": 0.15}
-_MAX_STEP = {"pre_start": 5e-6, "bore_closed": 5e-6, "bore_open": 5e-6, "rearward": 1e-4, "return": 1e-4}
-_SAMPLES = {"pre_start": 40, "bore_closed": 40, "bore_open": 40, "rearward": 60, "return": 100}
+MAX_DURATION = {"pre_start": 2e-3, "bore_closed": 2e-3, "bore_open": 2e-3, "rearward": 0.06, "return": 0.15,
+                "lock": 0.05}
+MAX_STEP = {"pre_start": 5e-6, "bore_closed": 5e-6, "bore_open": 5e-6, "rearward": 1e-4, "return": 1e-4,
+            "lock": 5e-5, "wait": 1e-4}
+SAMPLES = {"pre_start": 40, "bore_closed": 40, "bore_open": 40, "rearward": 60, "return": 100, "lock": 40,
+           "wait": 100}
 
 
 def _split(x):
@@ -61,19 +65,28 @@ class RigidMount:
         return list(self.round_phases) * rounds
 
 
-def build(weapon: wm.Weapon, p: ca.SX, *, method="cvodes", rtol=1e-8, atol=1e-9, step_scale=1.0) -> RigidMount:
-    """Compile the rigid-mount hybrid system; ``weapon`` may hold SX symbols from ``p``."""
+def build(weapon: wm.Weapon, p: ca.SX, *, method="cvodes", rtol=1e-8, atol=1e-9, step_scale=1.0,
+          interval_s=None) -> RigidMount:
+    """Compile the rigid-mount hybrid system; ``weapon`` may hold SX symbols from ``p``.
+
+    ``interval_s``: fixed-interval fire (a ``wait`` phase); None: automatic fire.
+    """
     x = ca.SX.sym("x", len(STATES))
     t, w, X, V = _split(x)
     phases, signal_fns = [], {}
-    order = wm.round_phases(weapon)
+    order = wm.round_phases(weapon, fixed_interval=interval_s is not None)
     for i, name in enumerate(order):
-        dx, f = rates(name, x, weapon)
-        g, armed = wm.guards(name, t, w, X, V, weapon)
+        dx, f = rates("return" if name in ("lock", "wait") else name, x, weapon)
+        if name == "wait":
+            g, armed = wm.interval_guard(t, w, interval_s), 1.0
+        else:
+            g, armed = wm.guards(name, t, w, X, V, weapon)
         if name == "bore_open":
             trans = ca.vertcat(t, wm.muzzle_transition(t, w, weapon), x[1 + N_W:])
-        elif name == "return":
-            trans = ca.vertcat(t, wm.next_round_transition(w, weapon), x[1 + N_W:])
+        elif name == "return" and name != order[-1]:
+            trans = ca.vertcat(t, wm.battery_transition(t, w), x[1 + N_W:])
+        elif name == order[-1]:
+            trans = ca.vertcat(t, wm.next_round_transition(t, w, weapon), x[1 + N_W:])
         else:
             trans = None
         phases.append(Phase(
@@ -82,8 +95,8 @@ def build(weapon: wm.Weapon, p: ca.SX, *, method="cvodes", rtol=1e-8, atol=1e-9,
             guard=ca.Function(f"guard_{name}", [x, p], [g]),
             armed=ca.Function(f"armed_{name}", [x, p], [armed]),
             transition=None if trans is None else ca.Function(f"jump_{name}", [x, p], [trans]),
-            max_duration_s=_MAX_DURATION[name], max_step_s=_MAX_STEP[name] * step_scale,
-            samples=_SAMPLES[name]))
+            max_duration_s=MAX_DURATION.get(name, interval_s), max_step_s=MAX_STEP[name] * step_scale,
+            samples=SAMPLES[name]))
         f = dict(f, F_sum=f["F_receiver"])
         signal_fns[name] = ca.Function(f"signals_{name}", [x, p], [ca.vertcat(*[f[s] for s, _ in SIGNALS])])
     bore = tuple(n for n in order if n in ("pre_start", "bore_closed", "bore_open"))

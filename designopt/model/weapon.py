@@ -14,8 +14,15 @@ Phases of one round, in order:
                 exit) are frozen into the state;
 ``rearward``    after-effect (eqs. 25-28) and the carrier's rearward stroke, ends at its maximum
                 travel (V = 0);
-``return``      the carrier returns; ends in battery, at the bottom of its front-stop impact
-                (X < 0, V = 0: the carrier has stopped), where the next round fires.
+``return``      the carrier returns; ends in battery (X = 0, moving forward);
+``lock``        automatic fire: the bolt locks and the carrier's front-stop impact ends while the
+                auto-sear releases the hammer; the next round fires ``lock_time_s`` after battery;
+``wait``        fixed-interval fire (instead of ``lock``): the next round fires ``interval_s``
+                after this one.
+
+Every event is a transversal crossing (the carrier passes X = 0 at several m/s, its maximum
+travel is a sharp reversal at the buffer, the others are positions or times), so event times
+are well conditioned and their derivatives are smooth.
 
 F_sum (eq. 23), the resultant on the receiver, positive rearward:
 F_sum = F_H - F_TP + F_PP + F_RZP - F_RPP + F_resist, with F_H the gas force on the barrel
@@ -43,11 +50,12 @@ AMBIENT_RT = 287.0 * 293.0
 
 #: names of the weapon's internal states, in order
 WEAPON_STATES = ("z", "projectile_velocity", "projectile_travel", "gas_mass", "gas_energy",
-                 "exit_breech_pressure", "bravin_b", "exit_time", "exit_port_pressure", "exit_gas_RT")
+                 "exit_breech_pressure", "bravin_b", "exit_time", "exit_port_pressure", "exit_gas_RT",
+                 "round_start_time", "battery_time")
 #: nominal magnitudes, for the integrator's scaling
-WEAPON_SCALES = (1.0, 1e3, 0.1, 1e-5, 1e2, 1e8, 1e3, 1e-2, 1e8, 1e6)
+WEAPON_SCALES = (1.0, 1e3, 0.1, 1e-5, 1e2, 1e8, 1e3, 1e-2, 1e8, 1e6, 1e-2, 1e-2)
 
-PHASES = ("pre_start", "bore_closed", "bore_open", "rearward", "return")
+PHASES = ("pre_start", "bore_closed", "bore_open", "rearward", "return", "lock", "wait")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -59,10 +67,11 @@ class Weapon:
 
     def check(self) -> None:
         if self.gas_system.port_travel_m >= self.ballistics.travel_to_muzzle_m:
-            raise ValueError("gas_system", "port_travel_m below ballistics.travel_to_muzzle_m "
-                                           f"({self.ballistics.travel_to_muzzle_m} m)")
+            raise ValueError("gas_system.port_travel_m", "a number below ballistics.travel_to_muzzle_m "
+                                                         f"({self.ballistics.travel_to_muzzle_m} m)")
         if self.gas_system.piston_stroke_m >= self.mechanism.buffer_travel_m:
-            raise ValueError("gas_system", "piston_stroke_m below mechanism.buffer_travel_m")
+            raise ValueError("gas_system.piston_stroke_m", "a number below mechanism.buffer_travel_m "
+                                                           f"({self.mechanism.buffer_travel_m} m)")
 
 
 def _w(w, name):
@@ -76,7 +85,7 @@ def initial_weapon_state(weapon: Weapon):
     p_atm = gs.atmospheric_pressure_Pa
     mass = p_atm * gs.dead_volume_m3 / AMBIENT_RT
     energy = p_atm * gs.dead_volume_m3 / (k - 1)
-    return ca.vertcat(ib_model.initial_z(weapon.ballistics), 0, 0, mass, energy, 0, 0, 0, 0, 0)
+    return ca.vertcat(ib_model.initial_z(weapon.ballistics), 0, 0, mass, energy, 0, 0, 0, 0, 0, 0, 0)
 
 
 def bore_state(phase: str, t, w, weapon: Weapon):
@@ -139,7 +148,7 @@ def weapon_rates(phase: str, t, w, travel, velocity, weapon: Weapon):
     F_resist = mech_model.resisting_force(travel, velocity, mech)
     F_carrier = F_piston - F_spring - F_buffer + F_front - F_resist
     F_receiver = bore["F_barrel"] - F_piston + F_spring + F_buffer - F_front + F_resist
-    dw = ca.vertcat(dz, dv, dl, dm, dU, 0, 0, 0, 0, 0)
+    dw = ca.vertcat(dz, dv, dl, dm, dU, 0, 0, 0, 0, 0, 0, 0)
     forces = dict(F_barrel=bore["F_barrel"], F_piston=F_piston, F_spring=F_spring, F_buffer=F_buffer,
                   F_front=F_front, F_resist=F_resist, F_carrier=F_carrier, F_receiver=F_receiver,
                   p_mean=bore["p_mean"], p_breech=bore["p_breech"], p_chamber=p_c,
@@ -163,10 +172,17 @@ def muzzle_transition(t, w, weapon: Weapon):
     return ca.vertcat(*out)
 
 
-def next_round_transition(w, weapon: Weapon):
-    """A fresh round at return to battery: bore reset, gas chamber kept (it has vented)."""
+def next_round_transition(t, w, weapon: Weapon):
+    """A fresh round: bore reset, gas chamber kept (it has vented), the round's start time set."""
     w0 = initial_weapon_state(weapon)
-    out = [w0[i] for i in range(3)] + [w[3], w[4]] + [0] * 5
+    out = [w0[i] for i in range(3)] + [w[3], w[4]] + [0] * 5 + [t, 0]
+    return ca.vertcat(*out)
+
+
+def battery_transition(t, w):
+    """Record the time the carrier reached battery (for the lock phase)."""
+    out = [w[i] for i in range(len(WEAPON_STATES))]
+    out[WEAPON_STATES.index("battery_time")] = t
     return ca.vertcat(*out)
 
 
@@ -184,12 +200,19 @@ def guards(phase: str, t, w, travel, velocity, weapon: Weapon):
         # the maximum travel; armed only once the carrier is well under way
         return velocity, travel - 0.5 * gs.piston_stroke_m
     if phase == "return":
-        # back in battery and stopped: the front-stop impact has absorbed the carrier's momentum
-        return -velocity, -travel
+        # back in battery: the carrier passes X = 0 moving forward
+        return travel, -velocity
+    if phase == "lock":
+        return _w(w, "battery_time") + weapon.mechanism.lock_time_s - t, 1.0
     raise ValueError(f"unknown phase {phase!r}")
 
 
-def round_phases(weapon: Weapon) -> tuple[str, ...]:
+def interval_guard(t, w, interval_s):
+    """Guard of the ``wait`` phase: the next round is due ``interval_s`` after this one started."""
+    return _w(w, "round_start_time") + interval_s - t
+
+
+def round_phases(weapon: Weapon, fixed_interval: bool = False) -> tuple[str, ...]:
     """The phases of one round, in order."""
     first = ("pre_start",) if weapon.ballistics.ignition_pressure_Pa is not None else ()
-    return first + ("bore_closed", "bore_open", "rearward", "return")
+    return first + ("bore_closed", "bore_open", "rearward", "return") + (("wait",) if fixed_interval else ("lock",))

@@ -7,6 +7,7 @@ IPOPT sees variables of order 1 whatever their units. m(theta) and its Jacobian 
 """
 from __future__ import annotations
 
+import difflib
 import time
 from dataclasses import dataclass, field
 
@@ -14,7 +15,7 @@ import casadi as ca
 import numpy as np
 
 from designopt.config import Config
-from designopt.schema import ConfigError, replace_path
+from designopt.schema import ConfigError, get_path, replace_path
 from designopt.weapon_run import ROUND_METRICS, WeaponModel
 
 METRIC_NAMES = tuple(name for name, _, _ in ROUND_METRICS)
@@ -44,19 +45,42 @@ class CalibrationResult:
         return cfg
 
 
-def calibrate(cfg: Config, *, log=print) -> CalibrationResult:
+def check_calibration(cfg: Config, file: str = "config") -> None:
+    """Reject a config `calibrate` cannot run, before anything is written (ConfigError)."""
     cal = cfg.calibration
     if cal is None:
-        raise ConfigError("config", "calibration", None, "a calibration section (parameters, targets)",
+        raise ConfigError(file, "calibration", None, "a calibration section (parameters, targets)",
                           reason="missing required section; `designopt calibrate` needs calibration.parameters and "
                                  "calibration.targets")
-    for name in list(cal.targets) + list(cal.weights):
-        if name not in METRIC_NAMES:
-            import difflib
-            close = difflib.get_close_matches(name, METRIC_NAMES, n=1)
-            hint = f"did you mean '{close[0]}'?" if close else f"valid: {', '.join(METRIC_NAMES)}"
-            raise ConfigError("config", f"calibration.targets.{name}", name, "a metric name",
-                              reason=f"unknown metric '{name}'; {hint}")
+    for kind, names in (("targets", cal.targets), ("weights", cal.weights)):
+        for name in names:
+            if name not in METRIC_NAMES:
+                close = difflib.get_close_matches(name, METRIC_NAMES, n=1)
+                hint = f"did you mean '{close[0]}'?" if close else f"valid: {', '.join(METRIC_NAMES)}"
+                raise ConfigError(file, f"calibration.{kind}.{name}", name, "a metric name",
+                                  reason=f"unknown metric '{name}'; {hint}")
+    for i, fp in enumerate(cal.parameters):
+        key = f"calibration.parameters[{i}].path"
+        if not fp.path.startswith("weapon."):
+            raise ConfigError(file, key, fp.path, "a key path under weapon.")
+        try:
+            value = get_path(cfg, fp.path, file=file)
+        except ConfigError as err:
+            raise ConfigError(file, key, fp.path, "a config key path", reason=f"{err.reason or err.expected}") from None
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(file, key, fp.path, "the key path of a number")
+        if not fp.lower <= value <= fp.upper:
+            raise ConfigError(file, f"calibration.parameters[{i}]", float(value),
+                              f"the starting value of {fp.path} within [{fp.lower:g}, {fp.upper:g}]")
+
+
+def calibrate(cfg: Config, *, log_file=None, echo: bool = True) -> CalibrationResult:
+    """Fit ``cfg.calibration.parameters`` to ``cfg.calibration.targets``.
+
+    ``log_file``: where IPOPT writes its iteration log; ``echo``: also print it to stdout.
+    """
+    check_calibration(cfg)
+    cal = cfg.calibration
     paths = [fp.path for fp in cal.parameters]
     model = WeaponModel.build(cfg, paths)
     names = list(cal.targets)
@@ -67,18 +91,16 @@ def calibrate(cfg: Config, *, log=print) -> CalibrationResult:
     theta0 = model.theta
     lower = np.array([fp.lower for fp in cal.parameters])
     upper = np.array([fp.upper for fp in cal.parameters])
-    for i, path in enumerate(paths):
-        if not lower[i] <= theta0[i] <= upper[i]:
-            raise ConfigError("config", f"calibration.parameters[{i}]", theta0[i],
-                              f"the starting value of {path} within [{lower[i]:g}, {upper[i]:g}]")
     ref = np.where(theta0 != 0, np.abs(theta0), 1.0)
     s = ca.MX.sym("s", len(paths))
     residual = np.sqrt(weight) * (F(s * ref) - target) / np.abs(target)
     nlp = {"x": s, "f": 0.5 * ca.sumsqr(residual)}
     solver = ca.nlpsol("calibration", "ipopt", nlp, {
         # exact Hessian of 1/2 |r|^2 with the residuals' second derivatives taken as zero: Gauss-Newton
-        "ipopt": {"hessian_approximation": "exact", "max_iter": cal.max_iter, "tol": cal.tol,
-                  "print_level": 5, "sb": "yes"},
+        # a small initial barrier: the start is usually well inside the bounds and close to the fit
+        "ipopt": {"hessian_approximation": "exact", "max_iter": cal.max_iter, "tol": cal.tol, "mu_init": 1e-6,
+                  "print_level": 5 if echo else 0, "sb": "yes",
+                  **({"output_file": str(log_file), "file_print_level": 5} if log_file else {})},
         "print_time": False})
     objective_fn = ca.Function("objective", [s], [nlp["f"]])
     t0 = time.perf_counter()
