@@ -9,6 +9,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal, Optional
 
+from designopt.model.robot import GroundParams, RobotParams
 from designopt.model.weapon import Weapon
 from designopt.schema import ConfigError, apply_overrides, bind, load_yaml, param, section_field, to_plain
 
@@ -25,6 +26,22 @@ class Firing:
     def check(self) -> None:
         if self.mode == "fixed_interval" and self.interval_s is None:
             raise ValueError("interval_s", "a number > 0 [s] when mode is fixed_interval")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Aim:
+    azimuth_deg: float = param(unit="deg", doc="azimuth alpha of the weapon (positive turns the gun left)", default=0.0,
+                               ge=-180, le=180)
+    elevation_deg: float = param(unit="deg", doc="elevation phi (positive raises the muzzle)", default=0.0,
+                                 ge=-30, le=60)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Simulation:
+    duration_s: float = param(unit="s", doc="simulated time from the first ignition (the burst, then settling)",
+                              default=0.5, gt=0, le=10)
+    settle_band: float = param(unit="-", doc="settle time: when x, z and pitch stay within this fraction of their "
+                                              "peaks from the equilibrium", default=0.05, gt=0, lt=1)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -63,6 +80,22 @@ class Config:
     firing: Firing = section_field(doc="firing mode", default=Firing())
     integration: Integration = section_field(doc="integrator settings", default=Integration())
     calibration: Optional[Calibration] = section_field(doc="what `designopt calibrate` fits", default=None)
+    robot: Optional[RobotParams] = section_field(doc="the robot: bodies, geometry, suspension, tires, mount, DOFs",
+                                                 default=None)
+    ground: Optional[GroundParams] = section_field(doc="the ground under the wheels", default=None)
+    aim: Aim = section_field(doc="azimuth and elevation of the weapon", default=Aim())
+    simulation: Simulation = section_field(doc="the transient of the robot under fire", default=Simulation())
+
+    def check(self) -> None:
+        if (self.robot is None) != (self.ground is None):
+            raise ValueError("ground" if self.ground is None else "robot",
+                             "robot and ground sections together (a robot needs its ground)")
+        if self.robot is not None:
+            m_robot = self.robot.bodies.bolt_carrier.mass_kg
+            m_weapon = self.weapon.mechanism.carrier_mass_kg
+            if abs(m_robot - m_weapon) > 1e-12 * m_weapon:
+                raise ValueError("robot.bodies.bolt_carrier.mass_kg",
+                                 f"the carrier mass of weapon.mechanism.carrier_mass_kg ({m_weapon} kg)")
 
 
 def load_config(path, overrides=()) -> tuple[Config, dict]:
@@ -75,4 +108,5 @@ def load_config(path, overrides=()) -> tuple[Config, dict]:
     return cfg, to_plain(cfg)
 
 
-__all__ = ["Config", "ConfigError", "Firing", "Integration", "Calibration", "FreeParameter", "load_config"]
+__all__ = ["Aim", "Config", "ConfigError", "Firing", "Integration", "Calibration", "FreeParameter", "Simulation",
+           "load_config"]

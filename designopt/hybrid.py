@@ -8,8 +8,8 @@ IDAS through ``casadi.integrator``; the phase duration Delta is an integrator pa
 
 Two passes:
 
-* ``simulate`` (numbers): integrate each phase on a dense grid over its maximum duration, find
-  the first armed crossing of its guard, refine it by Newton's method on the flow
+* ``simulate`` (numbers): integrate each phase in chunks on a sample grid until the first
+  armed crossing of its guard, refine it by Newton's method on the flow
   (d g / d Delta = grad g . f), and record the segment (phase, start state, duration).
 * ``graph`` (CasADi MX): rebuild the same chain symbolically in the parameters p with the
   durations found above as inputs, and correct each duration by one Newton step
@@ -131,8 +131,8 @@ class HybridSystem:
         self.rtol, self.atol = rtol, atol
         self.state_names = tuple(state_names)
         self._end: dict[str, ca.Function] = {}
-        self._dense: dict[str, ca.Function] = {}
         self._search: dict[str, ca.Function] = {}
+        self._short: dict[str, ca.Function] = {}
         self._rate: dict[str, ca.Function] = {}
         self._peak_rate: dict[tuple[str, str], ca.Function] = {}
         for ph in phases:
@@ -157,8 +157,9 @@ class HybridSystem:
         search_opts = dict(opts, max_step_size=ph.max_step_s * _CHUNKS / ph.max_duration_s)
         grid = list(np.linspace(0, 1, ph.samples + 1)[1:])
         self._end[ph.name] = ca.integrator(f"{ph.name}_end", self.method, dae, 0.0, [1.0], opts)
-        self._dense[ph.name] = ca.integrator(f"{ph.name}_dense", self.method, dae, 0.0, grid, opts)
         self._search[ph.name] = ca.integrator(f"{ph.name}_search", self.method, dae, 0.0, grid, search_opts)
+        self._short[ph.name] = ca.integrator(f"{ph.name}_short", self.method, dae, 0.0, [1.0],
+                                             {k: v for k, v in opts.items() if k != "max_step_size"})
         xp = ca.SX.sym("x", self.n_x)
         g = ph.guard(xp, p)
         self._rate[ph.name] = ca.Function(f"{ph.name}_grate", [xp, p],
@@ -170,8 +171,16 @@ class HybridSystem:
                 self._peak_rate[(pk.name, ph.name)] = ca.Function(
                     f"{pk.name}_{ph.name}_rate", [xp, p], [e, de, ca.jtimes(de, xp, ph.rhs(xp, p))])
 
-    def _integrate(self, name: str, x0, p, duration, dense: bool, search: bool = False):
-        F = self._search[name] if search else self._dense[name] if dense else self._end[name]
+    def _integrate(self, name: str, x0, p, duration, dense: bool = False, search: bool = False, short: bool = False):
+        """Integrate phase ``name`` over ``duration`` (s); returns the states at its output grid.
+
+        ``search``: the chunked event search; ``short``: an interval no longer than one search
+        sample (refinements), integrated without a step bound of its own.
+        """
+        if short:
+            F = self._short[name]
+        else:
+            F = self._search[name] if search else self._end[name]
         try:
             res = F(x0=np.asarray(x0) / self.x_scale, p=np.concatenate([np.asarray(p).ravel(), [duration]]))
         except RuntimeError as err:
@@ -185,28 +194,34 @@ class HybridSystem:
         return ", ".join(f"{n}={v:.6g}" for n, v in zip(names, np.asarray(x).ravel()))
 
     # -- numeric pass --------------------------------------------------------------------------
-    def simulate(self, x0, p, schedule: Sequence[str], dense_output: bool = True) -> Trajectory:
+    def simulate(self, x0, p, schedule: Sequence[str]) -> Trajectory:
+        """Integrate the phases of ``schedule`` in turn from x0, each to its event.
+
+        One pass per phase: the event search's samples are the dense output, and the state at
+        the event comes from the Newton refinement, so nothing is integrated twice.
+        """
         p = np.asarray(p, dtype=float).ravel()
         x = np.asarray(x0, dtype=float).ravel()
         segments: list[Segment] = []
         ts, xs, idx = [np.array([x[0]])], [x[:, None]], [np.array([0])]
         for k, name in enumerate(schedule):
             ph = self.phases[name]
-            duration = self._find_event(ph, x, p)
+            duration, samples, x_end = self._run_phase(ph, x, p)
             segments.append(Segment(name, float(x[0]), x.copy(), duration))
-            if dense_output:
-                xd = self._integrate(name, x, p, duration, dense=True)
-                ts.append(xd[0]); xs.append(xd); idx.append(np.full(xd.shape[1], k))
-            x_end = self._integrate(name, x, p, duration, dense=False)[:, -1]
+            ts.append(samples[0]); xs.append(samples); idx.append(np.full(samples.shape[1], k))
             x = np.asarray(ph.transition(x_end, p)).ravel() if ph.transition is not None else x_end
         traj = Trajectory(np.concatenate(ts), np.hstack(xs), np.concatenate(idx), segments, [], x)
-        traj.peaks = self._find_peaks(traj, p, schedule) if dense_output else []
+        traj.peaks = self._find_peaks(traj, p, schedule)
         return traj
 
-    def _find_event(self, ph: Phase, x0, p) -> float:
-        """Duration until the guard's first armed crossing: chunked dense search, then Newton."""
+    def _run_phase(self, ph: Phase, x0, p):
+        """(duration, samples after the start up to and including the event, state at the event).
+
+        Integrates in chunks of max_duration / _CHUNKS, stops at the first chunk in which the
+        guard falls through zero where armed, and refines the crossing by Newton's method.
+        """
         h = ph.max_duration_s / (ph.samples * _CHUNKS)
-        x_left, elapsed = np.asarray(x0, dtype=float), 0.0
+        x_left, elapsed, kept = np.asarray(x0, dtype=float), 0.0, []
         for _ in range(_CHUNKS):
             xd = self._integrate(ph.name, x_left, p, h * ph.samples, dense=True, search=True)
             xd = np.hstack([x_left[:, None], xd])
@@ -216,24 +231,30 @@ class HybridSystem:
             hits = np.nonzero((g[:-1] > 0) & (g[1:] <= 0) & (armed[:-1] | armed[1:]))[0]
             if hits.size:
                 k = int(hits[0])
-                return elapsed + k * h + self._refine_event(ph, xd[:, k], p, h, g[k], g[k + 1])
+                delta, x_event = self._refine_event(ph, xd[:, k], p, h, g[k], g[k + 1])
+                kept.append(xd[:, 1:k + 1])
+                samples = np.hstack(kept + [x_event[:, None]])
+                return elapsed + k * h + delta, samples, x_event
+            kept.append(xd[:, 1:])
             x_left, elapsed = xd[:, -1], elapsed + h * ph.samples
         raise SimulationError(
             f"phase '{ph.name}' did not end within {ph.max_duration_s:g} s "
             f"(guard {g[-1]:.4g} at t = {xd[0, -1]:.6g} s, state {self._describe(xd[:, -1])})")
 
-    def _refine_event(self, ph: Phase, x_left, p, h, g_left, g_right) -> float:
-        """Newton's method on g(x(delta)) = 0 over one sample interval, d g / d delta = grad g . f."""
+    def _refine_event(self, ph: Phase, x_left, p, h, g_left, g_right):
+        """Newton's method on g(x(delta)) = 0 over one sample interval, d g / d delta = grad g . f.
+
+        Returns (delta, state at the event).
+        """
         delta = h * g_left / (g_left - g_right)
         for _ in range(30):
-            xe = self._integrate(ph.name, x_left, p, delta, dense=False)[:, -1]
+            xe = self._integrate(ph.name, x_left, p, delta, dense=False, short=True)[:, -1]
             gv, gdot = (float(v) for v in self._rate[ph.name](xe, p)[:2])
             delta_new = min(max(delta - (gv / gdot if gdot != 0 else 0.0), 0.0), h)
-            converged = abs(delta_new - delta) <= 1e-13 * h
-            delta = delta_new
-            if converged:
+            if abs(delta_new - delta) <= 1e-13 * h:
                 break
-        return delta
+            delta = delta_new
+        return delta, xe
 
     def _find_peaks(self, traj: Trajectory, p, schedule) -> list[PeakHit]:
         hits = []
@@ -261,9 +282,10 @@ class HybridSystem:
                 else:
                     lo, x_lo = traj.t[j - 1] - seg.t_start, traj.x[:, j - 1]
                 hi = seg.duration if j == in_seg[-1] else traj.t[j + 1] - seg.t_start
-                tau = self._refine_peak(pk, seg, p, lo, x_lo, hi) / seg.duration
-                xe = self._integrate(seg.phase, seg.x_start, p, tau * seg.duration, dense=False)[:, -1] \
-                    if tau > 0 else seg.x_start
+                t_peak = self._refine_peak(pk, seg, p, lo, x_lo, hi)
+                tau = t_peak / seg.duration
+                xe = (self._integrate(seg.phase, x_lo, p, t_peak - lo, dense=False, short=True)[:, -1]
+                      if t_peak > lo else np.asarray(x_lo))
                 hits.append(PeakHit(pk.name, seg_i, tau, seg.t_start + tau * seg.duration,
                                     float(pk.expr(xe, p)), np.asarray(xe).ravel()))
         return hits
@@ -279,7 +301,8 @@ class HybridSystem:
         t0 = lo
 
         def slope(t_local):
-            x = self._integrate(seg.phase, x_lo, p, t_local - t0, dense=False)[:, -1] if t_local > t0 else x_lo
+            x = (self._integrate(seg.phase, x_lo, p, t_local - t0, dense=False, short=True)[:, -1]
+                 if t_local > t0 else x_lo)
             return float(rate(x, p)[1])
 
         s_lo, s_hi = slope(lo), slope(hi)

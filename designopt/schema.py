@@ -536,9 +536,9 @@ def _parse_yaml(text: str, file, key: str = ""):
 def load_yaml(path) -> dict:
     """Read a YAML config into a dict, following `extends: <path relative to this file>`.
 
-    The including file overrides its base key by key in nested mappings; lists and scalars
-    replace wholesale. `extends` chains may nest; cycles are a ConfigError. An empty file
-    is `{}`.
+    `extends` may also be a list of paths, merged in order (later bases win). The including
+    file overrides its bases key by key in nested mappings; lists and scalars replace
+    wholesale. `extends` chains may nest; cycles are a ConfigError. An empty file is `{}`.
     """
     return _load(Path(path), ())
 
@@ -556,15 +556,19 @@ def _load(path: Path, chain: tuple[Path, ...]) -> dict:
         raise ConfigError(file, "", data, "a mapping of config keys at the top level")
     if "extends" not in data:
         return data
-    base_ref = data.pop("extends")
-    if not isinstance(base_ref, str):
-        raise ConfigError(file, "extends", base_ref, "a path to another YAML file, relative to this one")
+    refs = data.pop("extends")
+    refs = [refs] if isinstance(refs, str) else refs
+    if not isinstance(refs, list) or not refs or not all(isinstance(r, str) for r in refs):
+        raise ConfigError(file, "extends", refs, "a path to another YAML file, relative to this one, or a list of them")
     chain = (*chain, path.resolve())
-    base_path = path.parent / base_ref
-    if base_path.resolve() in chain:
-        cycle = " -> ".join(p.name for p in (*chain, base_path))
-        raise ConfigError(file, "extends", base_ref, "", reason=f"extends cycle: {cycle}")
-    return _deep_merge(_load(base_path, chain), data)
+    merged: dict = {}
+    for base_ref in refs:
+        base_path = path.parent / base_ref
+        if base_path.resolve() in chain:
+            cycle = " -> ".join(p.name for p in (*chain, base_path))
+            raise ConfigError(file, "extends", base_ref, "", reason=f"extends cycle: {cycle}")
+        merged = _deep_merge(merged, _load(base_path, chain))
+    return _deep_merge(merged, data)
 
 
 def _why(exc: Exception) -> str:

@@ -146,7 +146,7 @@ def energy_balance(model: WeaponModel, traj: Trajectory) -> float:
     k_exit = list(model.mount.round_phases).index("bore_open")
     x = traj.x_ends()[:, k_exit]
     I = rm.STATES.index
-    z, v, l = x[I("z")], x[I("projectile_velocity")], x[I("projectile_travel")]
+    z, v, l = x[I("burnt_thickness")], x[I("projectile_velocity")], x[I("projectile_travel")]
     released = float(ib_model.released_energy(z, ib))
     internal = float(ib_model.gas_internal_energy(z, v, l, ib))
     work = x[I("work_on_projectile")]
@@ -155,7 +155,7 @@ def energy_balance(model: WeaponModel, traj: Trajectory) -> float:
 
 def time_history(model: WeaponModel, traj: Trajectory):
     """(header, rows) of the CSV: time, every state and the force/pressure signals, with units."""
-    units = {"t": "s", "z": "-", "projectile_velocity": "m/s", "projectile_travel": "m", "gas_mass": "kg",
+    units = {"t": "s", "burnt_thickness": "-", "projectile_velocity": "m/s", "projectile_travel": "m", "gas_mass": "kg",
              "gas_energy": "J", "exit_breech_pressure": "Pa", "bravin_b": "1/s", "exit_time": "s",
              "exit_port_pressure": "Pa", "exit_gas_RT": "J/kg", "round_start_time": "s", "battery_time": "s", "carrier_travel": "m",
              "carrier_velocity": "m/s", "impulse_barrel": "N s", "impulse_receiver": "N s",

@@ -68,7 +68,7 @@ def test_psi_is_exactly_one_when_burnt(cfg, run):
         assert float(ib.form_function(z, ballistics)) == 1.0
     assert float(ib.form_function(1 - 1e-12, ballistics)) == pytest.approx(1.0, abs=1e-11)
     _, traj, _ = run
-    z_exit = traj.x_ends()[I("z"), 1]
+    z_exit = traj.x_ends()[I("burnt_thickness"), 1]
     assert z_exit >= 1.0 and float(ib.form_function(z_exit, ballistics)) == 1.0
     # burning stops: z is frozen after burnout
     assert float(ib.burn_rate(1.0, 3e8, ballistics)) == 0.0
@@ -83,10 +83,10 @@ def test_no_motion_below_shot_start_pressure(cfg):
     pre = traj.phase_index == 0
     assert np.all(traj.x[I("projectile_velocity"), pre] == 0)
     assert np.all(traj.x[I("projectile_travel"), pre] == 0)
-    p_at_start = float(ib.mean_pressure(traj.segments[1].x_start[I("z")], 0, 0, c.weapon.ballistics))
+    p_at_start = float(ib.mean_pressure(traj.segments[1].x_start[I("burnt_thickness")], 0, 0, c.weapon.ballistics))
     assert p_at_start == pytest.approx(c.weapon.ballistics.shot_start_pressure_Pa, rel=1e-5)
     # pressure rises monotonically through the pre-start phase
-    p = [float(ib.mean_pressure(zz, 0, 0, c.weapon.ballistics)) for zz in traj.x[I("z"), pre]]
+    p = [float(ib.mean_pressure(zz, 0, 0, c.weapon.ballistics)) for zz in traj.x[I("burnt_thickness"), pre]]
     assert np.all(np.diff(p) > 0) and p[-2] < c.weapon.ballistics.shot_start_pressure_Pa
 
 

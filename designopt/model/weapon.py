@@ -49,7 +49,7 @@ from designopt.schema import section_field
 AMBIENT_RT = 287.0 * 293.0
 
 #: names of the weapon's internal states, in order
-WEAPON_STATES = ("z", "projectile_velocity", "projectile_travel", "gas_mass", "gas_energy",
+WEAPON_STATES = ("burnt_thickness", "projectile_velocity", "projectile_travel", "gas_mass", "gas_energy",
                  "exit_breech_pressure", "bravin_b", "exit_time", "exit_port_pressure", "exit_gas_RT",
                  "round_start_time", "battery_time")
 #: nominal magnitudes, for the integrator's scaling
@@ -95,7 +95,7 @@ def bore_state(phase: str, t, w, weapon: Weapon):
     p_port, RT_port, port_open (0/1).
     """
     ib, gs = weapon.ballistics, weapon.gas_system
-    z, v, l = _w(w, "z"), _w(w, "projectile_velocity"), _w(w, "projectile_travel")
+    z, v, l = _w(w, "burnt_thickness"), _w(w, "projectile_velocity"), _w(w, "projectile_travel")
     if phase in ("pre_start", "bore_closed", "bore_open"):
         p = ib_model.mean_pressure(z, v, l, ib)
         return {
@@ -133,7 +133,7 @@ def weapon_rates(phase: str, t, w, travel, velocity, weapon: Weapon):
     """
     ib, gs, mech = weapon.ballistics, weapon.gas_system, weapon.mechanism
     bore = bore_state(phase, t, w, weapon)
-    z, v = _w(w, "z"), _w(w, "projectile_velocity")
+    z, v = _w(w, "burnt_thickness"), _w(w, "projectile_velocity")
     moving = phase in ("bore_closed", "bore_open")
     dz = ib_model.burn_rate(z, bore["p_mean"], ib) if phase in ("pre_start", "bore_closed", "bore_open") else 0
     dv = ib_model.projectile_acceleration(bore["p_mean"], ib) if moving else 0
@@ -159,7 +159,7 @@ def weapon_rates(phase: str, t, w, travel, velocity, weapon: Weapon):
 def muzzle_transition(t, w, weapon: Weapon):
     """Freeze the after-effect constants at shot exit (eqs. 27-28): w+ from w at the muzzle."""
     ib, ae, gs = weapon.ballistics, weapon.after_effect, weapon.gas_system
-    z, v, l = _w(w, "z"), _w(w, "projectile_velocity"), _w(w, "projectile_travel")
+    z, v, l = _w(w, "burnt_thickness"), _w(w, "projectile_velocity"), _w(w, "projectile_travel")
     p = ib_model.mean_pressure(z, v, l, ib)
     p00 = ib_model.breech_pressure(p, ib)
     b = ib_model.bravin_coefficient(p00, v, ib, ae)
@@ -190,7 +190,7 @@ def guards(phase: str, t, w, travel, velocity, weapon: Weapon):
     """(guard, armed) of ``phase``: it ends when guard falls through 0 where armed > 0."""
     ib, gs = weapon.ballistics, weapon.gas_system
     if phase == "pre_start":
-        p = ib_model.mean_pressure(_w(w, "z"), 0, 0, ib)
+        p = ib_model.mean_pressure(_w(w, "burnt_thickness"), 0, 0, ib)
         return ib.shot_start_pressure_Pa - p, 1.0
     if phase == "bore_closed":
         return gs.port_travel_m - _w(w, "projectile_travel"), 1.0

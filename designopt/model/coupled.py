@@ -1,0 +1,158 @@
+"""The robot-weapon system under fire: the robot's Lagrange equations driven by the weapon model.
+
+The weapon's internals (bore, gas chamber, after-effect constants; designopt.model.weapon) are
+states of their own; the carrier travel and velocity are the robot's ``bolt`` coordinate and its
+rate. Per phase the weapon gives
+
+* ``F_barrel``: the gas force on the barrel, positive rearward (eq. 24 less the bore resistance
+  in the bore, Bravin's law after): an external force on the gun body at the breech;
+* ``F_carrier``: the net force on the carrier of the piston, the return spring, the buffer, the
+  front stop and the driven parts' resistance, each with its reaction on the gun body (internal
+  pairs: they only act on ``bolt``);
+
+so the force on the robot, F_sum of eq. 23, emerges from the coupled equations rather than being
+imposed. The driven parts' reduced masses enter as the kinetic energy (M(X) - m_5) V^2 / 2 on
+``bolt`` (Blagonravov's reduced mass, relative to the gun); the carrier itself is body 5 of the
+robot. Lagrange's equations (eq. 1) of T, Pi, D and Q are formed symbolically by
+designopt.model.lagrange; qddot = M^-1 (Q - bias) (eq. 11).
+
+State x = [t, w (weapon), q, qdot, impulse of the external gas force along X0 (N s),
+impulse of the horizontal ground forces along X0 (N s)].
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from designopt.hybrid import HybridSystem, Peak, Phase
+from designopt.model import mechanism as mech_model
+from designopt.model import robot as robot_model
+from designopt.model import weapon as wm
+from designopt.model.rigid_mount import MAX_DURATION, MAX_STEP, SAMPLES
+
+N_W = len(wm.WEAPON_STATES)
+
+#: nominal state magnitudes for the integrator's scaling, by coordinate kind
+_Q_SCALE = {"x": 1e-3, "y": 1e-3, "z": 1e-2, "roll": 1e-3, "pitch": 1e-3, "yaw": 1e-3, "recoil": 1e-2, "bolt": 0.1}
+_QDOT_SCALE = {"x": 1e-2, "y": 1e-2, "z": 1e-2, "roll": 1e-2, "pitch": 1e-2, "yaw": 1e-2, "recoil": 0.5, "bolt": 5.0}
+
+
+@dataclass
+class CoupledModel:
+    robot: robot_model.RobotModel
+    weapon: wm.Weapon
+    system: HybridSystem
+    states: tuple
+    x0: ca.Function                  # p -> initial state (static equilibrium, weapon ready)
+    q_rest: np.ndarray
+    rest: dict                       # static equilibrium report (robot.static_equilibrium)
+    signals: dict                    # phase -> Function (x, p) -> signal column
+    signal_names: tuple
+    round_phases: tuple
+    duration_s: float
+
+    def schedule(self, rounds: int) -> list[str]:
+        return list(self.round_phases) * rounds + ["settle"]
+
+    def index(self, name: str) -> int:
+        return self.states.index(name)
+
+
+def _weapon_forces_on_robot(rm: robot_model.RobotModel, weapon: wm.Weapon, phase: str, t, w):
+    """(Q of the weapon, forces dict) in ``phase`` with the carrier on the robot's bolt DOF."""
+    b = rm.index("bolt")
+    X, V = rm.q[b], rm.qdot[b]
+    dw, f = wm.weapon_rates(phase, t, w, X, V, weapon)
+    Q = rm.generalized_force(f["F_barrel"], f["F_carrier"])
+    return dw, f, Q
+
+
+def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duration_s: float,
+          method="cvodes", rtol=1e-8, atol=1e-9, step_scale=1.0, interval_s=None,
+          settle_max_step_s=2e-4) -> CoupledModel:
+    """Compile the coupled hybrid system (``weapon`` may hold SX symbols of ``p``)."""
+    rm = robot
+    n = rm.n
+    names = rm.coordinates
+    states = (("t",) + wm.WEAPON_STATES + tuple(names) + tuple(f"{c}_dot" for c in names)
+              + ("impulse_gas_x", "impulse_ground_x"))
+    scales = ((1e-2,) + wm.WEAPON_SCALES + tuple(_Q_SCALE.get(c, 1e-3) for c in names)
+              + tuple(_QDOT_SCALE.get(c, 1e-2) for c in names) + (5.0, 5.0))
+    x = ca.SX.sym("x", len(states))
+    t, w = x[0], x[1:1 + N_W]
+    q, qdot = x[1 + N_W:1 + N_W + n], x[1 + N_W + n:1 + N_W + 2 * n]
+
+    mech = weapon.mechanism
+    b = rm.index("bolt")
+    X, V = rm.q[b], rm.qdot[b]
+    T_parts = 0.5 * (mech_model.reduced_mass(X, mech) - mech.carrier_mass_kg) * V ** 2
+    Fb, Fc = ca.SX.sym("F_barrel"), ca.SX.sym("F_carrier")
+    eom = rm.eom(rm.generalized_force(Fb, Fc), T_extra=T_parts)
+    qddot = ca.solve(eom.M, eom.Q - eom.bias)
+    # the ground's horizontal force on the robot along X0, for the momentum balance
+    ground_x = ca.sum1(rm.wheel_shear[:, 0])
+    e_x = rm.barrel_direction[0]
+    robot_sig = {**rm.signals, "ground_force_x": ground_x}
+    sig_names = tuple(robot_sig) + ("F_sum", "F_barrel", "F_carrier", "p_breech", "p_chamber")
+
+    def to_x(expr):
+        return ca.substitute(expr, ca.vertcat(rm.q, rm.qdot), ca.vertcat(q, qdot))
+
+    order = wm.round_phases(weapon, fixed_interval=interval_s is not None)
+    phases, signal_fns = [], {}
+    for name in order + ("settle",):
+        rates_as = "return" if name in ("lock", "wait", "settle") else name
+        dw, f = wm.weapon_rates(rates_as, t, w, to_x(X), to_x(V), weapon)
+        acc = to_x(ca.substitute(qddot, ca.vertcat(Fb, Fc), ca.vertcat(f["F_barrel"], f["F_carrier"])))
+        dx = ca.vertcat(1, dw, qdot, acc, -f["F_barrel"] * to_x(e_x), to_x(ground_x))
+        if name == "settle":
+            g, armed = duration_s - t, 1.0
+        elif name == "wait":
+            g, armed = wm.interval_guard(t, w, interval_s), 1.0
+        else:
+            g, armed = wm.guards(name, t, w, to_x(X), to_x(V), weapon)
+        rest = x[1 + N_W:]
+        if name == "bore_open":
+            trans = ca.vertcat(t, wm.muzzle_transition(t, w, weapon), rest)
+        elif name == "return" and name != order[-1]:
+            trans = ca.vertcat(t, wm.battery_transition(t, w), rest)
+        elif name == order[-1]:
+            trans = ca.vertcat(t, wm.next_round_transition(t, w, weapon), rest)
+        else:
+            trans = None
+        if name == "settle":
+            max_duration, max_step, samples = duration_s, settle_max_step_s, max(50, int(duration_s / 1e-3) // 10)
+        else:
+            max_duration = MAX_DURATION.get(name, interval_s)
+            max_step, samples = MAX_STEP[name], SAMPLES[name]
+        phases.append(Phase(
+            name=name, rhs=ca.Function(f"rhs_{name}", [x, p], [dx]),
+            guard=ca.Function(f"guard_{name}", [x, p], [g]),
+            armed=ca.Function(f"armed_{name}", [x, p], [armed]),
+            transition=None if trans is None else ca.Function(f"jump_{name}", [x, p], [trans]),
+            max_duration_s=max_duration, max_step_s=max_step * step_scale, samples=samples))
+        sig = [to_x(v) for v in robot_sig.values()] + [to_x(f["F_receiver"]), to_x(f["F_barrel"]),
+                                                       to_x(f["F_carrier"]), f["p_breech"], f["p_chamber"]]
+        signal_fns[name] = ca.Function(f"signals_{name}", [x, p], [ca.vertcat(*sig)])
+
+    system = HybridSystem(phases, [Peak("bolt_v_max", ca.Function("V", [x, p], [to_x(V)]), ("bore_open", "rearward"))],
+                          scales, p.numel(), method=method, rtol=rtol, atol=atol, state_names=states)
+
+    # rest state: gravity, supports, the return spring holding the carrier against its front stop
+    F_static = mech_model.carrier_force(X, 0, 0, mech)
+    rest = robot_model.static_equilibrium(rm, Q_extra=rm.generalized_force(0, ca.substitute(F_static, rm.qdot, ca.DM.zeros(n))))
+    q_rest = np.asarray(rest["q_rest"], dtype=float)
+    x0 = ca.vertcat(0, wm.initial_weapon_state(weapon), q_rest, np.zeros(n), 0, 0)
+    return CoupledModel(rm, weapon, system, states, ca.Function("x0", [p], [x0]), q_rest, rest, signal_fns,
+                        sig_names, order, duration_s)
+
+
+def signals_along(model: CoupledModel, traj, p) -> np.ndarray:
+    out = np.zeros((len(model.signal_names), traj.t.size))
+    for k, seg in enumerate(traj.segments):
+        cols = np.nonzero(traj.phase_index == k)[0]
+        if cols.size:
+            out[:, cols] = np.asarray(model.signals[seg.phase].map(cols.size)(traj.x[:, cols], p))
+    return out
