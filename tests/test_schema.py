@@ -478,7 +478,7 @@ def test_yaml_merge_keys_still_work(tmp_path):
     "text, message",
     [
         ("- 1\n- 2\n", "got [1, 2]; expected a mapping of config keys at the top level"),
-        ("extends: [a.yaml]\n", "extends: got ['a.yaml']; expected a path to another YAML file"),
+        ("extends: [1, 2]\n", "extends: got [1, 2]; expected a path to another YAML file"),
         ("extends: missing.yaml\n", "missing.yaml: cannot read file: No such file or directory"),
     ],
 )
@@ -492,3 +492,10 @@ def test_missing_file_and_empty_file(tmp_path):
         load_yaml(tmp_path / "nope.yaml")
     assert str(info.value) == f"config error: {tmp_path / 'nope.yaml'}: cannot read file: No such file or directory"
     assert load_yaml(write(tmp_path / "empty.yaml", "# nothing yet\n")) == {}
+
+
+def test_extends_list_merges_in_order(tmp_path):
+    (tmp_path / "a.yaml").write_text("x: {p: 1, q: 1}\nlist: [1]\n")
+    (tmp_path / "b.yaml").write_text("x: {q: 2, r: 2}\n")
+    (tmp_path / "c.yaml").write_text("extends: [a.yaml, b.yaml]\nx: {r: 3}\n")
+    assert load_yaml(tmp_path / "c.yaml") == {"x": {"p": 1, "q": 2, "r": 3}, "list": [1]}
