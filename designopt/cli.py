@@ -79,9 +79,38 @@ def cmd_calibrate(args) -> int:
     return 0
 
 
+def cmd_simulate(args) -> int:
+    from designopt.robot_run import require_robot
+    from designopt.simulate_cmd import run_simulate_command
+    cfg, plain, rundir = _prepare(args, check=lambda cfg: require_robot(cfg, str(args.config)))
+    summary = run_simulate_command(cfg, plain, rundir, args, say=lambda *l: _say(args, *l))
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    return 0
+
+
+def cmd_check(args) -> int:
+    from designopt.robot_run import check_report, require_robot
+    overrides = list(args.overrides)
+    cfg, _ = load_config(args.config, overrides)
+    require_robot(cfg, str(args.config))
+    try:
+        report = check_report(cfg)
+    except ValueError as err:  # the robot cannot stand
+        raise CommandFailed(f"check: {err}", status=2) from None
+    if args.json:
+        print(json.dumps({k: v for k, v in report.items() if k != "text"}, indent=2))
+    else:
+        print(report["text"])
+        print("sanity: " + ", ".join(f"{k} = {v}" for k, v in report["sanity"].items()))
+    return 0
+
+
 COMMANDS = {
     "weapon": (cmd_weapon, "the weapon's firing cycle on a rigid mount"),
     "calibrate": (cmd_calibrate, "fit weapon parameters to target metrics with IPOPT"),
+    "simulate": (cmd_simulate, "the robot-weapon transient under a single shot or a burst"),
+    "check": (cmd_check, "validate a config; static equilibrium, natural frequencies, mode shapes, damping"),
 }
 
 
@@ -91,8 +120,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     for name, (_, help_text) in COMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
-        _common(p)
-        if name == "weapon":
+        _common(p, out=name != "check")
+        if name in ("weapon", "simulate"):
             p.add_argument("--rounds", type=int, default=None, help="rounds to fire (overrides firing.rounds)")
     return parser
 

@@ -63,3 +63,41 @@ def close(figs: dict) -> None:
     for fig in figs.values():
         plt.close(fig)
 
+
+
+def robot_plots(t, dofs: dict, rest: dict, loads: dict, force, shot_times):
+    """Every DOF vs time from the equilibrium (the paper's Figs. 12-13), wheel loads, force."""
+    ms = 1e3 * t
+    figs = {}
+    names = [n for n in dofs if n != "bolt"]
+    fig, axes = _figure(len(names) + 1, 1, height=1.9)
+    for ax, name in zip(axes, names):
+        dev = dofs[name] - rest[name]
+        scale, unit = (1e3, "mm") if name in ("x", "y", "z", "recoil") or name.endswith("hub") else (1e3, "mrad")
+        ax.plot(ms, scale * dev)
+        ax.set_ylabel(f"{name} [{unit}]")
+        for ts in shot_times:
+            ax.axvline(1e3 * ts, color="0.7", lw=0.8)
+        ax.grid(alpha=0.3)
+    axes[-1].plot(ms, 1e3 * dofs["bolt"])
+    axes[-1].set(ylabel="bolt [mm]", xlabel="time [ms]")
+    axes[-1].grid(alpha=0.3)
+    axes[0].set_title("Robot DOFs from the static equilibrium (grey: shot exits), cf. paper Figs. 12-13")
+    fig.tight_layout()
+    figs["dofs.png"] = fig
+
+    fig, (ax,) = _figure()
+    for name, values in loads.items():
+        ax.plot(ms, values, label=name)
+    ax.set(xlabel="time [ms]", ylabel="wheel load [N]", title="Normal ground force on each wheel")
+    ax.legend(); ax.grid(alpha=0.3)
+    fig.tight_layout()
+    figs["wheel_loads.png"] = fig
+
+    fig, (ax,) = _figure()
+    ax.plot(ms, force / 1e3)
+    ax.set(xlabel="time [ms]", ylabel="F_sum [kN]", title="Force of the weapon on the robot (eq. 23), rearward positive")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    figs["force.png"] = fig
+    return figs

@@ -104,7 +104,6 @@ from typing import Literal, Optional
 
 import casadi as ca
 import numpy as np
-import scipy.linalg
 
 from designopt.model import kinematics as kin
 from designopt.model import supports as sup
@@ -887,7 +886,12 @@ def linear_modes(model: RobotModel, q_rest, *, Q_extra=None) -> LinearModes:
     M, K, C = (np.array(v) for v in f(q0, np.zeros(model.n)))
     K = 0.5 * (K + K.T)
     n = model.n
-    w2, shapes = scipy.linalg.eigh(K, M)
+    # generalized symmetric eigenproblem K phi = w^2 M phi through the Cholesky factor of M (numpy
+    # only); shapes come out mass-normalised, phi^T M phi = I
+    L = np.linalg.cholesky(0.5 * (M + M.T))
+    L_inv = np.linalg.inv(L)
+    w2, y = np.linalg.eigh(L_inv @ K @ L_inv.T)
+    shapes = L_inv.T @ y
     w2 = np.clip(w2, 0, None)
     omega = np.sqrt(w2)
     energy = shapes * (M @ shapes)  # column i: each coordinate's share of mode i's kinetic energy

@@ -1,0 +1,172 @@
+"""`designopt simulate` and `designopt check`: the robot-weapon transient and the rest state."""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from designopt import __version__
+from designopt.config import Config
+from designopt.hybrid import Trajectory
+from designopt.model import coupled
+from designopt.model import robot as robot_model
+from designopt.schema import ConfigError
+
+#: the DOFs whose peaks (from the static equilibrium) the summary reports, with units
+PEAK_DOFS = (("x", "m"), ("z", "m"), ("roll", "rad"), ("pitch", "rad"), ("recoil", "m"))
+
+
+def require_robot(cfg: Config, file: str) -> None:
+    if cfg.robot is None:
+        raise ConfigError(file, "robot", None, "a robot section (and ground)",
+                          reason="missing required section; this command needs robot: and ground: "
+                                 "(e.g. extends: [bren2_ss109.yaml, robot_paper.yaml])")
+
+
+def build_robot_model(cfg: Config) -> robot_model.RobotModel:
+    """The robot's Lagrangian expressions at the config's aim; ValueError if it cannot stand."""
+    return robot_model.build_robot(cfg.robot, cfg.ground, azimuth_rad=math.radians(cfg.aim.azimuth_deg),
+                                   elevation_rad=math.radians(cfg.aim.elevation_deg))
+
+
+def build_coupled(cfg: Config, p=None, weapon=None) -> coupled.CoupledModel:
+    """Compile the coupled model of a config (``weapon``/``p``: a symbolic weapon and its symbols)."""
+    integ = cfg.integration
+    p = ca.SX.sym("p", 0) if p is None else p
+    interval = cfg.firing.interval_s if cfg.firing.mode == "fixed_interval" else None
+    return coupled.build(build_robot_model(cfg), cfg.weapon if weapon is None else weapon, p,
+                         duration_s=cfg.simulation.duration_s, method=integ.method, rtol=integ.rtol,
+                         atol=integ.atol, step_scale=integ.max_step_scale, interval_s=interval)
+
+
+@dataclass
+class RobotRun:
+    model: coupled.CoupledModel
+    traj: Trajectory
+    signals: np.ndarray
+    metrics: dict
+    wall_time_s: float
+
+
+def barrel_angles(direction):
+    """(elevation, azimuth) of a barrel direction (world, unit vector), rad."""
+    d = np.asarray(direction, dtype=float).ravel()
+    return math.asin(max(-1.0, min(1.0, d[2]))), math.atan2(d[1], d[0])
+
+
+def robot_metrics(model: coupled.CoupledModel, traj: Trajectory, signals: np.ndarray, cfg: Config) -> dict:
+    """The summary metrics of a transient, peaks measured from the static equilibrium (SI)."""
+    rm = model.robot
+    sig = dict(zip(model.signal_names, signals))
+    out = {}
+    deviation = {}
+    for name, _ in PEAK_DOFS:
+        if name in rm.coordinates:
+            dev = traj.x[model.index(name)] - model.q_rest[rm.index(name)]
+            deviation[name] = dev
+            out[f"{name}_max_m" if name in ("x", "z", "recoil") else f"{name}_max_rad"] = float(np.max(np.abs(dev)))
+        else:
+            out[f"{name}_max_m"] = 0.0
+    out["bolt_stroke_m"] = float(np.max(traj.x[model.index("bolt")]))
+    loads = np.vstack([sig[f"{w}_load"] for w in robot_model.WHEELS])
+    out["wheel_load_min_N"] = float(loads.min())
+    out["wheel_load_min_by_wheel_N"] = {w: float(loads[i].min()) for i, w in enumerate(robot_model.WHEELS)}
+    e_rest = np.asarray(ca.Function("e", [rm.q], [rm.barrel_direction])(model.q_rest)).ravel()
+    el0, az0 = barrel_angles(e_rest)
+    elevation, azimuth, exit_times = [], [], []
+    q_slice = slice(model.index(rm.coordinates[0]), model.index(rm.coordinates[0]) + rm.n)
+    direction = ca.Function("e", [rm.q], [rm.barrel_direction])
+    for k, seg in enumerate(traj.segments):
+        if seg.phase == "bore_open":
+            x_exit = traj.x_ends()[:, k]
+            el, az = barrel_angles(direction(x_exit[q_slice]))
+            elevation.append(el - el0)
+            azimuth.append(az - az0)
+            exit_times.append(seg.t_start + seg.duration)
+    out["muzzle_elevation_error_rad"] = elevation
+    out["muzzle_azimuth_error_rad"] = azimuth
+    out["shot_exit_times_s"] = exit_times
+    out["settle_time_s"] = settle_time(traj.t, deviation, cfg.simulation.settle_band)
+    out["rounds"] = cfg.firing.rounds
+    out["method"] = cfg.integration.method
+    return out
+
+
+def settle_time(t, deviation: dict, band: float) -> float:
+    """Time after which x, z and pitch all stay within ``band`` times their peaks (s from ignition)."""
+    last = 0.0
+    for name in ("x", "z", "pitch"):
+        if name in deviation:
+            dev = np.abs(deviation[name])
+            outside = np.nonzero(dev > band * dev.max())[0]
+            if outside.size:
+                last = max(last, float(t[min(outside[-1] + 1, t.size - 1)]))
+    return last
+
+
+def simulate(cfg: Config) -> RobotRun:
+    t0 = time.perf_counter()
+    model = build_coupled(cfg)
+    x0 = np.asarray(model.x0([])).ravel()
+    traj = model.system.simulate(x0, [], model.schedule(cfg.firing.rounds))
+    signals = coupled.signals_along(model, traj, [])
+    wall = time.perf_counter() - t0
+    return RobotRun(model, traj, signals, robot_metrics(model, traj, signals, cfg), wall)
+
+
+def history(run: RobotRun):
+    """(header, rows): time, every q and qdot, wheel loads, suspension forces, forces (with units)."""
+    model = run.model
+    rm = model.robot
+    units = {c: ("rad" if c in ("roll", "pitch", "yaw") else "m") for c in rm.coordinates}
+    cols, header = [run.traj.t], ["t [s]"]
+    for c in rm.coordinates:
+        cols.append(run.traj.x[model.index(c)]); header.append(f"{c} [{units[c]}]")
+    for c in rm.coordinates:
+        cols.append(run.traj.x[model.index(c + '_dot')]); header.append(f"{c}_dot [{units[c]}/s]")
+    sig = dict(zip(model.signal_names, run.signals))
+    sig_units = {"load": "N", "force": "N", "deflection": "m", "compression": "m", "shear_x": "N", "shear_y": "N"}
+    for name, values in sig.items():
+        unit = next((u for key, u in sig_units.items() if name.endswith(key)), None)
+        unit = unit or {"F_sum": "N", "F_barrel": "N", "F_carrier": "N", "p_breech": "Pa", "p_chamber": "Pa",
+                        "ground_force_x": "N"}.get(name, "m" if name.startswith("muzzle") else "-")
+        cols.append(values); header.append(f"{name} [{unit}]")
+    cols.append(run.traj.x[model.index("bolt")]); header.append("carrier_travel [m]")
+    return header, np.vstack(cols).T
+
+
+def check_report(cfg: Config) -> dict:
+    """Static equilibrium and linear modes of a config's robot (with the weapon at rest)."""
+    model = build_coupled(cfg)
+    rm = model.robot
+    from designopt.model import mechanism as mech_model
+    b = rm.index("bolt")
+    F_static = ca.substitute(mech_model.carrier_force(rm.q[b], 0, 0, cfg.weapon.mechanism), rm.qdot,
+                             ca.DM.zeros(rm.n))
+    modes = robot_model.linear_modes(rm, model.q_rest, Q_extra=rm.generalized_force(0, F_static))
+    rest = model.rest
+    robot_modes = [i for i, lab in enumerate(modes.labels) if lab in ("x", "y", "z", "roll", "pitch", "yaw")]
+    freqs = [float(modes.frequencies_hz[i]) for i in robot_modes]
+    return {
+        "rest": {k: v for k, v in rest.items() if k not in ("q_rest", "coordinates")},
+        "modes": [{"label": modes.labels[i], "frequency_Hz": float(modes.frequencies_hz[i]),
+                   "damping_ratio": float(modes.damping_ratios[i]),
+                   "shape": {c: float(modes.shapes[j, i]) for j, c in enumerate(rm.coordinates)}}
+                  for i in range(rm.n)],
+        "damped_modes": [{"like": d.label, "natural_frequency_Hz": d.natural_frequency_hz,
+                          "damping_ratio": d.damping_ratio, "damped_frequency_Hz": d.damped_frequency_hz}
+                         for d in modes.damped],
+        "sanity": {
+            "static_sinkage_max_m": max(rest["sinkages"].values()),
+            "static_sinkage_below_20mm": max(rest["sinkages"].values()) < 0.02,
+            "robot_mode_frequencies_Hz": freqs,
+            "bounce_and_pitch_modes_within_1_40Hz": all(1 <= modes.frequencies_hz[i] <= 40
+                                                       for i in robot_modes if modes.labels[i] in ("z", "pitch")),
+            "every_wheel_loaded_at_rest": min(rest["wheel_loads"].values()) > 0,
+        },
+        "text": robot_model.describe_rest(rest, modes),
+        "designopt_version": __version__,
+    }

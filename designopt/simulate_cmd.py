@@ -1,0 +1,44 @@
+"""The `simulate` command: run the transient, then write the run directory."""
+from __future__ import annotations
+
+from designopt import __version__, plots
+from designopt.config import Config
+from designopt.model import robot as robot_model
+from designopt.robot_run import history, simulate
+from designopt.rundir import RunDir
+
+
+def run_simulate_command(cfg: Config, plain: dict, rundir: RunDir, args, say) -> dict:
+    try:
+        run = simulate(cfg)
+    except ValueError as err:  # the robot cannot stand (static equilibrium)
+        from designopt.cli import CommandFailed
+        raise CommandFailed(f"simulate: {err}", status=2) from None
+    sha = rundir.write_provenance(plain, args.config.read_text(), args.argv)
+    summary = dict(run.metrics)
+    summary.update({"wall_time_s": run.wall_time_s, "config_sha256": sha, "designopt_version": __version__})
+    header, rows = history(run)
+    rundir.write_csv("history.csv", header, rows)
+    model, traj = run.model, run.traj
+    rm = model.robot
+    dofs = {c: traj.x[model.index(c)] for c in rm.coordinates if not c.endswith("_hub")}
+    rest = {c: model.q_rest[rm.index(c)] for c in rm.coordinates}
+    sig = dict(zip(model.signal_names, run.signals))
+    figs = plots.robot_plots(traj.t, dofs, rest, {w: sig[f"{w}_load"] for w in robot_model.WHEELS},
+                             sig["F_sum"], run.metrics["shot_exit_times_s"])
+    for name, fig in figs.items():
+        rundir.save_figure(name, fig, dpi=110)
+    plots.close(figs)
+    rundir.write_json("summary.json", summary)
+    m = run.metrics
+    say(f"designopt simulate: {m['rounds']} round(s), {cfg.integration.method}, {run.wall_time_s:.2f} s; "
+        f"run directory {rundir.path}",
+        f"  peaks from the equilibrium: x {1e3 * m['x_max_m']:.4f} mm, z {1e3 * m['z_max_m']:.4f} mm, "
+        f"roll {1e3 * m['roll_max_rad']:.4f} mrad, pitch {1e3 * m['pitch_max_rad']:.4f} mrad, "
+        f"recoil {1e3 * m['recoil_max_m']:.4f} mm",
+        f"  bolt stroke {1e3 * m['bolt_stroke_m']:.2f} mm, minimum wheel load {m['wheel_load_min_N']:.1f} N, "
+        f"settle time {m['settle_time_s']:.3f} s",
+        "  muzzle errors at each shot exit (elevation, azimuth) [mrad]: "
+        + ", ".join(f"({1e3 * e:.4f}, {1e3 * a:.4f})" for e, a in zip(m["muzzle_elevation_error_rad"],
+                                                                       m["muzzle_azimuth_error_rad"])))
+    return summary
