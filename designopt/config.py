@@ -46,7 +46,9 @@ class Simulation:
 
 @dataclass(frozen=True, kw_only=True)
 class Integration:
-    method: Literal["cvodes", "idas"] = param(doc="SUNDIALS integrator (casadi.integrator plugin)", default="cvodes")
+    method: Literal["cvodes", "idas", "collocation"] = param(
+        doc="cvodes / idas: SUNDIALS BDF with error control; collocation: Radau IIA (order 5) on a fixed mesh "
+            "whose elements are no longer than each phase's step bound (casadi.integrator plugins)", default="cvodes")
     rtol: float = param(unit="-", doc="relative tolerance", default=1e-8, gt=0, le=1e-2)
     atol: float = param(unit="-", doc="absolute tolerance on the scaled states (each state / its nominal size)",
                         default=1e-9, gt=0, le=1e-2)

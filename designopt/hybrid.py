@@ -48,6 +48,7 @@ class Phase:
 
     rhs(x, p) -> dx/dt; guard(x, p) -> g, the phase ends when g falls to <= 0 where
     armed(x, p) > 0; transition(x, p) -> x+ is applied at the end (identity if None).
+    A split guard falling through 0 ends a segment but not the phase.
     """
 
     name: str
@@ -58,6 +59,9 @@ class Phase:
     armed: Optional[ca.Function] = None
     transition: Optional[ca.Function] = None
     samples: int = 200
+    #: guards that only split the phase where the right-hand side has a kink (e.g. burnout), so
+    #: no integrator step straddles it; the phase continues after a split
+    splits: tuple = ()
 
 
 @dataclass(frozen=True)
@@ -75,7 +79,7 @@ class Segment:
     t_start: float
     x_start: np.ndarray
     duration: float
-
+    ended_by: int = -1  # -1: the phase's guard (the phase ends); i >= 0: split guard i
 
 @dataclass
 class PeakHit:
@@ -102,6 +106,14 @@ class Trajectory:
     def event_times(self) -> np.ndarray:
         return np.array([s.t_start + s.duration for s in self.segments])
 
+    def structure(self) -> tuple:
+        """(phase, ended_by) of every segment: what the differentiable graph is built from."""
+        return tuple((s.phase, s.ended_by) for s in self.segments)
+
+    def phase_ends(self, phase: str) -> list[int]:
+        """Indices of the segments that ended ``phase`` (by its guard), in order (one per visit)."""
+        return [k for k, s in enumerate(self.segments) if s.phase == phase and s.ended_by == -1]
+
     def x_ends(self) -> np.ndarray:
         """State after each segment's transition (column k), as the graph's ``x_ends``."""
         starts = [s.x_start for s in self.segments[1:]] + [self.x_final]
@@ -120,8 +132,8 @@ class HybridSystem:
 
     def __init__(self, phases: Sequence[Phase], peaks: Sequence[Peak], x_scale, n_p: int, *,
                  method: str = "cvodes", rtol: float = 1e-8, atol: float = 1e-9, state_names=()):
-        if method not in ("cvodes", "idas"):
-            raise ValueError(f"unknown integrator method {method!r}; expected 'cvodes' or 'idas'")
+        if method not in ("cvodes", "idas", "collocation"):
+            raise ValueError(f"unknown integrator method {method!r}; expected 'cvodes', 'idas' or 'collocation'")
         self.phases = {ph.name: ph for ph in phases}
         self.peaks = list(peaks)
         self.x_scale = np.asarray(x_scale, dtype=float).ravel()
@@ -148,22 +160,43 @@ class HybridSystem:
         x = xs * scale
         f = ph.rhs(x, p)
         dae = {"x": xs, "p": ca.vertcat(p, dur), "ode": dur * f / scale}
-        opts = {"reltol": self.rtol, "abstol": self.atol, "max_num_steps": 100_000,
-                "max_step_size": ph.max_step_s / ph.max_duration_s}
-        if self.method == "cvodes":
-            opts["second_order_correction"] = False
-            opts["fsens_err_con"] = True
-        # the search integrates chunks of max_duration / _CHUNKS: its step bound in tau is larger
-        search_opts = dict(opts, max_step_size=ph.max_step_s * _CHUNKS / ph.max_duration_s)
         grid = list(np.linspace(0, 1, ph.samples + 1)[1:])
-        self._end[ph.name] = ca.integrator(f"{ph.name}_end", self.method, dae, 0.0, [1.0], opts)
-        self._search[ph.name] = ca.integrator(f"{ph.name}_search", self.method, dae, 0.0, grid, search_opts)
-        self._short[ph.name] = ca.integrator(f"{ph.name}_short", self.method, dae, 0.0, [1.0],
-                                             {k: v for k, v in opts.items() if k != "max_step_size"})
+        chunk = ph.max_duration_s / _CHUNKS
+        if self.method == "collocation":
+            # Radau IIA collocation (order 5) on a fixed mesh: elements no longer than max_step_s
+            # (over the phase's maximum duration, so shorter segments get finer elements); the
+            # mesh is finest in the short in-bore phases, i.e. refined around each shot
+            def make(name, out_grid, elements, strict=True):
+                return ca.integrator(name, "collocation", dae, 0.0, out_grid, {
+                    "number_of_finite_elements": max(1, int(elements)), "interpolation_order": 3,
+                    "collocation_scheme": "radau", "rootfinder": "newton",
+                    "rootfinder_options": {"abstol": 1e-10, "max_iter": 30, "error_on_fail": strict}})
+            n_end = math.ceil(ph.max_duration_s / ph.max_step_s)
+            n_search = math.ceil(chunk / ph.samples / ph.max_step_s)
+            self._end[ph.name] = make(f"{ph.name}_end", [1.0], n_end)
+            # the search may cross a split (a kink) inside an element, where Newton can fail: its
+            # samples past the first crossing are discarded and the crossing itself is refined by
+            # the strict short integrator, whose last element then ends on the kink
+            self._search[ph.name] = make(f"{ph.name}_search", grid, n_search, strict=False)
+            # refinements: a finer mesh is tried where Newton fails on the coarse one (contact onsets)
+            self._short[ph.name] = [make(f"{ph.name}_short{i}", [1.0], max(n_search, 2) * 4 ** i) for i in range(3)]
+        else:
+            opts = {"reltol": self.rtol, "abstol": self.atol, "max_num_steps": 100_000,
+                    "max_step_size": ph.max_step_s / ph.max_duration_s}
+            if self.method == "cvodes":
+                opts["second_order_correction"] = False
+                opts["fsens_err_con"] = True
+            # the search integrates chunks of max_duration / _CHUNKS: its step bound in tau is larger
+            search_opts = dict(opts, max_step_size=ph.max_step_s / chunk)
+            self._end[ph.name] = ca.integrator(f"{ph.name}_end", self.method, dae, 0.0, [1.0], opts)
+            self._search[ph.name] = ca.integrator(f"{ph.name}_search", self.method, dae, 0.0, grid, search_opts)
+            self._short[ph.name] = [ca.integrator(f"{ph.name}_short", self.method, dae, 0.0, [1.0],
+                                                  {k: v for k, v in opts.items() if k != "max_step_size"})]
         xp = ca.SX.sym("x", self.n_x)
-        g = ph.guard(xp, p)
-        self._rate[ph.name] = ca.Function(f"{ph.name}_grate", [xp, p],
-                                          [g, ca.jtimes(g, xp, ph.rhs(xp, p)), ph.rhs(xp, p)])
+        for i, guard in [(-1, ph.guard)] + list(enumerate(ph.splits)):
+            g = guard(xp, p)
+            self._rate[(ph.name, i)] = ca.Function(f"{ph.name}_grate{i + 1}", [xp, p],
+                                                   [g, ca.jtimes(g, xp, ph.rhs(xp, p)), ph.rhs(xp, p)])
         for pk in self.peaks:
             if ph.name in pk.phases:
                 e = pk.expr(xp, p)
@@ -177,16 +210,19 @@ class HybridSystem:
         ``search``: the chunked event search; ``short``: an interval no longer than one search
         sample (refinements), integrated without a step bound of its own.
         """
-        if short:
-            F = self._short[name]
+        candidates = self._short[name] if short else [self._search[name] if search else self._end[name]]
+        args = dict(x0=np.asarray(x0) / self.x_scale, p=np.concatenate([np.asarray(p).ravel(), [duration]]))
+        failure = None
+        for F in candidates:   # collocation: coarse mesh first, finer where Newton fails
+            try:
+                res = F(**args)
+                break
+            except RuntimeError as err:
+                failure = err
         else:
-            F = self._search[name] if search else self._end[name]
-        try:
-            res = F(x0=np.asarray(x0) / self.x_scale, p=np.concatenate([np.asarray(p).ravel(), [duration]]))
-        except RuntimeError as err:
             raise SimulationError(
                 f"integrator failed in phase '{name}' starting at t = {x0[0]:.6g} s "
-                f"from state {self._describe(x0)}: {str(err).splitlines()[-1]}") from None
+                f"from state {self._describe(x0)}: {str(failure).splitlines()[-1]}") from None
         return np.asarray(res["xf"]) * self.x_scale[:, None]
 
     def _describe(self, x) -> str:
@@ -204,18 +240,24 @@ class HybridSystem:
         x = np.asarray(x0, dtype=float).ravel()
         segments: list[Segment] = []
         ts, xs, idx = [np.array([x[0]])], [x[:, None]], [np.array([0])]
-        for k, name in enumerate(schedule):
+        for name in schedule:
             ph = self.phases[name]
-            duration, samples, x_end = self._run_phase(ph, x, p)
-            segments.append(Segment(name, float(x[0]), x.copy(), duration))
-            ts.append(samples[0]); xs.append(samples); idx.append(np.full(samples.shape[1], k))
-            x = np.asarray(ph.transition(x_end, p)).ravel() if ph.transition is not None else x_end
+            while True:
+                duration, samples, x_end, ended_by = self._run_phase(ph, x, p)
+                segments.append(Segment(name, float(x[0]), x.copy(), duration, ended_by))
+                ts.append(samples[0]); xs.append(samples); idx.append(np.full(samples.shape[1], len(segments) - 1))
+                if ended_by >= 0:   # a split: the same phase goes on
+                    x = x_end
+                    continue
+                x = np.asarray(ph.transition(x_end, p)).ravel() if ph.transition is not None else x_end
+                break
         traj = Trajectory(np.concatenate(ts), np.hstack(xs), np.concatenate(idx), segments, [], x)
-        traj.peaks = self._find_peaks(traj, p, schedule)
+        traj.peaks = self._find_peaks(traj, p)
         return traj
 
     def _run_phase(self, ph: Phase, x0, p):
-        """(duration, samples after the start up to and including the event, state at the event).
+        """(duration, samples after the start up to and including the event, state at the event,
+        which guard: -1 the phase's, i split i).
 
         Integrates in chunks of max_duration / _CHUNKS, stops at the first chunk in which the
         guard falls through zero where armed, and refines the crossing by Newton's method.
@@ -229,19 +271,26 @@ class HybridSystem:
             armed = (np.asarray(ph.armed.map(xd.shape[1])(xd, p)).ravel() > 0 if ph.armed is not None
                      else np.ones_like(g, dtype=bool))
             hits = np.nonzero((g[:-1] > 0) & (g[1:] <= 0) & (armed[:-1] | armed[1:]))[0]
-            if hits.size:
-                k = int(hits[0])
-                delta, x_event = self._refine_event(ph, xd[:, k], p, h, g[k], g[k + 1])
+            first = (int(hits[0]), -1, g) if hits.size else None
+            for i, split in enumerate(ph.splits):
+                gs = np.asarray(split.map(xd.shape[1])(xd, p)).ravel()
+                # a split guard sits at ~0 just after its own split: count clear crossings only
+                sh = np.nonzero((gs[:-1] > 1e-9) & (gs[1:] <= 0))[0]
+                if sh.size and (first is None or sh[0] < first[0]):
+                    first = (int(sh[0]), i, gs)
+            if first is not None:
+                k, which, gv = first
+                delta, x_event = self._refine_event(ph, xd[:, k], p, h, gv[k], gv[k + 1], which)
                 kept.append(xd[:, 1:k + 1])
                 samples = np.hstack(kept + [x_event[:, None]])
-                return elapsed + k * h + delta, samples, x_event
+                return elapsed + k * h + delta, samples, x_event, which
             kept.append(xd[:, 1:])
             x_left, elapsed = xd[:, -1], elapsed + h * ph.samples
         raise SimulationError(
             f"phase '{ph.name}' did not end within {ph.max_duration_s:g} s "
             f"(guard {g[-1]:.4g} at t = {xd[0, -1]:.6g} s, state {self._describe(xd[:, -1])})")
 
-    def _refine_event(self, ph: Phase, x_left, p, h, g_left, g_right):
+    def _refine_event(self, ph: Phase, x_left, p, h, g_left, g_right, which: int = -1):
         """Newton's method on g(x(delta)) = 0 over one sample interval, d g / d delta = grad g . f.
 
         Returns (delta, state at the event).
@@ -249,18 +298,28 @@ class HybridSystem:
         delta = h * g_left / (g_left - g_right)
         for _ in range(30):
             xe = self._integrate(ph.name, x_left, p, delta, dense=False, short=True)[:, -1]
-            gv, gdot = (float(v) for v in self._rate[ph.name](xe, p)[:2])
+            gv, gdot = (float(v) for v in self._rate[(ph.name, which)](xe, p)[:2])
             delta_new = min(max(delta - (gv / gdot if gdot != 0 else 0.0), 0.0), h)
             if abs(delta_new - delta) <= 1e-13 * h:
                 break
             delta = delta_new
+        if which >= 0:
+            # a split sits on a kink of the right-hand side: end it just before, so the state at
+            # the split (and the graph's correction there) sees the left-hand rates
+            back = 1e-12 * h
+            while gv <= 0 and back < h:
+                xe = self._integrate(ph.name, x_left, p, max(delta - back, 0.0), short=True)[:, -1]
+                gv = float(self._rate[(ph.name, which)](xe, p)[0])
+                delta_used, back = max(delta - back, 0.0), back * 4
+            if back > 1e-12 * h:
+                delta = delta_used
         return delta, xe
 
-    def _find_peaks(self, traj: Trajectory, p, schedule) -> list[PeakHit]:
+    def _find_peaks(self, traj: Trajectory, p) -> list[PeakHit]:
         hits = []
         for pk in self.peaks:
             runs, current = [], []
-            for i, name in enumerate(schedule):
+            for i, name in enumerate(s.phase for s in traj.segments):
                 if name in pk.phases:
                     current.append(i)
                 elif current:
@@ -333,17 +392,18 @@ class HybridSystem:
         return 0.5 * (lo + hi)
 
     # -- differentiable pass -------------------------------------------------------------------
-    def graph(self, schedule: Sequence[str], peak_names: Sequence[tuple[str, int]]) -> ca.Function:
+    def graph(self, structure: Sequence[tuple[str, int]], peak_names: Sequence[tuple[str, int]]) -> ca.Function:
         """MX Function (x0, p, durations, peak_fractions) -> (x_ends, x_peaks, t_events).
 
-        ``peak_names`` lists (peak name, segment index) pairs in the order of the peak_fractions
-        input; x_ends[:, k] is the state after segment k's transition, x_peaks[:, j] the state at
-        peak j. Built once per event structure and cached.
+        ``structure``: (phase, ended_by) per segment (``Trajectory.structure``); ``peak_names``
+        lists (peak name, segment index) pairs in the order of the peak_fractions input;
+        x_ends[:, k] is the state after segment k's transition, x_peaks[:, j] the state at peak j.
+        Built once per event structure and cached.
         """
-        key = (tuple(schedule), tuple(peak_names))
+        key = (tuple(structure), tuple(peak_names))
         if key in self._graphs:
             return self._graphs[key]
-        n_seg = len(schedule)
+        n_seg = len(structure)
         x0 = ca.MX.sym("x0", self.n_x)
         p = ca.MX.sym("p", self.n_p)
         dur0 = ca.MX.sym("durations", n_seg)
@@ -351,7 +411,7 @@ class HybridSystem:
         scale = ca.DM(self.x_scale)
         x = x0
         ends, t_events, peaks_x = [], [], [None] * len(peak_names)
-        for k, name in enumerate(schedule):
+        for k, (name, ended_by) in enumerate(structure):
             ph = self.phases[name]
             # states at the peaks inside this segment (envelope theorem: no correction needed)
             for j, (_, seg) in enumerate(peak_names):
@@ -359,11 +419,11 @@ class HybridSystem:
                     xs = self._end[name](x0=x / scale, p=ca.vertcat(p, frac[j] * dur0[k]))["xf"] * scale
                     peaks_x[j] = ca.if_else(frac[j] > 0, xs, x)
             xe = self._end[name](x0=x / scale, p=ca.vertcat(p, dur0[k]))["xf"] * scale
-            g, gdot, f = self._rate[name](xe, p)
-            d_dur = -g / gdot
+            g, gdot, f = self._rate[(name, ended_by)](xe, p)
+            d_dur = ca.if_else(gdot != 0, -g / gdot, 0)
             x_end = xe + f * d_dur
             t_events.append(x_end[0])
-            x = ph.transition(x_end, p) if ph.transition is not None else x_end
+            x = ph.transition(x_end, p) if ph.transition is not None and ended_by == -1 else x_end
             ends.append(x)
         fn = ca.Function("hybrid_graph", [x0, p, dur0, frac],
                          [ca.horzcat(*ends), ca.horzcat(*peaks_x) if peaks_x else ca.MX(self.n_x, 0),
@@ -420,11 +480,11 @@ class HybridFunction(ca.Callback):
         return self._cache[key]
 
     def _functions(self, traj: Trajectory, names):
-        key = tuple(names)
+        key = (traj.structure(), tuple(names))
         if key not in self._fns:
-            g = self.system.graph(self.schedule, names)
+            g = self.system.graph(traj.structure(), names)
             p = ca.MX.sym("p", self.system.n_p)
-            dur = ca.MX.sym("d", len(self.schedule))
+            dur = ca.MX.sym("d", len(traj.segments))
             frac = ca.MX.sym("f", len(names))
             res = g(x0=self.x0_fun(p), p=p, durations=dur, peak_fractions=frac)
             out = self.outputs_fn(res["x_ends"], res["x_peaks"], res["t_events"], p, traj)

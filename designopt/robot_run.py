@@ -79,13 +79,12 @@ def robot_metrics(model: coupled.CoupledModel, traj: Trajectory, signals: np.nda
     elevation, azimuth, exit_times = [], [], []
     q_slice = slice(model.index(rm.coordinates[0]), model.index(rm.coordinates[0]) + rm.n)
     direction = ca.Function("e", [rm.q], [rm.barrel_direction])
-    for k, seg in enumerate(traj.segments):
-        if seg.phase == "bore_open":
-            x_exit = traj.x_ends()[:, k]
-            el, az = barrel_angles(direction(x_exit[q_slice]))
-            elevation.append(el - el0)
-            azimuth.append(az - az0)
-            exit_times.append(seg.t_start + seg.duration)
+    for k in traj.phase_ends("bore_open"):
+        x_exit = traj.x_ends()[:, k]
+        el, az = barrel_angles(direction(x_exit[q_slice]))
+        elevation.append(el - el0)
+        azimuth.append(az - az0)
+        exit_times.append(traj.event_times()[k])
     out["muzzle_elevation_error_rad"] = elevation
     out["muzzle_azimuth_error_rad"] = azimuth
     out["shot_exit_times_s"] = exit_times

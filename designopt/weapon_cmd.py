@@ -43,11 +43,10 @@ def run_weapon_command(cfg: Config, plain: dict, rundir: RunDir, args, say) -> d
     rundir.write_csv("history.csv", header, rows)
     columns = {name: traj.x[i] for i, name in enumerate(rm.STATES)}
     columns.update({name: sig[i] for i, (name, _) in enumerate(rm.SIGNALS)})
-    bore_phases = [k for k, s in enumerate(traj.segments[:len(model.mount.round_phases)])
-                   if s.phase in ("pre_start", "bore_closed", "bore_open")]
-    columns["t_bore_mask"] = np.isin(traj.phase_index, bore_phases)
-    figs = plots.weapon_plots(traj.t, columns, traj.segments[len(model.mount.round_phases) - 1].t_start
-                              + traj.segments[len(model.mount.round_phases) - 1].duration)
+    first_cycle_end = traj.phase_ends(model.mount.round_phases[-1])[0]
+    bore_segments = [k for k, s in enumerate(traj.segments[:first_cycle_end + 1]) if s.phase in rm.BORE_PHASES]
+    columns["t_bore_mask"] = np.isin(traj.phase_index, bore_segments)
+    figs = plots.weapon_plots(traj.t, columns, traj.event_times()[first_cycle_end])
     for name, fig in figs.items():
         rundir.save_figure(name, fig, dpi=110)
     plots.close(figs)

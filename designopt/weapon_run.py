@@ -80,10 +80,10 @@ class WeaponModel:
         ib = self.mount.weapon.ballistics
         ae = self.mount.weapon.after_effect
         phases = list(self.mount.round_phases)
-        first = round_index * len(phases)
-        seg = {name: first + i for i, name in enumerate(phases)}
-        peak = {pk.name: j for j, pk in enumerate(traj.peaks)
-                if first <= pk.segment < first + len(phases)}
+        seg = {name: traj.phase_ends(name)[round_index] for name in phases}
+        last = seg[phases[-1]]
+        first = traj.phase_ends(phases[-1])[round_index - 1] + 1 if round_index > 0 else 0
+        peak = {pk.name: j for j, pk in enumerate(traj.peaks) if first <= pk.segment <= last}
         I = rm.STATES.index
         x_start = x_ends[:, first - 1] if first > 0 else self.mount.x0(p)
         t_start = x_start[0]
@@ -96,7 +96,7 @@ class WeaponModel:
         p00 = at_exit[I("exit_breech_pressure")]
         tau = ib_model.after_effect_duration(p00, b, ae)
         i01 = at_exit[I("impulse_barrel")] - x_start[I("impulse_barrel")]
-        t_cycle = t_events[first + len(phases) - 1] - t_start
+        t_cycle = t_events[last] - t_start
         return {
             "p_max_Pa": bore_fn(p_peak, p)[0],
             "p_breech_max_Pa": bore_fn(p_peak, p)[1],
@@ -113,7 +113,7 @@ class WeaponModel:
             "rate_rpm": 60 / t_cycle,
             "bolt_v_max_m_s": x_peaks[I("carrier_velocity"), peak["bolt_v_max"]],
             "bolt_stroke_m": x_ends[I("carrier_travel"), seg["rearward"]],
-            "impulse_recoil_Ns": x_ends[I("impulse_receiver"), first + len(phases) - 1] - x_start[I("impulse_receiver")],
+            "impulse_recoil_Ns": x_ends[I("impulse_receiver"), last] - x_start[I("impulse_receiver")],
         }
 
     def _p_chamber(self, x, p):
@@ -143,8 +143,7 @@ def energy_balance(model: WeaponModel, traj: Trajectory) -> float:
     work S int p v dt done on the projectile (which Resal's equation books as phi q v^2 / 2).
     """
     ib = model.mount.weapon.ballistics
-    k_exit = list(model.mount.round_phases).index("bore_open")
-    x = traj.x_ends()[:, k_exit]
+    x = traj.x_ends()[:, traj.phase_ends("bore_open")[0]]
     I = rm.STATES.index
     z, v, l = x[I("burnt_thickness")], x[I("projectile_velocity")], x[I("projectile_travel")]
     released = float(ib_model.released_energy(z, ib))

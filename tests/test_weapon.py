@@ -68,7 +68,7 @@ def test_psi_is_exactly_one_when_burnt(cfg, run):
         assert float(ib.form_function(z, ballistics)) == 1.0
     assert float(ib.form_function(1 - 1e-12, ballistics)) == pytest.approx(1.0, abs=1e-11)
     _, traj, _ = run
-    z_exit = traj.x_ends()[I("burnt_thickness"), 1]
+    z_exit = traj.x_ends()[I("burnt_thickness"), traj.phase_ends("bore_open")[0]]
     assert z_exit >= 1.0 and float(ib.form_function(z_exit, ballistics)) == 1.0
     # burning stops: z is frozen after burnout
     assert float(ib.burn_rate(1.0, 3e8, ballistics)) == 0.0
@@ -188,7 +188,7 @@ def test_reduced_mass_slows_the_carrier(cfg):
     x_probe = 0.5 * (parts[2].engaged_from_m + cfg.weapon.mechanism.buffer_travel_m)
 
     def speed_at(traj):
-        rearward = traj.phase_index == 2
+        rearward = traj.phase_index == traj.phase_ends("rearward")[0]
         return np.interp(x_probe, traj.x[I("carrier_travel"), rearward], traj.x[I("carrier_velocity"), rearward])
 
     assert speed_at(th) < 0.97 * speed_at(tb)

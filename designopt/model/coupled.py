@@ -30,7 +30,7 @@ from designopt.hybrid import HybridSystem, Peak, Phase
 from designopt.model import mechanism as mech_model
 from designopt.model import robot as robot_model
 from designopt.model import weapon as wm
-from designopt.model.rigid_mount import MAX_DURATION, MAX_STEP, SAMPLES
+from designopt.model.rigid_mount import BORE_PHASES, MAX_DURATION, MAX_STEP, SAMPLES
 
 N_W = len(wm.WEAPON_STATES)
 
@@ -132,7 +132,8 @@ def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duratio
             guard=ca.Function(f"guard_{name}", [x, p], [g]),
             armed=ca.Function(f"armed_{name}", [x, p], [armed]),
             transition=None if trans is None else ca.Function(f"jump_{name}", [x, p], [trans]),
-            max_duration_s=max_duration, max_step_s=max_step * step_scale, samples=samples))
+            max_duration_s=max_duration, max_step_s=max_step * step_scale, samples=samples,
+            splits=(ca.Function(f"burnout_{name}", [x, p], [wm.burnout_guard(w, weapon)]),) if name in BORE_PHASES else ()))
         sig = [to_x(v) for v in robot_sig.values()] + [to_x(f["F_receiver"]), to_x(f["F_barrel"]),
                                                        to_x(f["F_carrier"]), f["p_breech"], f["p_chamber"]]
         signal_fns[name] = ca.Function(f"signals_{name}", [x, p], [ca.vertcat(*sig)])

@@ -21,6 +21,7 @@ STATES = ("t",) + wm.WEAPON_STATES + ("carrier_travel", "carrier_velocity",
 SCALES = (1e-2,) + wm.WEAPON_SCALES + (0.1, 5.0, 5.0, 5.0, 1e3)
 
 N_W = len(wm.WEAPON_STATES)
+BORE_PHASES = ("pre_start", "bore_closed", "bore_open")
 
 #: signals written to the time-history CSV, with units
 SIGNALS = (("p_mean", "Pa"), ("p_breech", "Pa"), ("p_chamber", "Pa"), ("F_sum", "N"),
@@ -96,7 +97,8 @@ def build(weapon: wm.Weapon, p: ca.SX, *, method="cvodes", rtol=1e-8, atol=1e-9,
             armed=ca.Function(f"armed_{name}", [x, p], [armed]),
             transition=None if trans is None else ca.Function(f"jump_{name}", [x, p], [trans]),
             max_duration_s=MAX_DURATION.get(name, interval_s), max_step_s=MAX_STEP[name] * step_scale,
-            samples=SAMPLES[name]))
+            samples=SAMPLES[name],
+            splits=(ca.Function(f"burnout_{name}", [x, p], [wm.burnout_guard(w, weapon)]),) if name in BORE_PHASES else ()))
         f = dict(f, F_sum=f["F_receiver"])
         signal_fns[name] = ca.Function(f"signals_{name}", [x, p], [ca.vertcat(*[f[s] for s, _ in SIGNALS])])
     bore = tuple(n for n in order if n in ("pre_start", "bore_closed", "bore_open"))

@@ -207,6 +207,11 @@ def guards(phase: str, t, w, travel, velocity, weapon: Weapon):
     raise ValueError(f"unknown phase {phase!r}")
 
 
+def burnout_guard(w, weapon: Weapon):
+    """Split guard of the bore phases: the grain burns out (psi reaches 1, dz/dt drops to 0)."""
+    return ib_model.burnt_out_z(weapon.ballistics) - _w(w, "burnt_thickness")
+
+
 def interval_guard(t, w, interval_s):
     """Guard of the ``wait`` phase: the next round is due ``interval_s`` after this one started."""
     return _w(w, "round_start_time") + interval_s - t
