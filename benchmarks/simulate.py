@@ -399,7 +399,7 @@ def main():
     sim_med, sim_times, traj = timed(lambda: designopt_simulate(model, rounds), args.repeats)
     schedule = model.schedule(rounds)
     print(f"model: {len(model.states)} states ({model.robot.n} DOF: {', '.join(model.robot.coordinates)}), "
-          f"{len(schedule)} phases in the schedule, {traj.t.size} samples")
+          f"{len(schedule)} phases in the schedule ({len(traj.segments)} segments), {traj.t.size} samples")
     print(f"build (robot + coupled model, CVODES integrators): {build_s:.3f} s (once)")
     print(f"simulate (library call, in process): median {sim_med:.3f} s  [{fmt_times(sim_times)}]")
     e2e_med, e2e_times, _ = timed(lambda: designopt_simulate(build_designopt(cfg), rounds), args.repeats)
@@ -511,6 +511,13 @@ def main():
     for (key, method), res in results.items():
         if res is not None:
             row(f"({key}) scipy {method}", res["metrics"])
+    if tight is not None:
+        print("relative difference vs designopt at tolerances / 100 (the reference for all):")
+        ref_metrics, tight_ref = tight, ref_metrics
+        row("designopt (default tolerances)", tight_ref)
+        for (key, method), res in results.items():
+            if res is not None:
+                row(f"({key}) scipy {method}", res["metrics"])
 
     # ---------------------------------------------------------------- summary
     print("\n== summary")
@@ -524,11 +531,14 @@ def main():
             continue
         best = min(done, key=lambda m: done[m]["median"])
         t_best = done[best]["median"]
-        line = (f"{label}: best scipy method {best} {t_best:.3f} s -> designopt is {t_best / sim_med:.1f}x faster "
-                f"(aim >= {aims[key]:g}x; {t_best / e2e_med:.1f}x counting designopt's build")
+        line = (f"{label}: best scipy method {best} {t_best:.3f} s; ratio scipy / designopt = {t_best / sim_med:.2f}"
+                f" (aim >= {aims[key]:g}; {t_best / e2e_med:.2f} counting designopt's build")
         if cli_med is not None:
-            line += f", {t_best / cli_med:.1f}x against the whole CLI process"
-        print(line + ")")
+            line += f", {t_best / cli_med:.2f} against the whole CLI process"
+        line += ")"
+        if t_best < sim_med:
+            line += f": scipy is {sim_med / t_best:.1f}x FASTER than designopt"
+        print(line)
         skipped = [m for (k, m), r in results.items() if k == key and r is None]
         if skipped:
             print(f"    not finished within {args.budget:g} s: {', '.join(skipped)} (lower bound on their time)")

@@ -291,29 +291,37 @@ class HybridSystem:
             f"(guard {g[-1]:.4g} at t = {xd[0, -1]:.6g} s, state {self._describe(xd[:, -1])})")
 
     def _refine_event(self, ph: Phase, x_left, p, h, g_left, g_right, which: int = -1):
-        """Newton's method on g(x(delta)) = 0 over one sample interval, d g / d delta = grad g . f.
+        """Safeguarded Newton on g(x(delta)) = 0 over one sample interval (d g / d delta = grad g . f).
 
-        Returns (delta, state at the event).
+        Keeps a bracket [lo, hi] with g(lo) > 0 >= g(hi) and bisects when a Newton step leaves it
+        or the integration fails (a collocation element across a kink). Returns (delta, state):
+        for a split, the last point before the kink, so its state carries the left-hand rates.
         """
+        rate = self._rate[(ph.name, which)]
+        lo, hi, x_lo = 0.0, h, np.asarray(x_left)
         delta = h * g_left / (g_left - g_right)
-        for _ in range(30):
-            xe = self._integrate(ph.name, x_left, p, delta, dense=False, short=True)[:, -1]
-            gv, gdot = (float(v) for v in self._rate[(ph.name, which)](xe, p)[:2])
-            delta_new = min(max(delta - (gv / gdot if gdot != 0 else 0.0), 0.0), h)
-            if abs(delta_new - delta) <= 1e-13 * h:
+        best = None
+        for _ in range(80):
+            try:
+                xe = self._integrate(ph.name, x_left, p, delta, short=True)[:, -1]
+                gv, gdot = (float(v) for v in rate(xe, p)[:2])
+            except SimulationError:
+                hi = delta
+                delta = 0.5 * (lo + hi)
+                continue
+            if gv > 0:
+                lo, x_lo = delta, xe
+            else:
+                hi = delta
+            best = (delta, xe)
+            step = gv / gdot if gdot != 0 else np.inf
+            candidate = delta - step
+            if abs(step) <= 1e-13 * h or hi - lo <= 1e-13 * h:
                 break
-            delta = delta_new
-        if which >= 0:
-            # a split sits on a kink of the right-hand side: end it just before, so the state at
-            # the split (and the graph's correction there) sees the left-hand rates
-            back = 1e-12 * h
-            while gv <= 0 and back < h:
-                xe = self._integrate(ph.name, x_left, p, max(delta - back, 0.0), short=True)[:, -1]
-                gv = float(self._rate[(ph.name, which)](xe, p)[0])
-                delta_used, back = max(delta - back, 0.0), back * 4
-            if back > 1e-12 * h:
-                delta = delta_used
-        return delta, xe
+            delta = candidate if lo < candidate < hi else 0.5 * (lo + hi)
+        if which >= 0 or best is None:
+            return lo, x_lo
+        return best
 
     def _find_peaks(self, traj: Trajectory, p) -> list[PeakHit]:
         hits = []

@@ -123,7 +123,8 @@ def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duratio
         else:
             trans = None
         if name == "settle":
-            max_duration, max_step, samples = duration_s, settle_max_step_s, max(50, int(duration_s / 1e-3) // 10)
+            # a time guard: the margin lets the search see it cross zero
+            max_duration, max_step, samples = 1.02 * duration_s, settle_max_step_s, max(50, int(duration_s / 1e-3) // 10)
         else:
             max_duration = MAX_DURATION.get(name, interval_s)
             max_step, samples = MAX_STEP[name], SAMPLES[name]

@@ -79,13 +79,17 @@ def _w(w, name):
 
 
 def initial_weapon_state(weapon: Weapon):
-    """w at ignition: grain at its start z, projectile seated, gas chamber full of ambient air."""
+    """w at ignition: grain at its start z, projectile seated, gas chamber full of ambient air.
+
+    The after-effect slots hold an ambient bore (breech pressure 0 gauge, port at the ambient
+    pressure and temperature) so that a weapon that never fires stays at rest.
+    """
     gs = weapon.gas_system
     k = weapon.ballistics.adiabatic_index
     p_atm = gs.atmospheric_pressure_Pa
     mass = p_atm * gs.dead_volume_m3 / AMBIENT_RT
-    energy = p_atm * gs.dead_volume_m3 / (k - 1)
-    return ca.vertcat(ib_model.initial_z(weapon.ballistics), 0, 0, mass, energy, 0, 0, 0, 0, 0, 0, 0)
+    energy = p_atm * (gs.dead_volume_m3 - weapon.ballistics.covolume_m3_kg * mass) / (k - 1)  # Noble-Abel, at p_atm
+    return ca.vertcat(ib_model.initial_z(weapon.ballistics), 0, 0, mass, energy, 0, 0, 0, p_atm, AMBIENT_RT, 0, 0)
 
 
 def bore_state(phase: str, t, w, weapon: Weapon):
@@ -175,7 +179,7 @@ def muzzle_transition(t, w, weapon: Weapon):
 def next_round_transition(t, w, weapon: Weapon):
     """A fresh round: bore reset, gas chamber kept (it has vented), the round's start time set."""
     w0 = initial_weapon_state(weapon)
-    out = [w0[i] for i in range(3)] + [w[3], w[4]] + [0] * 5 + [t, 0]
+    out = [w0[i] for i in range(3)] + [w[3], w[4]] + [w0[i] for i in range(5, 10)] + [t, 0]
     return ca.vertcat(*out)
 
 

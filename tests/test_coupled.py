@@ -1,0 +1,165 @@
+"""The robot under fire: the coupled model's physics, two integrators, and the CLI commands."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from designopt.config import load_config
+from designopt.robot_run import build_coupled, simulate
+from designopt.schema import replace_path
+
+ROOT = Path(__file__).resolve().parents[1]
+BURST = ROOT / "configs" / "paper_burst3_15deg.yaml"
+SINGLE = ROOT / "configs" / "paper_single_15deg.yaml"
+PEAKS = ("x_max_m", "z_max_m", "roll_max_rad", "pitch_max_rad", "bolt_stroke_m")
+
+
+def _cfg(path, **overrides):
+    cfg = load_config(path)[0]
+    for key, value in overrides.items():
+        cfg = replace_path(cfg, key.replace("__", "."), value)
+    return cfg
+
+
+@pytest.fixture(scope="module")
+def burst_cvodes():
+    # the burst ends at 0.204 s; 0.3 s keeps the first settling peaks
+    return simulate(_cfg(BURST, simulation__duration_s=0.3))
+
+
+def test_at_rest_without_firing_the_robot_stays_at_rest():
+    """The static equilibrium (gravity, supports, return spring on the carrier) is a rest state."""
+    cfg = _cfg(SINGLE, simulation__duration_s=1.0)
+    model = build_coupled(cfg)
+    x0 = np.asarray(model.x0([])).ravel()
+    traj = model.system.simulate(x0, [], ["settle"])
+    rm = model.robot
+    v = traj.x[[model.index(f"{c}_dot") for c in rm.coordinates]]
+    assert np.max(np.abs(v)) < 1e-9
+    q = traj.x[[model.index(c) for c in rm.coordinates]]
+    assert np.max(np.abs(q - model.q_rest[:, None])) < 1e-10
+
+
+def test_momentum_balance_over_a_shot_without_horizontal_ground():
+    """k_x = c_x = 0: the change of the total x momentum equals the x impulse of the gas force.
+
+    The firing forces between gun and carrier (piston, spring, buffer, stops) are internal pairs;
+    the gas force on the barrel is the only external force along X0 (gravity and the wheels'
+    normal forces are vertical)."""
+    cfg = _cfg(SINGLE, ground__k_x_N_m=0.0, ground__c_x_N_s_m=0.0, simulation__duration_s=0.08)
+    model = build_coupled(cfg)
+    rm = model.robot
+    x0 = np.asarray(model.x0([])).ravel()
+    traj = model.system.simulate(x0, [], model.schedule(1))
+    momentum = ca.Function("p", [rm.q, rm.qdot], [rm.linear_momentum[0]])
+    q_rows = [model.index(c) for c in rm.coordinates]
+    v_rows = [model.index(f"{c}_dot") for c in rm.coordinates]
+    end = traj.x_final
+    dp = float(momentum(end[q_rows], end[v_rows])) - float(momentum(x0[q_rows], x0[v_rows]))
+    impulse = end[model.index("impulse_gas_x")] + end[model.index("impulse_ground_x")]
+    assert end[model.index("impulse_ground_x")] == 0.0
+    assert abs(impulse) > 3.0  # about q v0 + beta omega v0 times cos(15 deg)^2, a real impulse
+    assert dp == pytest.approx(impulse, rel=5e-3)
+
+
+def test_firing_forces_are_internal_except_the_gas_force():
+    """Halving the return-spring preload changes the carrier's motion but not the momentum
+    balance: internal forces cannot move the system's momentum."""
+    cfg = _cfg(SINGLE, ground__k_x_N_m=0.0, ground__c_x_N_s_m=0.0, simulation__duration_s=0.08,
+               weapon__mechanism__spring_preload_N=30.0)
+    model = build_coupled(cfg)
+    rm = model.robot
+    x0 = np.asarray(model.x0([])).ravel()
+    traj = model.system.simulate(x0, [], model.schedule(1))
+    momentum = ca.Function("p", [rm.q, rm.qdot], [rm.linear_momentum[0]])
+    q_rows = [model.index(c) for c in rm.coordinates]
+    v_rows = [model.index(f"{c}_dot") for c in rm.coordinates]
+    dp = float(momentum(traj.x_final[q_rows], traj.x_final[v_rows]))
+    assert dp == pytest.approx(traj.x_final[model.index("impulse_gas_x")], rel=5e-3)
+
+
+def test_idas_and_collocation_agree_with_cvodes_on_the_burst(burst_cvodes):
+    """Acceptance: IDAS and collocation give the same peaks within 1 % for the paper burst."""
+    for method in ("idas", "collocation"):
+        other = simulate(_cfg(BURST, simulation__duration_s=0.3, integration__method=method))
+        for name in PEAKS:
+            assert other.metrics[name] == pytest.approx(burst_cvodes.metrics[name], rel=1e-2), (method, name)
+        np.testing.assert_allclose(other.metrics["muzzle_elevation_error_rad"],
+                                   burst_cvodes.metrics["muzzle_elevation_error_rad"], rtol=1e-2, atol=1e-6)
+
+
+def test_halving_tolerances_changes_peaks_by_less_than_half_a_percent(burst_cvodes):
+    tight = simulate(_cfg(BURST, simulation__duration_s=0.3, integration__rtol=5e-9, integration__atol=5e-10))
+    for name in PEAKS + ("wheel_load_min_N",):
+        assert tight.metrics[name] == pytest.approx(burst_cvodes.metrics[name], rel=5e-3), name
+
+
+def test_burst_rounds_fire_at_return_to_battery(burst_cvodes):
+    m = burst_cvodes.metrics
+    assert m["rounds"] == 3 and len(m["muzzle_elevation_error_rad"]) == 3
+    gaps = np.diff(m["shot_exit_times_s"])
+    assert np.allclose(gaps, 0.0685, rtol=0.02)  # the calibrated cycle, now on the moving robot
+    # the robot is still pitching when rounds 2 and 3 leave: they go elsewhere
+    assert abs(m["muzzle_elevation_error_rad"][1]) > 5 * abs(m["muzzle_elevation_error_rad"][0])
+
+
+def test_every_wheel_stays_loaded_and_peaks_are_physical(burst_cvodes):
+    m = burst_cvodes.metrics
+    assert m["wheel_load_min_N"] > 0
+    assert 0 < m["x_max_m"] < 5e-3 and 0 < m["pitch_max_rad"] < 0.05
+    assert m["bolt_stroke_m"] == pytest.approx(0.1127, rel=0.02)
+
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "designopt.cli", *map(str, args)], capture_output=True, text=True,
+                          cwd=ROOT, timeout=600)
+
+
+def test_simulate_cli_writes_its_run_dir(tmp_path):
+    out = tmp_path / "run"
+    r = run_cli("simulate", SINGLE, "--json", "--out", out, "--set", "simulation.duration_s=0.2")
+    assert r.returncode == 0, r.stderr
+    summary = json.loads(r.stdout)
+    assert summary == json.loads((out / "summary.json").read_text())
+    for key in ("x_max_m", "z_max_m", "roll_max_rad", "pitch_max_rad", "recoil_max_m", "bolt_stroke_m",
+                "wheel_load_min_N", "muzzle_elevation_error_rad", "muzzle_azimuth_error_rad", "settle_time_s",
+                "rounds", "method", "config_sha256", "designopt_version"):
+        assert key in summary, key
+    header = (out / "history.csv").read_text().splitlines()[0].split(",")
+    assert all("[" in h and h.endswith("]") for h in header)
+    for name in ("front_left_load [N]", "pitch [rad]", "pitch_dot [rad/s]", "F_sum [N]", "rear_force [N]"):
+        assert name in header, name
+    for png in ("dofs.png", "wheel_loads.png", "force.png"):
+        assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_simulate_rejects_a_weapon_only_config(tmp_path):
+    r = run_cli("simulate", ROOT / "configs" / "bren2_ss109.yaml", "--out", tmp_path / "run")
+    assert r.returncode == 2 and "robot" in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "run").exists()
+
+
+def test_check_prints_rest_state_and_sane_paper_baseline():
+    """Acceptance: static sinkage < 20 mm, bounce and pitch modes in 1-40 Hz, every wheel loaded."""
+    r = run_cli("check", ROOT / "configs" / "paper_experiment_0deg.yaml", "--json")
+    assert r.returncode == 0, r.stderr
+    report = json.loads(r.stdout)
+    assert report["sanity"]["static_sinkage_below_20mm"]
+    assert report["sanity"]["bounce_and_pitch_modes_within_1_40Hz"]
+    assert report["sanity"]["every_wheel_loaded_at_rest"]
+    labels = {m["label"] for m in report["modes"]}
+    assert {"z", "pitch", "roll", "x"} <= labels
+    text = run_cli("check", ROOT / "configs" / "paper_experiment_0deg.yaml")
+    assert "ground sinkage" in text.stdout and "Hz" in text.stdout
+
+
+def test_check_rejects_a_robot_that_cannot_stand():
+    # a front unit far too soft: compressed beyond its travel at rest
+    r = run_cli("check", SINGLE, "--set", "robot.suspension.front.stiffness_N_m=7000")
+    assert r.returncode == 2 and "travel" in r.stderr and "Traceback" not in r.stderr
