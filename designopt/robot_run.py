@@ -16,7 +16,9 @@ from designopt.model import robot as robot_model
 from designopt.schema import ConfigError
 
 #: the DOFs whose peaks (from the static equilibrium) the summary reports, with units
-PEAK_DOFS = (("x", "m"), ("z", "m"), ("roll", "rad"), ("pitch", "rad"), ("recoil", "m"))
+PEAK_DOFS = (("x", "m"), ("z", "m"), ("roll", "rad"), ("pitch", "rad"), ("recoil", "m"), ("y", "m"), ("yaw", "rad"))
+#: reported even when locked (0): the paper's DOFs; y and yaw only when a config frees them
+_ALWAYS = ("x", "z", "roll", "pitch", "recoil")
 
 
 def require_robot(cfg: Config, file: str) -> None:
@@ -63,13 +65,14 @@ def robot_metrics(model: coupled.CoupledModel, traj: Trajectory, signals: np.nda
     sig = dict(zip(model.signal_names, signals))
     out = {}
     deviation = {}
-    for name, _ in PEAK_DOFS:
+    for name, unit in PEAK_DOFS:
+        key = f"{name}_max_{unit}"
         if name in rm.coordinates:
             dev = traj.x[model.index(name)] - model.q_rest[rm.index(name)]
             deviation[name] = dev
-            out[f"{name}_max_m" if name in ("x", "z", "recoil") else f"{name}_max_rad"] = float(np.max(np.abs(dev)))
-        else:
-            out[f"{name}_max_m"] = 0.0
+            out[key] = float(np.max(np.abs(dev)))
+        elif name in _ALWAYS:
+            out[key] = 0.0
     out["bolt_stroke_m"] = float(np.max(traj.x[model.index("bolt")]))
     loads = np.vstack([sig[f"{w}_load"] for w in robot_model.WHEELS])
     out["wheel_load_min_N"] = float(loads.min())

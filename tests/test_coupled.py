@@ -163,3 +163,12 @@ def test_check_rejects_a_robot_that_cannot_stand():
     # a front unit far too soft: compressed beyond its travel at rest
     r = run_cli("check", SINGLE, "--set", "robot.suspension.front.stiffness_N_m=7000")
     assert r.returncode == 2 and "travel" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_lateral_and_yaw_dofs_are_a_config_change():
+    """NOTES 9: y and yaw are locked in the paper; freeing them is a config switch, no rewrite.
+    At 15 deg azimuth the firing force has a sideways component, so both move."""
+    run = simulate(_cfg(SINGLE, robot__dofs__lateral=True, robot__dofs__yaw=True, simulation__duration_s=0.1))
+    assert {"y", "yaw"} <= set(run.model.robot.coordinates)
+    assert run.metrics["y_max_m"] > 1e-7 and run.metrics["yaw_max_rad"] > 1e-7
+    assert run.metrics["wheel_load_min_N"] > 0
