@@ -610,8 +610,9 @@ def build_robot(robot: RobotParams, ground: GroundParams, *, azimuth_rad: float,
     delta = {"front_left": corner["front_left"][0], "front_right": corner["front_right"][0],
              "rear_left": corner["rear"][0], "rear_right": corner["rear"][0]}
     dl = ca.vertcat(*(corner[u][1] for u in UNITS))
-    k_units = ca.DM([units[u].stiffness_N_m for u in UNITS])
-    c_units = ca.DM([units[u].damping_N_s_m for u in UNITS])
+    # vertcat, not DM: stiffness and damping may be design variables (CasADi symbols)
+    k_units = ca.vertcat(*(units[u].stiffness_N_m for u in UNITS))
+    c_units = ca.vertcat(*(units[u].damping_N_s_m for u in UNITS))
 
     horizontal_y = robot.dofs.lateral or robot.dofs.yaw  # paper: rigid sideways (NOTES 9)
     anchors = {w: ca.Function("p", [q], [p])(np.zeros(len(names))) for w, p in contacts.items()}

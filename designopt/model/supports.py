@@ -170,7 +170,7 @@ def footing_coefficients(youngs_modulus, poisson_ratio, density, contact_radius)
     nu = poisson_ratio
     G = shear_modulus(youngs_modulus, nu)
     r0 = contact_radius
-    impedance = math.sqrt(density * G)
+    impedance = (density * G) ** 0.5  # ** rather than math.sqrt: the inputs may be CasADi symbols
     return FootingCoefficients(
         k_z=4.0 * G * r0 / (1.0 - nu),
         c_z=3.4 * r0 ** 2 * impedance / (1.0 - nu),
@@ -189,7 +189,7 @@ def hertz_from_linear(k_linear, reference_load):
     therefore the footing's own; the tangent stiffness at rest is 1.5 k_lin (the Hertz law
     stiffens with load).
     """
-    return k_linear ** 1.5 / math.sqrt(reference_load)
+    return k_linear ** 1.5 / reference_load ** 0.5
 
 
 def tire_hertz_coefficient(rubber_modulus, band_width, wheel_radius, band_height):
@@ -198,7 +198,7 @@ def tire_hertz_coefficient(rubber_modulus, band_width, wheel_radius, band_height
     E rubber Young's modulus (Pa), b band width (m), r_l wheel radius at the band (m), h band
     height (thickness, m).
     """
-    return math.sqrt(32.0) * rubber_modulus * band_width * math.sqrt(wheel_radius) / (3.0 * band_height)
+    return 32.0 ** 0.5 * rubber_modulus * band_width * wheel_radius ** 0.5 / (3.0 * band_height)
 
 
 @dataclass(frozen=True)
