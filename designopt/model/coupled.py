@@ -46,7 +46,7 @@ class CoupledModel:
     system: HybridSystem
     states: tuple
     x0: ca.Function                  # p -> initial state (static equilibrium, weapon ready)
-    q_rest: np.ndarray
+    q_rest: np.ndarray               # rest state of the nominal design
     rest: dict                       # static equilibrium report (robot.static_equilibrium)
     signals: dict                    # phase -> Function (x, p) -> signal column
     signal_names: tuple
@@ -71,8 +71,12 @@ def _weapon_forces_on_robot(rm: robot_model.RobotModel, weapon: wm.Weapon, phase
 
 def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duration_s: float,
           method="cvodes", rtol=1e-8, atol=1e-9, step_scale=1.0, interval_s=None,
-          settle_max_step_s=2e-4) -> CoupledModel:
-    """Compile the coupled hybrid system (``weapon`` may hold SX symbols of ``p``)."""
+          settle_max_step_s=2e-4, rest_guess=None) -> CoupledModel:
+    """Compile the coupled hybrid system (``robot`` and ``weapon`` may hold SX symbols of ``p``).
+
+    ``rest_guess``: for a symbolic model, the static equilibrium of the nominal design
+    (robot.static_equilibrium of a numeric model), from which the rest state is solved in p.
+    """
     rm = robot
     n = rm.n
     names = rm.coordinates
@@ -143,12 +147,25 @@ def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duratio
                           scales, p.numel(), method=method, rtol=rtol, atol=atol, state_names=states)
 
     # rest state: gravity, supports, the return spring holding the carrier against its front stop
-    F_static = mech_model.carrier_force(X, 0, 0, mech)
-    rest = robot_model.static_equilibrium(rm, Q_extra=rm.generalized_force(0, ca.substitute(F_static, rm.qdot, ca.DM.zeros(n))))
-    q_rest = np.asarray(rest["q_rest"], dtype=float)
-    x0 = ca.vertcat(0, wm.initial_weapon_state(weapon), q_rest, np.zeros(n), 0, 0)
-    return CoupledModel(rm, weapon, system, states, ca.Function("x0", [p], [x0]), q_rest, rest, signal_fns,
-                        sig_names, order, duration_s)
+    F_static = ca.substitute(mech_model.carrier_force(X, 0, 0, mech), rm.qdot, ca.DM.zeros(n))
+    Q_static = rm.generalized_force(0, F_static)
+    if rest_guess is None:
+        rest = robot_model.static_equilibrium(rm, Q_extra=Q_static)
+        q_rest = np.asarray(rest["q_rest"], dtype=float)
+        x0 = ca.Function("x0", [p], [ca.vertcat(0, wm.initial_weapon_state(weapon), q_rest, np.zeros(n), 0, 0)])
+    else:
+        # design parameters move the rest state: solve it as a CasADi rootfinder in p (its
+        # derivative is the implicit-function one), from the rest of the nominal design
+        rest = rest_guess
+        q_rest = np.asarray(rest["q_rest"], dtype=float)
+        eom_s = rm.eom(Q_static)
+        residual = ca.substitute(eom_s.K + eom_s.damping - eom_s.Q, rm.qdot, ca.DM.zeros(n))
+        solve = ca.rootfinder("rest_state", "newton", ca.Function("static", [rm.q, p], [residual]),
+                              {"abstol": 1e-9, "max_iter": 50})
+        pm = ca.MX.sym("p", p.numel())
+        w0 = ca.Function("w0", [p], [wm.initial_weapon_state(weapon)])
+        x0 = ca.Function("x0", [pm], [ca.vertcat(0, w0(pm), solve(ca.DM(q_rest), pm), ca.DM.zeros(n), 0, 0)])
+    return CoupledModel(rm, weapon, system, states, x0, q_rest, rest, signal_fns, sig_names, order, duration_s)
 
 
 def signals_along(model: CoupledModel, traj, p) -> np.ndarray:
