@@ -150,12 +150,16 @@ class Weapon:
         return z
 
     def initial_state(self):
+        """w at ignition: grain at its start, projectile seated, gas chamber full of ambient air, and
+        an ambient bore in the after-effect slots (0 gauge breech pressure, port at p_atm, air RT)."""
         gs = self.gs
         p_atm = gs.atmospheric_pressure_Pa
         w = np.zeros(N_W)
         w[0] = self.initial_z()
         w[3] = p_atm * gs.dead_volume_m3 / AMBIENT_RT
-        w[4] = p_atm * gs.dead_volume_m3 / (self.k - 1)
+        w[4] = p_atm * (gs.dead_volume_m3 - self.ib.covolume_m3_kg * w[3]) / (self.k - 1)  # Noble-Abel at p_atm
+        w[8] = p_atm
+        w[9] = AMBIENT_RT
         return w
 
     # -- gas system
@@ -274,6 +278,7 @@ class Weapon:
         return out
 
     def next_round_transition(self, t, w):
+        """A fresh round: bore and after-effect slots as at ignition, gas chamber kept, start time set."""
         out = self.initial_state()
         out[3], out[4] = w[3], w[4]
         out[10] = t
@@ -402,7 +407,7 @@ class CoupledNumpy:
         self.anchor = self.A0 + self.B
         self.order = (("pre_start",) if weapon.ballistics.ignition_pressure_Pa is not None else ()) + \
             ("bore_closed", "bore_open", "rearward", "return") + (("wait",) if interval_s is not None else ("lock",))
-        self.max_duration = dict(MAX_DURATION, settle=self.duration_s)
+        self.max_duration = dict(MAX_DURATION, settle=1.02 * self.duration_s)  # as designopt (margin past the time guard)
         if interval_s is not None:
             self.max_duration["wait"] = interval_s
 

@@ -424,7 +424,6 @@ def main():
         ttraj = designopt_simulate(tmodel, rounds)
         tight_s = time.perf_counter() - t0
         tight = designopt_metrics(tmodel, ttraj)
-        # evaluate the tight run's peaks at its own samples (same grid construction, finer steps only)
 
     # ---------------------------------------------------------------- numpy model check
     print("\n== (a) NumPy right-hand side (benchmarks/numpy_model.py): verification against the CasADi rhs")
@@ -433,13 +432,20 @@ def main():
     assert nm.schedule(rounds) == schedule, "schedule differs"
     x0_ca = np.asarray(model.x0([])).ravel()
     x0_np = nm.x0()
-    print(f"static equilibrium (numpy Newton) vs designopt's: max |dq| = {np.max(np.abs(x0_np - x0_ca)):.2e} "
-          f"(q_rest z = {model.q_rest[model.robot.index('z')] * 1e3:.4f} mm)")
+    iq = 1 + NM.N_W
+    dq = np.max(np.abs(x0_np[iq:iq + nm.n] - x0_ca[iq:iq + nm.n]))
+    dx0 = np.max(np.abs(x0_np - x0_ca) / np.maximum(np.abs(x0_ca), 1e-300 + 1e-12 * model.system.x_scale))
+    print(f"static equilibrium (numpy Newton) vs designopt's: max |dq| = {dq:.2e} (q_rest z = "
+          f"{model.q_rest[model.robot.index('z')] * 1e3:.4f} mm); whole x0: max relative difference {dx0:.1e}")
     rows, worst = verify_numpy(model, nm, traj, np.random.default_rng(20240601))
     print(f"{'phase':<12} {'rhs max rel err':>16}  {'(in state)':<22} {'guard/armed':>11} {'transition':>11}")
     for name, err, state, g, tr in rows:
         print(f"{name:<12} {err:16.2e}  {state:<22} {g:11.1e} {('-' if tr is None else f'{tr:.1e}'):>11}")
     print(f"worst relative rhs difference over all phases: {worst:.1e} (4 random states per phase)")
+    worst_jump = max([r[3] for r in rows] + [r[4] for r in rows if r[4] is not None])
+    if worst > 1e-6 or worst_jump > 1e-9 or dx0 > 1e-7:
+        print("WARNING: the NumPy transcription no longer matches designopt's equations (has the model changed?); "
+              "the (a) timings below are then not on the same equations")
     x_mid = traj.x[:, traj.t.size // 3]
     ph_mid = traj.segments[int(traj.phase_index[traj.t.size // 3])].phase
     cp = casadi_peer(model)

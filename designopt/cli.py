@@ -56,37 +56,51 @@ def _say(args, *lines):
         print(line, file=stream)
 
 
-def cmd_weapon(args) -> int:
-    from designopt.weapon_cmd import run_weapon_command
-    cfg, plain, rundir = _prepare(args)
-    summary = run_weapon_command(cfg, plain, rundir, args, say=lambda *l: _say(args, *l))
+def _run_command(args, run, check=None):
+    """Validate, then run ``run(cfg, plain, rundir, args, say)``; print its summary with --json."""
+    cfg, plain, rundir = _prepare(args, check=None if check is None else (lambda cfg: check(cfg, str(args.config))))
+    summary = run(cfg, plain, rundir, args, say=lambda *l: _say(args, *l))
     if args.json:
         print(json.dumps(summary, indent=2))
+    return summary, rundir.path
+
+
+def _require_success(summary: dict, what: str, artifact, advice: str) -> int:
+    """An optimizer's non-success is a failure: exit 4, saying where the last iterate is and what to try."""
+    if not summary["success"]:
+        raise CommandFailed(f"{what} did not converge (IPOPT: {summary['status']}); the last iterate is in "
+                            f"{artifact}. Try {advice}.")
+    return 0
+
+
+def cmd_weapon(args) -> int:
+    from designopt.weapon_cmd import run_weapon_command
+    _run_command(args, run_weapon_command)
     return 0
 
 
 def cmd_calibrate(args) -> int:
     from designopt.problems.calibration import check_calibration
     from designopt.weapon_cmd import run_calibrate_command
-    cfg, plain, rundir = _prepare(args, check=lambda cfg: check_calibration(cfg, str(args.config)))
-    summary = run_calibrate_command(cfg, plain, rundir, args, say=lambda *l: _say(args, *l))
-    if args.json:
-        print(json.dumps(summary, indent=2))
-    if not summary["success"]:
-        raise CommandFailed(f"calibration did not converge (IPOPT: {summary['status']}); the last iterate is in "
-                            f"{rundir.path / 'calibrated.yaml'}. Try wider bounds, a better start or more "
-                            f"calibration.max_iter.")
-    return 0
+    summary, out = _run_command(args, run_calibrate_command, check_calibration)
+    return _require_success(summary, "calibration", out / "calibrated.yaml",
+                            "wider bounds, a better start or more calibration.max_iter")
 
 
 def cmd_simulate(args) -> int:
     from designopt.robot_run import require_robot
     from designopt.simulate_cmd import run_simulate_command
-    cfg, plain, rundir = _prepare(args, check=lambda cfg: require_robot(cfg, str(args.config)))
-    summary = run_simulate_command(cfg, plain, rundir, args, say=lambda *l: _say(args, *l))
-    if args.json:
-        print(json.dumps(summary, indent=2))
+    _run_command(args, run_simulate_command, require_robot)
     return 0
+
+
+def cmd_optimize(args) -> int:
+    from designopt.optimize_cmd import run_optimize_command
+    from designopt.problems.optimize import check_design
+    summary, out = _run_command(args, run_optimize_command, check_design)
+    return _require_success(summary, "the design optimization", out / "optimized.yaml",
+                            "more design.max_iter, a looser design.tol, other starting values "
+                            "(design.variables[].initial) or wider bounds")
 
 
 def cmd_check(args) -> int:
@@ -111,6 +125,7 @@ COMMANDS = {
     "calibrate": (cmd_calibrate, "fit weapon parameters to target metrics with IPOPT"),
     "simulate": (cmd_simulate, "the robot-weapon transient under a single shot or a burst"),
     "check": (cmd_check, "validate a config; static equilibrium, natural frequencies, mode shapes, damping"),
+    "optimize": (cmd_optimize, "IPOPT design of suspension, tire and mount parameters for firing stability"),
 }
 
 

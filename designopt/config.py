@@ -54,6 +54,9 @@ class Integration:
                         default=1e-9, gt=0, le=1e-2)
     max_step_scale: float = param(unit="-", doc="multiplier on the per-phase bound of the integrator step", default=1.0,
                                   gt=0, le=100)
+    compile: bool = param(doc="cvodes / idas: compile each phase's right-hand side and its derivatives to C "
+                              "(gcc -O2, cached in $DESIGNOPT_CACHE or ~/.cache/designopt); falls back to the "
+                              "interpreted one, with a warning, without a working gcc", default=False)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -77,6 +80,38 @@ class Calibration:
 
 
 @dataclass(frozen=True, kw_only=True)
+class DesignVariable:
+    path: str = param(doc="config key path of the design parameter, e.g. robot.mount.stiffness_N_m")
+    lower: float = param(doc="lower bound (the parameter's unit)")
+    upper: float = param(doc="upper bound (the parameter's unit)")
+    initial: Optional[float] = param(doc="starting value (null: the config's value)", default=None)
+    scale: Optional[float] = param(doc="IPOPT sees value / scale (null: the starting value)", default=None, gt=0)
+
+    def check(self) -> None:
+        if self.upper <= self.lower:
+            raise ValueError("upper", f"a bound greater than lower = {self.lower}")
+        if self.initial is not None and not self.lower <= self.initial <= self.upper:
+            raise ValueError("initial", f"a value within [{self.lower:g}, {self.upper:g}]")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Design:
+    variables: tuple[DesignVariable, ...] = section_field(doc="design variables (config key paths) with bounds")
+    weights: dict[str, float] = param(doc="objective weights of the peak |pitch| and |x| from the rest state, each "
+                                          "normalized by its baseline value: pitch, x", default={"pitch": 1.0, "x": 1.0},
+                                      ge=0)
+    wheel_load_margin_N: float = param(unit="N", doc="every wheel keeps at least this load through the burst (no lift-off)",
+                                       default=20.0, ge=0)
+    max_iter: int = param(doc="IPOPT iteration limit", default=40, ge=1)
+    tol: float = param(unit="-", doc="IPOPT tolerance", default=1e-4, gt=0)
+
+    def check(self) -> None:
+        unknown = set(self.weights) - {"pitch", "x"}
+        if unknown:
+            raise ValueError("weights", f"weights of pitch and x only (got {sorted(unknown)})")
+
+
+@dataclass(frozen=True, kw_only=True)
 class Config:
     weapon: Weapon = section_field(doc="the rifle: ballistics, gas system, automatic mechanism")
     firing: Firing = section_field(doc="firing mode", default=Firing())
@@ -87,6 +122,7 @@ class Config:
     ground: Optional[GroundParams] = section_field(doc="the ground under the wheels", default=None)
     aim: Aim = section_field(doc="azimuth and elevation of the weapon", default=Aim())
     simulation: Simulation = section_field(doc="the transient of the robot under fire", default=Simulation())
+    design: Optional[Design] = section_field(doc="what `designopt optimize` chooses, and how", default=None)
 
     def check(self) -> None:
         if (self.robot is None) != (self.ground is None):

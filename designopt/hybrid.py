@@ -25,8 +25,18 @@ and every phase also bounds the step (``max_step_s``), see shared/reference/casa
 """
 from __future__ import annotations
 
+import hashlib
 import math
+import os
+import platform
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Optional, Sequence
 
 import casadi as ca
@@ -36,6 +46,12 @@ import numpy as np
 #: the event search integrates a phase in this many chunks of its maximum duration, stopping at the
 #: first chunk with a crossing (so it never integrates far past the event)
 _CHUNKS = 10
+
+#: C compiler and flags for ``compile=True`` (the compiler may be overridden by $DESIGNOPT_CC)
+_CC = "gcc"
+_CFLAGS = ("-O2", "-fPIC", "-shared")
+#: what ``_dae_source`` generates (part of the cache key: change it when the generated code changes)
+_RECIPE = "dae + blockwise jac + fwd1, v1"
 
 
 class SimulationError(RuntimeError):
@@ -123,15 +139,113 @@ class Trajectory:
         return np.column_stack([pk.x for pk in self.peaks]) if self.peaks else np.zeros((self.x.shape[0], 0))
 
 
+def _blockwise_jacobian(g: ca.Function, ins, outs) -> ca.Function:
+    """``g.jacobian()`` (same name, scheme and sparsity) with each block ``jacobian(out_i, in_j)``.
+
+    The integrator's Newton matrix of an interpreted DAE is ``jacobian(ode, x)``; built the same
+    way here, the compiled one agrees with it to the last bit, so compiled and interpreted runs take
+    the same steps (``g.jacobian()`` of all inputs at once differs by round-off, which changes the
+    step sequence, and event times and sensitivities then differ at tolerance level).
+    """
+    J = g.jacobian()
+    extra = [ca.SX.sym(J.name_in(g.n_in() + k), J.sparsity_in(g.n_in() + k)) for k in range(g.n_out())]
+    blocks = [ca.jacobian(o, i) for o in outs for i in ins]
+    for k, b in enumerate(blocks):
+        if b.sparsity() != J.sparsity_out(k):
+            raise RuntimeError(f"Jacobian block {J.name_out(k)} of {g.name()} has an unexpected sparsity")
+    return ca.Function(J.name(), list(ins) + extra, blocks, J.name_in(), J.name_out())
+
+
+def _dae_function(fname: str, dae: dict) -> ca.Function:
+    """An integrator DAE as a Function with the full dyn_in/dyn_out scheme (what ``ca.integrator`` takes)."""
+    none = ca.SX(0, 1)
+    ins = [ca.SX.sym("t"), dae["x"], ca.SX.sym("z", 0, 1), dae["p"], ca.SX.sym("u", 0, 1)]
+    return ca.Function(fname, ins, [dae["ode"], none, none, none], ca.dyn_in(), ca.dyn_out())
+
+
+def _dae_source(fd: ca.Function) -> str:
+    """C source of a DAE Function with the derivatives its integrators use (``_RECIPE``).
+
+    CasADi looks an external's derivatives up in its library by name, so they go into the same
+    file: the Jacobian (the integrator's Newton matrix, and the transposed products of adjoint
+    sensitivities, see ``_load_dae``) and the first forward derivative (forward sensitivities).
+    That is all first-order sensitivities need (cvodes runs without second-order correction).
+    Sensitivities of sensitivities (a Hessian through an integrator, or idas's forward
+    sensitivities, which use its second-order correction) would need the derivatives of these too
+    and fail with "Derivatives cannot be calculated for fwd1_dae_...": nothing here takes them,
+    and the model's second derivatives are NaN in places (the interpreted ones fail as well).
+    """
+    ins = fd.sx_in()
+    outs = fd.call(ins)
+    cg = ca.CodeGenerator(f"{fd.name()}.c")
+    for g in (fd, _blockwise_jacobian(fd, ins, outs), fd.forward(1)):
+        cg.add(g)
+    return cg.dump()
+
+
+def _build_library(exe: str, source: str, lib: Path) -> Optional[str]:
+    """Compile ``source`` to the shared library ``lib`` atomically; None, or why it failed."""
+    try:
+        with tempfile.TemporaryDirectory(prefix="designopt-cg-") as work:
+            c_file = Path(work) / f"{lib.stem}.c"
+            c_file.write_text(source)
+            handle, tmp = tempfile.mkstemp(prefix=f".{lib.name}.", suffix=".tmp", dir=lib.parent)
+            os.close(handle)
+            try:
+                run = subprocess.run([exe, *_CFLAGS, str(c_file), "-o", tmp, "-lm"], capture_output=True, text=True)
+                if run.returncode != 0:
+                    return f"{Path(exe).name} failed: " + (run.stderr.strip().splitlines() or
+                                                          [f"exit status {run.returncode}"])[-1]
+                os.replace(tmp, lib)
+            finally:
+                if os.path.exists(tmp):
+                    os.unlink(tmp)
+    except (OSError, subprocess.SubprocessError) as err:
+        return _last_line(err)
+    return None
+
+
+def _last_line(err: BaseException) -> str:
+    text = str(err).strip()
+    return text.splitlines()[-1] if text else type(err).__name__
+
+
+def _load_dae(fname: str, lib) -> Optional[ca.Function]:
+    """The compiled DAE ``fname`` of library ``lib`` (None if it cannot be loaded), wrapped so that
+    CasADi differentiates it with the same arithmetic as the interpreted SX DAE, and compiled and
+    interpreted runs take the very same integrator steps.
+
+    The integrator's Newton matrix is the MX Jacobian of this wrapper: ``ad_weight`` 1 makes it
+    reverse sweeps, which (the external's reverse mode disabled) are answered from the generated
+    blockwise ``jac_`` function, bit-identical to the interpreted ``jacobian(ode, x)``; forward
+    directions (forward sensitivities) go through the generated ``fwd1_`` (``jac_penalty`` -1:
+    never through the Jacobian), bit-identical to the interpreted forward mode. Adjoint
+    sensitivities use the transposed Jacobian. (By default CasADi would build the Newton matrix
+    from reverse directions, which differ from ``jacobian(ode, x)`` by round-off; the step
+    sequence then differs and so do the results, at tolerance level.)
+    """
+    try:
+        fe = ca.external(fname, str(lib), {"enable_reverse": False, "jac_penalty": -1})
+    except RuntimeError:
+        return None
+    args = fe.mx_in()
+    return ca.Function(f"{fname}_compiled", args, fe.call(args), fe.name_in(), fe.name_out(), {"ad_weight": 1})
+
+
 class HybridSystem:
     """A set of phases over one state vector, compiled once into integrators.
 
     x_scale: nominal magnitude of each state; integration runs in x / x_scale so one absolute
     tolerance serves states from 1e-6 kg to 1e8 Pa.
+    compile: generate each phase's integrator DAE (with its derivatives) as C, build it with gcc
+    -O2 (cached by a content hash in $DESIGNOPT_CACHE or ~/.cache/designopt) and load it with
+    ``casadi.external`` for cvodes / idas; falls back to the interpreted DAE, with a warning, when
+    the compiler is missing or fails. Collocation stays interpreted.
     """
 
     def __init__(self, phases: Sequence[Phase], peaks: Sequence[Peak], x_scale, n_p: int, *,
-                 method: str = "cvodes", rtol: float = 1e-8, atol: float = 1e-9, state_names=()):
+                 method: str = "cvodes", rtol: float = 1e-8, atol: float = 1e-9, state_names=(),
+                 compile: bool = False):
         if method not in ("cvodes", "idas", "collocation"):
             raise ValueError(f"unknown integrator method {method!r}; expected 'cvodes', 'idas' or 'collocation'")
         self.phases = {ph.name: ph for ph in phases}
@@ -142,6 +256,8 @@ class HybridSystem:
         self.method = method
         self.rtol, self.atol = rtol, atol
         self.state_names = tuple(state_names)
+        self.compile = bool(compile)
+        self._compiled: Optional[dict[str, Optional[ca.Function]]] = None   # phase -> compiled DAE
         self._end: dict[str, ca.Function] = {}
         self._search: dict[str, ca.Function] = {}
         self._short: dict[str, ca.Function] = {}
@@ -153,13 +269,12 @@ class HybridSystem:
 
     # -- compilation ---------------------------------------------------------------------------
     def _compile(self, ph: Phase) -> None:
-        xs = ca.SX.sym("xs", self.n_x)        # scaled state
-        p = ca.SX.sym("p", self.n_p)
-        dur = ca.SX.sym("duration")
-        scale = ca.DM(self.x_scale)
-        x = xs * scale
-        f = ph.rhs(x, p)
-        dae = {"x": xs, "p": ca.vertcat(p, dur), "ode": dur * f / scale}
+        p, dae = self._scaled_dae(ph)
+        if self.compile and self.method != "collocation":
+            if self._compiled is None:   # first phase: build every phase's library at once
+                self._compiled = self._compile_daes()
+            if self._compiled.get(ph.name) is not None:
+                dae = self._compiled[ph.name]
         grid = list(np.linspace(0, 1, ph.samples + 1)[1:])
         chunk = ph.max_duration_s / _CHUNKS
         if self.method == "collocation":
@@ -203,6 +318,68 @@ class HybridSystem:
                 de = ca.jtimes(e, xp, ph.rhs(xp, p))
                 self._peak_rate[(pk.name, ph.name)] = ca.Function(
                     f"{pk.name}_{ph.name}_rate", [xp, p], [e, de, ca.jtimes(de, xp, ph.rhs(xp, p))])
+
+    def _scaled_dae(self, ph: Phase):
+        """(p, the integrator DAE of ``ph``): scaled state, time-scaled, duration as the last parameter."""
+        xs = ca.SX.sym("xs", self.n_x)        # scaled state
+        p = ca.SX.sym("p", self.n_p)
+        dur = ca.SX.sym("duration")
+        scale = ca.DM(self.x_scale)
+        x = xs * scale
+        f = ph.rhs(x, p)
+        return p, {"x": xs, "p": ca.vertcat(p, dur), "ode": dur * f / scale}
+
+    def _compile_daes(self) -> dict[str, Optional[ca.Function]]:
+        """Every phase's integrator DAE compiled to C (gcc -O2) and loaded by ``casadi.external``.
+
+        Libraries are cached in $DESIGNOPT_CACHE (default ~/.cache/designopt) under a hash of
+        what their C source is generated from (the serialized DAE, the code-generation recipe
+        ``_RECIPE``, casadi version, machine, compiler and flags), so a warm cache costs neither
+        differentiation nor code generation. Missing ones are generated and compiled in parallel,
+        each under a temporary name then moved into place (atomic; concurrent runs may race
+        harmlessly). A phase whose library cannot be built (no compiler, compiler error) stays
+        interpreted (None); one line on stderr says so.
+        """
+        cc = os.environ.get("DESIGNOPT_CC", _CC)
+        cache = Path(os.environ.get("DESIGNOPT_CACHE") or Path.home() / ".cache" / "designopt")
+        out: dict[str, Optional[ca.Function]] = {}
+        todo = []
+        for ph in self.phases.values():
+            fname = "dae_" + re.sub(r"\W", "_", ph.name)   # a C identifier
+            fd = _dae_function(fname, self._scaled_dae(ph)[1])
+            key = hashlib.sha256("\0".join([_RECIPE, ca.__version__, platform.machine(), cc, *_CFLAGS,
+                                             fd.serialize()]).encode()).hexdigest()[:24]
+            lib = cache / f"{fname}_{key}.so"
+            out[ph.name] = _load_dae(fname, lib) if lib.exists() else None
+            if out[ph.name] is None:   # missing, or unreadable (e.g. truncated by a crash)
+                todo.append((ph.name, fname, fd, lib))
+        if not todo:
+            return out
+        failures = []
+        exe = shutil.which(cc)
+        if exe is None:
+            failures.append(f"compiler {cc!r} not found")
+        else:
+            try:
+                cache.mkdir(parents=True, exist_ok=True)
+                sources = [(name, fname, _dae_source(fd), lib) for name, fname, fd, lib in todo]
+            except (OSError, RuntimeError) as err:
+                failures.append(_last_line(err))
+                sources = []
+            with ThreadPoolExecutor(max_workers=max(1, min(len(sources), os.cpu_count() or 1))) as pool:
+                jobs = {name: pool.submit(_build_library, exe, source, lib) for name, _, source, lib in sources}
+            for name, fname, _, lib in sources:
+                error = jobs[name].result()
+                if error is None:
+                    out[name] = _load_dae(fname, lib)
+                    error = None if out[name] is not None else f"cannot load {lib}"
+                if error is not None:
+                    failures.append(error)
+        if failures:
+            n = sum(v is None for v in out.values())
+            print(f"designopt: warning: {n} of {len(out)} phase(s) not compiled, using the interpreted "
+                  f"right-hand side ({failures[0]})", file=sys.stderr)
+        return out
 
     def _integrate(self, name: str, x0, p, duration, dense: bool = False, search: bool = False, short: bool = False):
         """Integrate phase ``name`` over ``duration`` (s); returns the states at its output grid.

@@ -101,3 +101,21 @@ def robot_plots(t, dofs: dict, rest: dict, loads: dict, force, shot_times):
     fig.tight_layout()
     figs["force.png"] = fig
     return figs
+
+
+def overlay_plots(baseline, optimized):
+    """Baseline and optimized pitch and x from their rest states, for the burst (RobotRun each)."""
+    fig, axes = _figure(2, 1, height=2.6)
+    for run, label, style in ((baseline, "baseline", "--"), (optimized, "optimized", "-")):
+        model, traj = run.model, run.traj
+        rm = model.robot
+        for ax, name, scale, unit in ((axes[0], "pitch", 1e3, "mrad"), (axes[1], "x", 1e3, "mm")):
+            dev = traj.x[model.index(name)] - run.model.q_rest[rm.index(name)]
+            ax.plot(1e3 * traj.t, scale * dev, style, label=label)
+            ax.set_ylabel(f"{name} [{unit}]")
+            ax.grid(alpha=0.3)
+    axes[0].legend()
+    axes[0].set_title("Baseline and optimized design under the burst")
+    axes[1].set_xlabel("time [ms]")
+    fig.tight_layout()
+    return {"pitch_x.png": fig}

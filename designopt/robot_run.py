@@ -41,7 +41,8 @@ def build_coupled(cfg: Config, p=None, weapon=None) -> coupled.CoupledModel:
     interval = cfg.firing.interval_s if cfg.firing.mode == "fixed_interval" else None
     return coupled.build(build_robot_model(cfg), cfg.weapon if weapon is None else weapon, p,
                          duration_s=cfg.simulation.duration_s, method=integ.method, rtol=integ.rtol,
-                         atol=integ.atol, step_scale=integ.max_step_scale, interval_s=interval)
+                         atol=integ.atol, step_scale=integ.max_step_scale, interval_s=interval,
+                         compile=integ.compile)
 
 
 @dataclass

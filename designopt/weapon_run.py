@@ -64,7 +64,7 @@ class WeaponModel:
         integ = cfg.integration
         interval = cfg.firing.interval_s if cfg.firing.mode == "fixed_interval" else None
         mount = rm.build(cfg_sym.weapon, p, method=integ.method, rtol=integ.rtol, atol=integ.atol,
-                         step_scale=integ.max_step_scale, interval_s=interval)
+                         step_scale=integ.max_step_scale, interval_s=interval, compile=integ.compile)
         return cls(cfg, mount, tuple(paths), theta, p)
 
     def schedule(self, rounds: int):

@@ -52,3 +52,31 @@ def test_design_jacobian_matches_central_differences(design):
         assert np.all(np.abs(e_ad - e_fd) <= 2e-2 * np.abs(e_fd) + 1e-3), (PATHS[j], e_ad, e_fd)
     # the mount stiffness matters: a real sensitivity, not a zero compared with a zero
     assert np.max(np.abs(J[:, 1] * theta[1] / np.abs(value))) > 1e-2
+
+
+def test_optimize_command_reports_a_non_converged_run_and_keeps_the_last_iterate(tmp_path):
+    """max_iter = 1: exit 4, the status in summary.json, the last iterate saved as a valid config,
+    and a message that says what to try."""
+    import json
+    import subprocess
+    import sys
+    cfg_file = tmp_path / "opt.yaml"
+    cfg_file.write_text(
+        f"extends: {ROOT / 'configs' / 'paper_single_15deg.yaml'}\n"
+        "robot: {mount: {mode: elastic, stiffness_N_m: 5.0e+4, damping_N_s_m: 500.0, travel_m: 0.012}}\n"
+        "simulation: {duration_s: 0.12}\n"
+        "design:\n  variables:\n    - {path: robot.mount.stiffness_N_m, lower: 5.0e+3, upper: 5.0e+5}\n"
+        "  max_iter: 1\n")
+    out = tmp_path / "run"
+    r = subprocess.run([sys.executable, "-m", "designopt.cli", "optimize", str(cfg_file), "--out", str(out), "--json"],
+                       capture_output=True, text=True, timeout=900)
+    assert r.returncode == 4, r.stderr
+    assert "Try more design.max_iter" in r.stderr and "Traceback" not in r.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["success"] is False and summary["status"] == "Maximum_Iterations_Exceeded"
+    for key in ("objective_initial", "objective_final", "iterations", "wall_time_s", "design", "metrics_initial",
+                "metrics_final"):
+        assert key in summary
+    last = load_config(out / "optimized.yaml")[0]
+    assert last.robot.mount.stiffness_N_m == pytest.approx(summary["design"]["robot.mount.stiffness_N_m"]["final"])
+    assert (out / "report.md").exists() and (out / "pitch_x.png").read_bytes()[:4] == b"\x89PNG"

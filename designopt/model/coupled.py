@@ -71,13 +71,14 @@ def _weapon_forces_on_robot(rm: robot_model.RobotModel, weapon: wm.Weapon, phase
 
 def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duration_s: float,
           method="cvodes", rtol=1e-8, atol=1e-9, step_scale=1.0, interval_s=None,
-          settle_max_step_s=2e-4, rest_guess=None, extra_peaks=()) -> CoupledModel:
+          settle_max_step_s=2e-4, rest_guess=None, extra_peaks=(), compile=False) -> CoupledModel:
     """Compile the coupled hybrid system (``robot`` and ``weapon`` may hold SX symbols of ``p``).
 
     ``rest_guess``: for a symbolic model, the static equilibrium of the nominal design
     (robot.static_equilibrium of a numeric model), from which the rest state is solved in p.
-    ``extra_peaks``: coordinates whose maximum (``<name>_max``) and minimum (``<name>_min``)
-    over the whole run are located and differentiated (design metrics).
+    ``extra_peaks``: coordinates or robot signals whose maximum (``<name>_max``) and minimum
+    (``<name>_min``) over the whole run are located and differentiated (design metrics).
+    ``compile``: integrator DAEs compiled to C (``HybridSystem``'s ``compile``).
     """
     rm = robot
     n = rm.n
@@ -148,10 +149,12 @@ def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duratio
     peaks = [Peak("bolt_v_max", ca.Function("V", [x, p], [to_x(V)]), ("bore_open", "rearward"))]
     all_phases = tuple(ph.name for ph in phases)
     for name in extra_peaks:
-        coordinate = q[names.index(name)]
-        peaks += [Peak(f"{name}_max", ca.Function(f"{name}_up", [x, p], [coordinate]), all_phases),
-                  Peak(f"{name}_min", ca.Function(f"{name}_down", [x, p], [-coordinate]), all_phases)]
-    system = HybridSystem(phases, peaks, scales, p.numel(), method=method, rtol=rtol, atol=atol, state_names=states)
+        # a coordinate, or a robot signal (e.g. a wheel load)
+        value = q[names.index(name)] if name in names else to_x(robot_sig[name])
+        peaks += [Peak(f"{name}_max", ca.Function(f"{name}_up", [x, p], [value]), all_phases),
+                  Peak(f"{name}_min", ca.Function(f"{name}_down", [x, p], [-value]), all_phases)]
+    system = HybridSystem(phases, peaks, scales, p.numel(), method=method, rtol=rtol, atol=atol, state_names=states,
+                          compile=compile)
 
     # rest state: gravity, supports, the return spring holding the carrier against its front stop
     F_static = ca.substitute(mech_model.carrier_force(X, 0, 0, mech), rm.qdot, ca.DM.zeros(n))

@@ -67,10 +67,11 @@ class RigidMount:
 
 
 def build(weapon: wm.Weapon, p: ca.SX, *, method="cvodes", rtol=1e-8, atol=1e-9, step_scale=1.0,
-          interval_s=None) -> RigidMount:
+          interval_s=None, compile=False) -> RigidMount:
     """Compile the rigid-mount hybrid system; ``weapon`` may hold SX symbols from ``p``.
 
     ``interval_s``: fixed-interval fire (a ``wait`` phase); None: automatic fire.
+    ``compile``: integrator DAEs compiled to C (``HybridSystem``'s ``compile``).
     """
     x = ca.SX.sym("x", len(STATES))
     t, w, X, V = _split(x)
@@ -109,7 +110,7 @@ def build(weapon: wm.Weapon, p: ca.SX, *, method="cvodes", rtol=1e-8, atol=1e-9,
         Peak("p_chamber_max", ca.Function("p_c", [x, p], [signal_fns["rearward"](x, p)[2]]), ("bore_open", "rearward")),
     ]
     system = HybridSystem(phases, peaks, SCALES, p.numel(), method=method, rtol=rtol, atol=atol,
-                          state_names=STATES)
+                          state_names=STATES, compile=compile)
     w0 = wm.initial_weapon_state(weapon)
     x0 = ca.vertcat(0, w0, rest_travel(weapon.mechanism), 0, 0, 0, 0)
     return RigidMount(system, weapon, ca.Function("x0", [p], [x0]), signal_fns, order)

@@ -28,6 +28,8 @@ from designopt.schema import ConfigError, get_path, replace_path
 
 #: the DOFs whose extremes the design metrics track
 TRACKED = ("x", "pitch")
+#: signals whose minima the design metrics track (no lift-off)
+WHEEL_LOADS = tuple(f"{w}_load" for w in robot_model.WHEELS)
 
 
 def symbolic_config(cfg: Config, paths, file="design"):
@@ -61,11 +63,12 @@ class DesignModel:
         integ = cfg.integration
         model = coupled.build(rm, cfg_sym.weapon, p, duration_s=cfg.simulation.duration_s, method=integ.method,
                               rtol=integ.rtol, atol=integ.atol, step_scale=integ.max_step_scale,
-                              rest_guess=nominal.rest, extra_peaks=TRACKED)
+                              rest_guess=nominal.rest, extra_peaks=TRACKED + WHEEL_LOADS)
         return cls(cfg, tuple(paths), theta, model)
 
     def metric_names(self, rounds: int) -> list[str]:
         names = [f"{d}_{side}" for d in TRACKED for side in ("above", "below")]
+        names += [f"{w}_min_N" for w in WHEEL_LOADS]
         names += [f"muzzle_elevation_error_rad_{k}" for k in range(rounds)]
         names += [f"muzzle_azimuth_error_rad_{k}" for k in range(rounds)]
         return names
@@ -91,6 +94,11 @@ class DesignModel:
                 below = [j for j, pk in enumerate(traj.peaks) if pk.name == f"{d}_min"]
                 out.append(ca.mmax(ca.vertcat(*[x_peaks[row, j] for j in above])) - r)
                 out.append(r - ca.mmin(ca.vertcat(*[x_peaks[row, j] for j in below])))
+            sig = model.signals["settle"]  # robot signals are the same expressions in every phase
+            for w in WHEEL_LOADS:
+                row = model.signal_names.index(w)
+                lows = [j for j, pk in enumerate(traj.peaks) if pk.name == f"{w}_min"]
+                out.append(ca.mmin(ca.vertcat(*[sig(x_peaks[:, j], p)[row] for j in lows])))
             exits = traj.phase_ends("bore_open")
             el = [angles(direction(x_ends[q0:q0 + rm.n, k]))[0] - el0 for k in exits]
             az = [angles(direction(x_ends[q0:q0 + rm.n, k]))[1] - az0 for k in exits]

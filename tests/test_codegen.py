@@ -1,0 +1,114 @@
+"""integration.compile: the phases' integrator DAEs compiled to C give the interpreted results.
+
+The compiled libraries are cached in pytest's cache directory (``.pytest_cache``), so only the
+first run compiles (a few seconds for the weapon's five phases).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from designopt.config import load_config
+from designopt.schema import replace_path
+from designopt.weapon_run import WeaponModel
+
+ROOT = Path(__file__).resolve().parents[1]
+PATHS = ["weapon.ballistics.burn_coefficient", "weapon.gas_system.discharge_coefficient",
+         "weapon.mechanism.spring_preload_N"]
+NAMES = ["p_max_Pa", "v_muzzle_m_s", "t_cycle_s", "bolt_v_max_m_s", "bolt_stroke_m"]
+
+
+@pytest.fixture(scope="module")
+def cache_dir(request, tmp_path_factory):
+    cache = getattr(request.config, "cache", None)
+    return Path(cache.mkdir("designopt-codegen")) if cache is not None else tmp_path_factory.mktemp("codegen")
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return load_config(ROOT / "configs" / "bren2_ss109.yaml")[0]
+
+
+@pytest.fixture(scope="module")
+def interpreted(cfg):
+    model = WeaponModel.build(cfg, PATHS)
+    return model, model.numeric_metrics(model.simulate(1), 1)[0]
+
+
+@pytest.fixture(scope="module")
+def compiled(cfg, cache_dir):
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("DESIGNOPT_CACHE", str(cache_dir))
+        model = WeaponModel.build(replace_path(cfg, "integration.compile", True), PATHS)
+    return model, model.numeric_metrics(model.simulate(1), 1)[0]
+
+
+def test_every_phase_is_compiled(compiled):
+    system = compiled[0].mount.system
+    assert system.compile and set(system._compiled) == set(system.phases)
+    assert all(f is not None for f in system._compiled.values()), system._compiled
+    for name in system.phases:   # the integrators run on it
+        for F in (system._end[name], system._search[name], *system._short[name]):
+            assert F.get_function("dae").name() == f"dae_{name}_compiled"
+
+
+def test_compiled_cycle_metrics_match_the_interpreted_ones(interpreted, compiled):
+    (_, m0), (_, m1) = interpreted, compiled
+    assert m1.keys() == m0.keys()
+    for name, value in m0.items():
+        assert m1[name] == pytest.approx(value, rel=1e-6, abs=1e-300), name
+
+
+def test_compiled_metric_jacobian_matches_the_interpreted_one(interpreted, compiled):
+    """Forward sensitivities through CVODES with the compiled DAE's Jacobian and forward derivative."""
+    (model0, _), (model1, _) = interpreted, compiled
+    J0 = model0.metric_function(NAMES).jacobian_at(model0.theta)
+    J1 = model1.metric_function(NAMES).jacobian_at(model1.theta)
+    assert np.all(np.isfinite(J1)) and np.count_nonzero(J0) >= 11
+    np.testing.assert_allclose(J1, J0, rtol=1e-5, atol=0)
+
+
+def test_a_warm_cache_does_not_compile(cfg, cache_dir, compiled, monkeypatch, tmp_path, capsys):
+    """The second build finds every library in the cache: no compiler needed, no warning."""
+    monkeypatch.setenv("DESIGNOPT_CACHE", str(cache_dir))
+    monkeypatch.setenv("PATH", str(tmp_path))   # no gcc on the PATH
+    model = WeaponModel.build(replace_path(cfg, "integration.compile", True), PATHS)
+    assert all(f is not None for f in model.mount.system._compiled.values())
+    assert capsys.readouterr().err == ""
+
+
+@pytest.mark.parametrize("how", ["no compiler on the PATH", "compiler fails"])
+def test_without_a_working_compiler_the_run_falls_back_with_a_warning(cfg, interpreted, how, monkeypatch,
+                                                                     tmp_path, capsys):
+    monkeypatch.setenv("DESIGNOPT_CACHE", str(tmp_path / "cache"))   # empty: every phase needs gcc
+    if how == "no compiler on the PATH":
+        monkeypatch.setenv("PATH", str(tmp_path))
+    else:
+        fake = tmp_path / "bin" / "gcc"
+        fake.parent.mkdir()
+        fake.write_text("#!/bin/sh\necho 'fake-gcc: internal compiler error' >&2\nexit 1\n")
+        fake.chmod(0o755)
+        monkeypatch.setenv("PATH", f"{fake.parent}:/usr/bin:/bin")
+    model = WeaponModel.build(replace_path(cfg, "integration.compile", True))
+    metrics = model.numeric_metrics(model.simulate(1), 1)[0]
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "warning" in err and "interpreted" in err, err
+    assert all(f is None for f in model.mount.system._compiled.values())
+    assert metrics["v_muzzle_m_s"] == pytest.approx(interpreted[1]["v_muzzle_m_s"], rel=1e-6)
+    cache = tmp_path / "cache"
+    assert not (cache.exists() and any(cache.iterdir())), "no library or temporary file is left behind"
+
+
+def test_idas_runs_on_the_compiled_dae_too(cfg, cache_dir, monkeypatch):
+    """The same libraries (same DAE, same hash) serve IDAS."""
+    monkeypatch.setenv("DESIGNOPT_CACHE", str(cache_dir))
+    idas = replace_path(cfg, "integration.method", "idas")
+    runs = []
+    for compile_ in (False, True):
+        model = WeaponModel.build(replace_path(idas, "integration.compile", compile_), PATHS)
+        runs.append(model.numeric_metrics(model.simulate(1), 1)[0])
+    assert all(f is not None for f in model.mount.system._compiled.values())
+    for name, value in runs[0].items():
+        assert runs[1][name] == pytest.approx(value, rel=1e-6, abs=1e-300), name
