@@ -332,7 +332,7 @@ class CoupledNumpy:
         if robot.mount.mode == "rigid":
             locked.add("recoil")
         self.coordinates = tuple(c for c in ALL_COORDINATES if c not in locked)
-        self.n = n = len(self.coordinates)
+        self.n = len(self.coordinates)
         self.free = np.array([ALL_COORDINATES.index(c) for c in self.coordinates])
         self.states = (("t",) + WEAPON_STATES + self.coordinates + tuple(f"{c}_dot" for c in self.coordinates)
                        + ("impulse_gas_x", "impulse_ground_x"))

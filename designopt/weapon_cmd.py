@@ -10,7 +10,7 @@ from designopt.config import Config
 from designopt.model import rigid_mount as rm
 from designopt.rundir import RunDir
 from designopt.schema import to_plain
-from designopt.weapon_run import PAPER_VALUES, ROUND_METRICS, WeaponModel, energy_balance, time_history
+from designopt.weapon_run import PAPER_VALUES, WeaponModel, energy_balance, time_history
 
 
 def comparison_table(metrics: dict, reference: dict, title=("quantity", "computed", "paper", "rel. error")) -> list[str]:

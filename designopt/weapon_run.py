@@ -10,7 +10,7 @@ from designopt.config import Config
 from designopt.hybrid import HybridFunction, Trajectory
 from designopt.model import ballistics as ib_model
 from designopt.model import rigid_mount as rm
-from designopt.schema import ConfigError, get_path, replace_path
+from designopt.symbolic import symbolic_config
 
 #: the paper's model values (shared/paper/NOTES.md, headline table) for the comparison table
 PAPER_VALUES = {"p_max_Pa": 347.11e6, "v_muzzle_m_s": 865.93, "t_cycle_s": 0.0685,
@@ -37,17 +37,6 @@ ROUND_METRICS = (
 )
 
 
-def symbolic(cfg: Config, paths):
-    """Replace the values at ``paths`` by SX symbols: (config with symbols, p, numeric values)."""
-    p = ca.SX.sym("p", len(paths))
-    values = np.array([float(get_path(cfg, path, file="parameters")) for path in paths])
-    for i, path in enumerate(paths):
-        if not path.startswith("weapon."):
-            raise ConfigError("parameters", path, path, "a key path under weapon.")
-        cfg = replace_path(cfg, path, p[i], file="parameters")
-    return cfg, p, values
-
-
 @dataclass
 class WeaponModel:
     """The compiled rigid-mount system plus the metric graph for ``paths`` as free parameters."""
@@ -60,7 +49,7 @@ class WeaponModel:
 
     @classmethod
     def build(cls, cfg: Config, paths=()):
-        cfg_sym, p, theta = symbolic(cfg, list(paths))
+        cfg_sym, p, theta = symbolic_config(cfg, list(paths), prefix="weapon.")
         integ = cfg.integration
         interval = cfg.firing.interval_s if cfg.firing.mode == "fixed_interval" else None
         mount = rm.build(cfg_sym.weapon, p, method=integ.method, rtol=integ.rtol, atol=integ.atol,

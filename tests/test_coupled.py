@@ -46,13 +46,8 @@ def test_at_rest_without_firing_the_robot_stays_at_rest():
     assert np.max(np.abs(q - model.q_rest[:, None])) < 1e-10
 
 
-def test_momentum_balance_over_a_shot_without_horizontal_ground():
-    """k_x = c_x = 0: the change of the total x momentum equals the x impulse of the gas force.
-
-    The firing forces between gun and carrier (piston, spring, buffer, stops) are internal pairs;
-    the gas force on the barrel is the only external force along X0 (gravity and the wheels'
-    normal forces are vertical)."""
-    cfg = _cfg(SINGLE, ground__k_x_N_m=0.0, ground__c_x_N_s_m=0.0, simulation__duration_s=0.08)
+def _momentum_change_and_impulse(cfg):
+    """(change of the total x momentum over the run, x impulse of the external forces) of a config."""
     model = build_coupled(cfg)
     rm = model.robot
     x0 = np.asarray(model.x0([])).ravel()
@@ -62,26 +57,29 @@ def test_momentum_balance_over_a_shot_without_horizontal_ground():
     v_rows = [model.index(f"{c}_dot") for c in rm.coordinates]
     end = traj.x_final
     dp = float(momentum(end[q_rows], end[v_rows])) - float(momentum(x0[q_rows], x0[v_rows]))
-    impulse = end[model.index("impulse_gas_x")] + end[model.index("impulse_ground_x")]
     assert end[model.index("impulse_ground_x")] == 0.0
+    return dp, end[model.index("impulse_gas_x")] + end[model.index("impulse_ground_x")]
+
+
+def test_momentum_balance_over_a_shot_without_horizontal_ground():
+    """k_x = c_x = 0: the change of the total x momentum equals the x impulse of the gas force.
+
+    The firing forces between gun and carrier (piston, spring, buffer, stops) are internal pairs;
+    the gas force on the barrel is the only external force along X0 (gravity and the wheels'
+    normal forces are vertical)."""
+    dp, impulse = _momentum_change_and_impulse(
+        _cfg(SINGLE, ground__k_x_N_m=0.0, ground__c_x_N_s_m=0.0, simulation__duration_s=0.08))
     assert abs(impulse) > 3.0  # about q v0 + beta omega v0 times cos(15 deg)^2, a real impulse
     assert dp == pytest.approx(impulse, rel=5e-3)
 
 
 def test_firing_forces_are_internal_except_the_gas_force():
-    """Halving the return-spring preload changes the carrier's motion but not the momentum
-    balance: internal forces cannot move the system's momentum."""
-    cfg = _cfg(SINGLE, ground__k_x_N_m=0.0, ground__c_x_N_s_m=0.0, simulation__duration_s=0.08,
-               weapon__mechanism__spring_preload_N=30.0)
-    model = build_coupled(cfg)
-    rm = model.robot
-    x0 = np.asarray(model.x0([])).ravel()
-    traj = model.system.simulate(x0, [], model.schedule(1))
-    momentum = ca.Function("p", [rm.q, rm.qdot], [rm.linear_momentum[0]])
-    q_rows = [model.index(c) for c in rm.coordinates]
-    v_rows = [model.index(f"{c}_dot") for c in rm.coordinates]
-    dp = float(momentum(traj.x_final[q_rows], traj.x_final[v_rows]))
-    assert dp == pytest.approx(traj.x_final[model.index("impulse_gas_x")], rel=5e-3)
+    """A weaker return spring changes the carrier's motion but not the momentum balance:
+    internal forces cannot move the system's momentum."""
+    dp, impulse = _momentum_change_and_impulse(
+        _cfg(SINGLE, ground__k_x_N_m=0.0, ground__c_x_N_s_m=0.0, simulation__duration_s=0.08,
+             weapon__mechanism__spring_preload_N=30.0))
+    assert dp == pytest.approx(impulse, rel=5e-3)
 
 
 def test_idas_and_collocation_agree_with_cvodes_on_the_burst(burst_cvodes):

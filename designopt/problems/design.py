@@ -24,25 +24,12 @@ from designopt.config import Config
 from designopt.hybrid import HybridFunction
 from designopt.model import coupled
 from designopt.model import robot as robot_model
-from designopt.schema import ConfigError, get_path, replace_path
+from designopt.symbolic import symbolic_config
 
 #: the DOFs whose extremes the design metrics track
 TRACKED = ("x", "pitch")
 #: signals whose minima the design metrics track (no lift-off)
 WHEEL_LOADS = tuple(f"{w}_load" for w in robot_model.WHEELS)
-
-
-def symbolic_config(cfg: Config, paths, file="design"):
-    """(config with SX symbols at ``paths``, p, nominal values)."""
-    p = ca.SX.sym("p", len(paths))
-    values = []
-    for i, path in enumerate(paths):
-        value = get_path(cfg, path, file=file)
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(file, path, value, "the key path of a number")
-        values.append(float(value))
-        cfg = replace_path(cfg, path, p[i], file=file)
-    return cfg, p, np.array(values)
 
 
 @dataclass
@@ -57,7 +44,7 @@ class DesignModel:
         from designopt.robot_run import build_robot_model
         nominal = coupled.build(build_robot_model(cfg), cfg.weapon, ca.SX.sym("p", 0),
                                 duration_s=cfg.simulation.duration_s)  # checks that the robot stands
-        cfg_sym, p, theta = symbolic_config(cfg, list(paths))
+        cfg_sym, p, theta = symbolic_config(cfg, list(paths), file="design")
         rm = robot_model.build_robot(cfg_sym.robot, cfg_sym.ground, azimuth_rad=math.radians(cfg.aim.azimuth_deg),
                                      elevation_rad=math.radians(cfg.aim.elevation_deg))
         integ = cfg.integration
