@@ -194,3 +194,19 @@ def test_reduced_mass_slows_the_carrier(cfg):
     assert speed_at(th) < 0.97 * speed_at(tb)
     assert mh["t_cycle_s"] > 1.02 * mb["t_cycle_s"]
     assert mh["bolt_stroke_m"] == pytest.approx(mb["bolt_stroke_m"], rel=0.01)
+
+
+def test_collocation_agrees_with_cvodes_and_converges_with_the_mesh(cfg, run):
+    """The second transcription (Radau IIA collocation on a fixed mesh) gives the same cycle, and
+    doubling the mesh (halving every element) changes the summary by less than 0.5 %."""
+    _, _, m_cvodes = run
+    def metrics(c):
+        model = WeaponModel.build(c)
+        return model.numeric_metrics(model.simulate(1), 1)[0]
+
+    coll = replace_path(cfg, "integration.method", "collocation")
+    m1 = metrics(coll)
+    m2 = metrics(replace_path(coll, "integration.max_step_scale", 0.5))
+    for name in PAPER_VALUES:
+        assert m1[name] == pytest.approx(m_cvodes[name], rel=1e-2), name
+        assert m2[name] == pytest.approx(m1[name], rel=5e-3), name
