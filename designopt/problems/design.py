@@ -50,7 +50,7 @@ class DesignModel:
         integ = cfg.integration
         model = coupled.build(rm, cfg_sym.weapon, p, duration_s=cfg.simulation.duration_s, method=integ.method,
                               rtol=integ.rtol, atol=integ.atol, step_scale=integ.max_step_scale,
-                              rest_guess=nominal.rest, extra_peaks=TRACKED + WHEEL_LOADS)
+                              rest_guess=nominal.rest, extra_peaks=TRACKED + WHEEL_LOADS, compile=integ.compile)
         return cls(cfg, tuple(paths), theta, model)
 
     def metric_names(self, rounds: int) -> list[str]:
