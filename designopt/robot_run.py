@@ -78,13 +78,13 @@ def robot_metrics(model: coupled.CoupledModel, traj: Trajectory, signals: np.nda
     loads = np.vstack([sig[f"{w}_load"] for w in robot_model.WHEELS])
     out["wheel_load_min_N"] = float(loads.min())
     out["wheel_load_min_by_wheel_N"] = {w: float(loads[i].min()) for i, w in enumerate(robot_model.WHEELS)}
-    e_rest = np.asarray(ca.Function("e", [rm.q], [rm.barrel_direction])(model.q_rest)).ravel()
-    el0, az0 = barrel_angles(e_rest)
+    direction = ca.Function("e", [rm.q], [rm.barrel_direction])
+    el0, az0 = barrel_angles(direction(model.q_rest))
     elevation, azimuth, exit_times = [], [], []
     q_slice = slice(model.index(rm.coordinates[0]), model.index(rm.coordinates[0]) + rm.n)
-    direction = ca.Function("e", [rm.q], [rm.barrel_direction])
+    x_ends = traj.x_ends()
     for k in traj.phase_ends("bore_open"):
-        x_exit = traj.x_ends()[:, k]
+        x_exit = x_ends[:, k]
         el, az = barrel_angles(direction(x_exit[q_slice]))
         elevation.append(el - el0)
         azimuth.append(az - az0)
