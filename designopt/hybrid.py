@@ -381,7 +381,7 @@ class HybridSystem:
                   f"right-hand side ({failures[0]})", file=sys.stderr)
         return out
 
-    def _integrate(self, name: str, x0, p, duration, dense: bool = False, search: bool = False, short: bool = False):
+    def _integrate(self, name: str, x0, p, duration, search: bool = False, short: bool = False):
         """Integrate phase ``name`` over ``duration`` (s); returns the states at its output grid.
 
         ``search``: the chunked event search; ``short``: an interval no longer than one search
@@ -442,7 +442,7 @@ class HybridSystem:
         h = ph.max_duration_s / (ph.samples * _CHUNKS)
         x_left, elapsed, kept = np.asarray(x0, dtype=float), 0.0, []
         for _ in range(_CHUNKS):
-            xd = self._integrate(ph.name, x_left, p, h * ph.samples, dense=True, search=True)
+            xd = self._integrate(ph.name, x_left, p, h * ph.samples, search=True)
             xd = np.hstack([x_left[:, None], xd])
             g = np.asarray(ph.guard.map(xd.shape[1])(xd, p)).ravel()
             armed = (np.asarray(ph.armed.map(xd.shape[1])(xd, p)).ravel() > 0 if ph.armed is not None
@@ -528,7 +528,7 @@ class HybridSystem:
                 hi = seg.duration if j == in_seg[-1] else traj.t[j + 1] - seg.t_start
                 t_peak = self._refine_peak(pk, seg, p, lo, x_lo, hi)
                 tau = t_peak / seg.duration
-                xe = (self._integrate(seg.phase, x_lo, p, t_peak - lo, dense=False, short=True)[:, -1]
+                xe = (self._integrate(seg.phase, x_lo, p, t_peak - lo, short=True)[:, -1]
                       if t_peak > lo else np.asarray(x_lo))
                 hits.append(PeakHit(pk.name, seg_i, tau, seg.t_start + tau * seg.duration,
                                     float(pk.expr(xe, p)), np.asarray(xe).ravel()))
@@ -545,7 +545,7 @@ class HybridSystem:
         t0 = lo
 
         def slope(t_local):
-            x = (self._integrate(seg.phase, x_lo, p, t_local - t0, dense=False, short=True)[:, -1]
+            x = (self._integrate(seg.phase, x_lo, p, t_local - t0, short=True)[:, -1]
                  if t_local > t0 else x_lo)
             return float(rate(x, p)[1])
 

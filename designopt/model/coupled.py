@@ -60,15 +60,6 @@ class CoupledModel:
         return self.states.index(name)
 
 
-def _weapon_forces_on_robot(rm: robot_model.RobotModel, weapon: wm.Weapon, phase: str, t, w):
-    """(Q of the weapon, forces dict) in ``phase`` with the carrier on the robot's bolt DOF."""
-    b = rm.index("bolt")
-    X, V = rm.q[b], rm.qdot[b]
-    dw, f = wm.weapon_rates(phase, t, w, X, V, weapon)
-    Q = rm.generalized_force(f["F_barrel"], f["F_carrier"])
-    return dw, f, Q
-
-
 def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duration_s: float,
           method="cvodes", rtol=1e-8, atol=1e-9, step_scale=1.0, interval_s=None,
           settle_max_step_s=2e-4, rest_guess=None, extra_peaks=(), compile=False) -> CoupledModel:

@@ -14,7 +14,7 @@ import numpy as np
 
 from designopt.hybrid import HybridSystem, Peak, Phase
 from designopt.model import weapon as wm
-from designopt.model.mechanism import rest_travel
+from designopt.model.mechanism import blagonravov_acceleration, rest_travel
 
 STATES = ("t",) + wm.WEAPON_STATES + ("carrier_travel", "carrier_velocity",
                                       "impulse_barrel", "impulse_receiver", "work_on_projectile")
@@ -45,7 +45,6 @@ def rates(phase: str, x, weapon: wm.Weapon):
     t, w, X, V = _split(x)
     dw, f = wm.weapon_rates(phase, t, w, X, V, weapon)
     mech = weapon.mechanism
-    from designopt.model.mechanism import blagonravov_acceleration
     dV = blagonravov_acceleration(X, V, f["F_carrier"], mech)
     ib = weapon.ballistics
     p_work = ib.bore_area_m2 * f["p_mean"] * w[1] if phase in ("bore_closed", "bore_open") else 0
@@ -103,7 +102,8 @@ def build(weapon: wm.Weapon, p: ca.SX, *, method="cvodes", rtol=1e-8, atol=1e-9,
         f = dict(f, F_sum=f["F_receiver"])
         signal_fns[name] = ca.Function(f"signals_{name}", [x, p], [ca.vertcat(*[f[s] for s, _ in SIGNALS])])
     bore = tuple(n for n in order if n in ("pre_start", "bore_closed", "bore_open"))
-    in_bore_p = _phase_switch(signal_fns, bore, x, p, 0)
+    # the mean pressure (signal row 0) is the same expression in every bore phase
+    in_bore_p = signal_fns[bore[-1]](x, p)[0]
     peaks = [
         Peak("p_max", ca.Function("p_mean", [x, p], [in_bore_p]), tuple(n for n in bore if n != "pre_start")),
         Peak("bolt_v_max", ca.Function("V", [x, p], [V]), ("bore_open", "rearward")),
@@ -114,11 +114,6 @@ def build(weapon: wm.Weapon, p: ca.SX, *, method="cvodes", rtol=1e-8, atol=1e-9,
     w0 = wm.initial_weapon_state(weapon)
     x0 = ca.vertcat(0, w0, rest_travel(weapon.mechanism), 0, 0, 0, 0)
     return RigidMount(system, weapon, ca.Function("x0", [p], [x0]), signal_fns, order)
-
-
-def _phase_switch(signal_fns, phases, x, p, row):
-    # the mean pressure expression is the same in every bore phase; take the first
-    return signal_fns[phases[-1]](x, p)[row]
 
 
 def signals_along(model: RigidMount, traj, p) -> np.ndarray:

@@ -55,7 +55,6 @@ WEAPON_STATES = ("burnt_thickness", "projectile_velocity", "projectile_travel", 
 #: nominal magnitudes, for the integrator's scaling
 WEAPON_SCALES = (1.0, 1e3, 0.1, 1e-5, 1e2, 1e8, 1e3, 1e-2, 1e8, 1e6, 1e-2, 1e-2)
 
-PHASES = ("pre_start", "bore_closed", "bore_open", "rearward", "return", "lock", "wait")
 
 
 @dataclass(frozen=True, kw_only=True)
