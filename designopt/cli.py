@@ -12,6 +12,7 @@ from pathlib import Path
 
 from designopt import __version__
 from designopt.config import load_config
+from designopt.export_cmd import FORMATS
 from designopt.hybrid import SimulationError
 from designopt.rundir import RunDir, RunDirError, prepare_run_dir
 from designopt.schema import ConfigError
@@ -98,9 +99,20 @@ def cmd_optimize(args) -> int:
     from designopt.optimize_cmd import run_optimize_command
     from designopt.problems.optimize import check_design
     summary, out = _run_command(args, run_optimize_command, check_design)
+    violated = summary.get("violated_constraints") or {}
+    if violated:
+        unmet = ", ".join(f"{k} (by {v:.3g})" for k, v in violated.items())
+        return _require_success(summary, f"the design optimization (constraints not met: {unmet})",
+                                out / "optimized.yaml", "relaxing design.constraints or "
+                                "design.wheel_load_margin_N, wider bounds, or more design.multistart.starts")
     return _require_success(summary, "the design optimization", out / "optimized.yaml",
                             "more design.max_iter, a looser design.tol, other starting values "
-                            "(design.variables[].initial) or wider bounds")
+                            "(design.variables[].initial), more design.multistart.starts or wider bounds")
+
+
+def cmd_export(args) -> int:
+    from designopt.export_cmd import run_export_command
+    return run_export_command(args)
 
 
 def cmd_check(args) -> int:
@@ -126,7 +138,19 @@ COMMANDS = {
     "simulate": (cmd_simulate, "the robot-weapon transient under a single shot or a burst"),
     "check": (cmd_check, "validate a config; static equilibrium, natural frequencies, mode shapes, damping"),
     "optimize": (cmd_optimize, "IPOPT design of suspension, tire and mount parameters for firing stability"),
+    "export": (cmd_export, "a run's optimized parameter set as a config (yaml, json) or a table (csv, md)"),
 }
+
+
+def _export_arguments(p: argparse.ArgumentParser):
+    p.add_argument("run_dir", type=Path, help="run directory of `designopt optimize` or a Pareto study")
+    p.add_argument("--point", type=int, default=None, metavar="N", help="the Pareto point (a Pareto study only)")
+    p.add_argument("--format", choices=FORMATS, default=None,
+                   help="yaml/json: the optimized config; csv/md: a table of the design parameters "
+                        "(default: from --out's suffix, else yaml)")
+    p.add_argument("--out", type=Path, default=None, metavar="FILE",
+                   help="write to this file, atomically (default stdout)")
+    p.add_argument("--force", action="store_true", help="overwrite an existing --out file")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -135,6 +159,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     for name, (_, help_text) in COMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
+        if name == "export":  # takes a run directory, not a config
+            _export_arguments(p)
+            continue
         _common(p, out=name != "check")
         if name in ("weapon", "simulate"):
             p.add_argument("--rounds", type=int, default=None, help="rounds to fire (overrides firing.rounds)")

@@ -94,21 +94,77 @@ class DesignVariable:
             raise ValueError("initial", f"a value within [{self.lower:g}, {self.upper:g}]")
 
 
+#: objective terms of a design, each normalized by the baseline design's value
+OBJECTIVE_TERMS = ("pitch", "x", "pitch_rms", "x_rms", "muzzle")
+
+
+@dataclass(frozen=True, kw_only=True)
+class DesignConstraints:
+    recoil_travel_max_m: Optional[float] = param(
+        unit="m", doc="largest recoil travel of the gun on its mount from rest, through the run (elastic mount)",
+        default=None, gt=0)
+    suspension_travel_max_m: Optional[float] = param(
+        unit="m", doc="largest travel of every suspension unit from its static compression, through the run",
+        default=None, gt=0)
+    static_sinkage_max_m: Optional[float] = param(
+        unit="m", doc="largest static ground sinkage under any wheel ((load / k_z)^(2/3), eq. 19)", default=None, gt=0)
+    natural_frequency_min_Hz: Optional[float] = param(
+        unit="Hz", doc="every natural frequency of the robot at rest (bolt held) at least this", default=None, gt=0)
+    natural_frequency_max_Hz: Optional[float] = param(
+        unit="Hz", doc="every natural frequency of the robot at rest (bolt held) at most this", default=None, gt=0)
+
+    def check(self) -> None:
+        lo, hi = self.natural_frequency_min_Hz, self.natural_frequency_max_Hz
+        if lo is not None and hi is not None and hi <= lo:
+            raise ValueError("natural_frequency_max_Hz", f"a frequency above natural_frequency_min_Hz = {lo:g} Hz")
+
+
+@dataclass(frozen=True, kw_only=True)
+class MultiStart:
+    starts: int = param(doc="IPOPT runs: the configured start plus starts - 1 points of a Latin hypercube over the "
+                            "bounds (log-uniform where upper/lower >= 10)", default=1, ge=1, le=1000)
+    workers: Optional[int] = param(doc="worker processes for the starts (null: the machine's cores)", default=None,
+                                   ge=1, le=256)
+    seed: int = param(doc="seed of the Latin hypercube", default=0, ge=0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class CollocationOptions:
+    degree: int = param(doc="Radau collocation points per element", default=3, ge=1, le=9)
+    shot_element_s: float = param(unit="s", doc="element length around each shot (ignition to the end of the gas "
+                                                "after-effect) and at the carrier's impacts", default=2.5e-4, gt=0)
+    element_s: float = param(unit="s", doc="element length elsewhere", default=2e-3, gt=0)
+    refresh_max: int = param(doc="outer passes: re-simulate the full coupled model at the collocation optimum and "
+                                 "re-solve with its weapon forces", default=4, ge=1, le=50)
+    refresh_tol: float = param(unit="-", doc="stop the passes when no design variable moves more than this, "
+                                             "relative to its scale", default=1e-3, gt=0)
+
+
 @dataclass(frozen=True, kw_only=True)
 class Design:
     variables: tuple[DesignVariable, ...] = section_field(doc="design variables (config key paths) with bounds")
-    weights: dict[str, float] = param(doc="objective weights of the peak |pitch| and |x| from the rest state, each "
-                                          "normalized by its baseline value: pitch, x", default={"pitch": 1.0, "x": 1.0},
-                                      ge=0)
+    weights: dict[str, float] = param(doc="objective weights, each term normalized by the baseline design's value: "
+                                          "pitch and x (peak |.| from rest over the run), pitch_rms and x_rms (RMS "
+                                          "deviation from rest over the run), muzzle (largest angular pointing error "
+                                          "at a projectile's exit)", default={"pitch": 1.0, "x": 1.0}, ge=0)
     wheel_load_margin_N: float = param(unit="N", doc="every wheel keeps at least this load through the burst (no lift-off)",
                                        default=20.0, ge=0)
+    constraints: DesignConstraints = section_field(doc="further limits on the design", default=DesignConstraints())
+    transcription: Literal["shooting", "collocation"] = param(
+        doc="shooting: the full coupled model through CVODES/IDAS with exact sensitivities; collocation: direct "
+            "collocation of the robot with the weapon's internal motion and gas force taken from the full coupled "
+            "simulation (refreshed at each pass)", default="shooting")
+    collocation: CollocationOptions = section_field(doc="direct-collocation settings", default=CollocationOptions())
+    multistart: MultiStart = section_field(doc="several starts (space-filling), in parallel", default=MultiStart())
     max_iter: int = param(doc="IPOPT iteration limit", default=40, ge=1)
     tol: float = param(unit="-", doc="IPOPT tolerance", default=1e-4, gt=0)
 
     def check(self) -> None:
-        unknown = set(self.weights) - {"pitch", "x"}
+        unknown = set(self.weights) - set(OBJECTIVE_TERMS)
         if unknown:
-            raise ValueError("weights", f"weights of pitch and x only (got {sorted(unknown)})")
+            raise ValueError("weights", f"weights of {', '.join(OBJECTIVE_TERMS)} only (got {sorted(unknown)})")
+        if not any(w > 0 for w in self.weights.values()):
+            raise ValueError("weights", "at least one positive weight")
 
 
 @dataclass(frozen=True, kw_only=True)

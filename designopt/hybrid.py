@@ -626,7 +626,51 @@ class HybridSystem:
         return durations, fractions, names
 
 
-class HybridFunction(ca.Callback):
+class ExactJacobianCallback(ca.Callback):
+    """A CasADi Function theta (n_p) -> outputs (n_out) computed in Python, whose Jacobian is
+    ``jacobian_at(theta)`` (subclasses give ``n_p``, ``n_out``, ``eval`` and ``jacobian_at``).
+
+    Second derivatives are taken as zero: a Hessian of a least-squares objective built on it is
+    then the Gauss-Newton one, J^T J; an NLP on it uses a quasi-Newton Hessian.
+    """
+
+    n_p: int
+    n_out: int
+
+    def get_n_in(self): return 1
+    def get_n_out(self): return 1
+    def get_sparsity_in(self, i): return ca.Sparsity.dense(self.n_p, 1)
+    def get_sparsity_out(self, i): return ca.Sparsity.dense(self.n_out, 1)
+
+    def has_jacobian(self): return True
+
+    def get_jacobian(self, name, inames, onames, opts):
+        parent = self
+
+        class _Jac(ca.Callback):
+            def __init__(self):
+                ca.Callback.__init__(self)
+                self.construct(name, {})
+            def get_n_in(self): return 2
+            def get_n_out(self): return 1
+            def get_sparsity_in(self, i):
+                return ca.Sparsity.dense(parent.n_p, 1) if i == 0 else ca.Sparsity.dense(parent.n_out, 1)
+            def get_sparsity_out(self, i): return ca.Sparsity.dense(parent.n_out, parent.n_p)
+            def eval(self, arg):
+                return [parent.jacobian_at(arg[0])]
+            def has_jacobian(self): return True
+
+            def get_jacobian(self, name2, inames, onames, opts):
+                n_p, n_out = parent.n_p, parent.n_out
+                args = [ca.MX.sym("x", n_p), ca.MX.sym("out", n_out), ca.MX.sym("jac", n_out, n_p)]
+                zeros = [ca.MX(n_out * n_p, n_p), ca.MX(n_out * n_p, n_out)]
+                return ca.Function(name2, args, zeros, inames, onames)
+
+        self._jac = _Jac()  # keep a reference: CasADi does not own Python callbacks
+        return self._jac
+
+
+class HybridFunction(ExactJacobianCallback):
     """theta -> outputs through a hybrid simulation, as a CasADi Function with an exact Jacobian.
 
     ``outputs(x_ends, x_peaks, t_events, p, traj)`` builds the MX output vector from the graph's
@@ -639,14 +683,10 @@ class HybridFunction(ca.Callback):
     def __init__(self, name, system: HybridSystem, x0: ca.Function, schedule, outputs, n_out: int, opts=None):
         ca.Callback.__init__(self)
         self.system, self.x0_fun, self.schedule, self.outputs_fn, self.n_out = system, x0, list(schedule), outputs, n_out
+        self.n_p = system.n_p
         self._cache: dict[bytes, tuple] = {}
         self._fns: dict[tuple, tuple[ca.Function, ca.Function]] = {}
         self.construct(name, opts or {})
-
-    def get_n_in(self): return 1
-    def get_n_out(self): return 1
-    def get_sparsity_in(self, i): return ca.Sparsity.dense(self.system.n_p, 1)
-    def get_sparsity_out(self, i): return ca.Sparsity.dense(self.n_out, 1)
 
     def trajectory(self, theta) -> Trajectory:
         return self._evaluate(theta)[0]
@@ -685,33 +725,3 @@ class HybridFunction(ca.Callback):
     def jacobian_at(self, theta):
         _, dur, frac, _, jac_fn = self._evaluate(theta)
         return np.asarray(jac_fn(np.asarray(theta).ravel(), dur, frac))
-
-    def has_jacobian(self): return True
-
-    def get_jacobian(self, name, inames, onames, opts):
-        parent = self
-
-        class _Jac(ca.Callback):
-            def __init__(self):
-                ca.Callback.__init__(self)
-                self.construct(name, {})
-            def get_n_in(self): return 2
-            def get_n_out(self): return 1
-            def get_sparsity_in(self, i):
-                return ca.Sparsity.dense(parent.system.n_p, 1) if i == 0 else ca.Sparsity.dense(parent.n_out, 1)
-            def get_sparsity_out(self, i): return ca.Sparsity.dense(parent.n_out, parent.system.n_p)
-            def eval(self, arg):
-                return [parent.jacobian_at(arg[0])]
-
-            # Second derivatives are taken as zero: a Hessian of a least-squares objective built
-            # on this Function is then the Gauss-Newton one, J^T J (exact in the residuals' curvature-free part).
-            def has_jacobian(self): return True
-
-            def get_jacobian(self, name2, inames, onames, opts):
-                n_p, n_out = parent.system.n_p, parent.n_out
-                args = [ca.MX.sym("x", n_p), ca.MX.sym("out", n_out), ca.MX.sym("jac", n_out, n_p)]
-                zeros = [ca.MX(n_out * n_p, n_p), ca.MX(n_out * n_p, n_out)]
-                return ca.Function(name2, args, zeros, inames, onames)
-
-        self._jac = _Jac()  # keep a reference: CasADi does not own Python callbacks
-        return self._jac

@@ -91,6 +91,15 @@ def robot_metrics(model: coupled.CoupledModel, traj: Trajectory, signals: np.nda
         exit_times.append(traj.event_times()[k])
     out["muzzle_elevation_error_rad"] = elevation
     out["muzzle_azimuth_error_rad"] = azimuth
+    out["muzzle_error_rad"] = [math.hypot(e, a) for e, a in zip(elevation, azimuth)]
+    # RMS deviation from rest over the run (trapezoid on the integrator's output grid)
+    for name, unit in (("x", "m"), ("pitch", "rad")):
+        if name in deviation:
+            out[f"{name}_rms_{unit}"] = float(np.sqrt(np.trapezoid(deviation[name] ** 2, traj.t) / traj.t[-1]))
+    out["static_sinkage_max_m"] = float(max(model.rest["sinkages"].values()))
+    rest_dl = model.rest["suspension_compressions"]
+    out["suspension_travel_max_m"] = float(max(np.max(np.abs(sig[f"{u}_compression"] - rest_dl[u]))
+                                               for u in robot_model.UNITS))
     out["shot_exit_times_s"] = exit_times
     out["settle_time_s"] = settle_time(traj.t, deviation, cfg.simulation.settle_band)
     out["rounds"] = cfg.firing.rounds

@@ -54,29 +54,135 @@ def test_design_jacobian_matches_central_differences(design):
     assert np.max(np.abs(J[:, 1] * theta[1] / np.abs(value))) > 1e-2
 
 
-def test_optimize_command_reports_a_non_converged_run_and_keeps_the_last_iterate(tmp_path):
-    """max_iter = 1: exit 4, the status in summary.json, the last iterate saved as a valid config,
-    and a message that says what to try."""
-    import json
+SMALL = ("extends: {base}\n"
+         "robot: {{mount: {{mode: elastic, stiffness_N_m: 5.0e+4, damping_N_s_m: 500.0, travel_m: 0.012}}}}\n"
+         "simulation: {{duration_s: 0.08}}\n"
+         "design:\n  variables:\n    - {{path: robot.mount.damping_N_s_m, lower: 50.0, upper: 5000.0}}\n")
+
+
+def _optimize_cli(tmp_path, design_extra: str, name="run"):
     import subprocess
     import sys
-    cfg_file = tmp_path / "opt.yaml"
-    cfg_file.write_text(
-        f"extends: {ROOT / 'configs' / 'paper_single_15deg.yaml'}\n"
-        "robot: {mount: {mode: elastic, stiffness_N_m: 5.0e+4, damping_N_s_m: 500.0, travel_m: 0.012}}\n"
-        "simulation: {duration_s: 0.12}\n"
-        "design:\n  variables:\n    - {path: robot.mount.stiffness_N_m, lower: 5.0e+3, upper: 5.0e+5}\n"
-        "  max_iter: 1\n")
-    out = tmp_path / "run"
+    cfg_file = tmp_path / f"{name}.yaml"
+    cfg_file.write_text(SMALL.format(base=ROOT / "configs" / "paper_single_15deg.yaml") + design_extra)
+    out = tmp_path / name
     r = subprocess.run([sys.executable, "-m", "designopt.cli", "optimize", str(cfg_file), "--out", str(out), "--json"],
                        capture_output=True, text=True, timeout=900)
+    return r, out
+
+
+def test_optimize_command_reports_a_non_converged_run_and_keeps_the_last_iterate(tmp_path):
+    """max_iter = 1: exit 4, the status in summary.json, the last iterate saved as a valid config,
+    and a message that says what to try; the saved config re-simulated reproduces the optimizer's
+    metrics to 0.1 % (the round trip)."""
+    import json
+    from designopt.cli import main
+    r, out = _optimize_cli(tmp_path, "  weights: {pitch: 1.0, x: 1.0, pitch_rms: 0.5, muzzle: 0.5}\n  max_iter: 1\n")
     assert r.returncode == 4, r.stderr
     assert "Try more design.max_iter" in r.stderr and "Traceback" not in r.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["success"] is False and summary["status"] == "Maximum_Iterations_Exceeded"
     for key in ("objective_initial", "objective_final", "iterations", "wall_time_s", "design", "metrics_initial",
-                "metrics_final"):
+                "metrics_final", "active_bounds", "active_constraints", "multistart", "round_trip"):
         assert key in summary
     last = load_config(out / "optimized.yaml")[0]
-    assert last.robot.mount.stiffness_N_m == pytest.approx(summary["design"]["robot.mount.stiffness_N_m"]["final"])
+    assert last.robot.mount.damping_N_s_m == pytest.approx(summary["design"]["robot.mount.damping_N_s_m"]["final"])
     assert (out / "report.md").exists() and (out / "pitch_x.png").read_bytes()[:4] == b"\x89PNG"
+    # round trip: `designopt simulate optimized.yaml` reproduces every optimized metric to 0.1 %
+    assert main(["simulate", str(out / "optimized.yaml"), "--out", str(tmp_path / "again"), "--json"]) == 0
+    again = json.loads((tmp_path / "again" / "summary.json").read_text())["metrics"]
+    final = summary["design_metrics_final"]
+    for key, sim_key in (("pitch_peak", "pitch_max_rad"), ("x_peak", "x_max_m"), ("pitch_rms", "pitch_rms_rad"),
+                         ("wheel_load_min_N", "wheel_load_min_N"), ("recoil_travel_m", "recoil_max_m")):
+        assert final[key] == pytest.approx(again[sim_key], rel=1e-3), key
+    assert final["muzzle_error_rad_by_round"][0] == pytest.approx(again["muzzle_error_rad"][0], rel=1e-3)
+    assert summary["round_trip_max_relative"] <= 1e-3
+
+
+def test_optimize_command_fails_clearly_on_an_impossible_constraint(tmp_path):
+    """A static sinkage below what the ground allows (the mount damping cannot change it): the
+    run exits 4, names the unmet constraint, and still writes the last iterate."""
+    import json
+    r, out = _optimize_cli(tmp_path, "  constraints: {static_sinkage_max_m: 1.0e-4}\n  max_iter: 5\n")
+    assert r.returncode == 4, r.stderr
+    assert "constraints not met: static_sinkage_max_m" in r.stderr and "Traceback" not in r.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["success"] is False
+    assert summary["violated_constraints"]["static_sinkage_max_m <= limit"] > 7e-3  # ~7.3 mm sinkage vs 0.1 mm
+    assert load_config(out / "optimized.yaml")[0].design is not None
+
+
+def test_multistart_runs_every_start_in_parallel_and_reports_them(tmp_path):
+    """Three starts (the configured one and two of a Latin hypercube) in two worker processes:
+    each is run and reported; the best is the lowest objective; the count of starts reaching it."""
+    import json
+    r, out = _optimize_cli(tmp_path, "  multistart: {starts: 3, workers: 2, seed: 1}\n  max_iter: 2\n")
+    assert r.returncode == 4, r.stderr  # two iterations do not converge: still every start is reported
+    summary = json.loads((out / "summary.json").read_text())
+    runs = summary["multistart"]["runs"]
+    assert len(runs) == 3 and all(run["error"] is None for run in runs)
+    starts = [run["start"][0] for run in runs]
+    assert starts[0] == pytest.approx(500.0) and len(set(starts)) == 3 and all(50 <= s <= 5000 for s in starts)
+    best = min(run["objective"] for run in runs if run["feasible"])
+    assert summary["objective_final"] == pytest.approx(best, rel=1e-9)
+    assert 1 <= summary["multistart"]["reached_best"] <= 3
+    assert (out / "ipopt_start_01.log").exists() and (out / "ipopt_start_02.log").exists()
+    assert "start 3/3" in r.stderr or "start 2/3" in r.stderr
+
+
+def test_natural_frequencies_and_their_exact_derivatives(design):
+    """The natural-frequency constraint: the frequencies equal `check`'s linearization with the
+    carrier held, and their eigenvalue derivatives (through the rest state's rootfinder) match
+    central differences."""
+    from designopt.model import robot as robot_model
+    cfg, dm = design
+    nf = dm.natural_frequency_function()
+    theta = dm.theta
+    freqs = np.asarray(nf(theta)).ravel()
+    # the same eigenproblem by robot.linear_modes on the numeric model, bolt held at rest
+    rm = dm.model.robot
+    nominal = simulate(cfg).model
+    modes = robot_model.linear_modes(nominal.robot, nominal.q_rest)
+    # linear_modes keeps the carrier; its robot-like modes must be among ours (the carrier's own
+    # mode on the return spring is what holding it removes)
+    for label in ("z", "pitch", "roll"):
+        f = modes.frequencies_hz[modes.labels.index(label)]
+        assert np.min(np.abs(freqs - f)) <= 0.05 * f, (label, f, freqs)
+    assert len(freqs) == rm.n - 1 and np.all(np.diff(freqs) >= 0)
+    J = nf.jacobian_at(theta)
+    for j in range(len(PATHS)):
+        h = 1e-5 * theta[j]
+        tp, tm = theta.copy(), theta.copy()
+        tp[j] += h; tm[j] -= h
+        fd = (np.asarray(nf(tp)).ravel() - np.asarray(nf(tm)).ravel()) / (2 * h)
+        assert np.allclose(J[:, j], fd, rtol=1e-4, atol=1e-6 * np.max(np.abs(fd))), (PATHS[j], J[:, j], fd)
+    # the mount stiffness sets the gun's recoil mode: a real, positive sensitivity
+    assert np.max(J[:, 1]) > 0
+
+
+def test_rms_and_sinkage_metrics_equal_the_simulation(design):
+    """RMS deviations (quadrature states) and static sinkages (rest state) against `simulate`'s."""
+    cfg, dm = design
+    values = dict(zip(dm.metric_names(1), np.asarray(dm.metric_function(1)(dm.theta)).ravel()))
+    run = simulate(cfg)
+    assert values["pitch_rms"] == pytest.approx(run.metrics["pitch_rms_rad"], rel=1e-4)
+    assert values["x_rms"] == pytest.approx(run.metrics["x_rms_m"], rel=1e-4)
+    sinkages = run.model.rest["sinkages"]
+    for w, s in sinkages.items():
+        assert values[f"{w}_sinkage_m"] == pytest.approx(s, rel=1e-9)
+    # the elastic mount's recoil travel from rest, as `simulate` reports it
+    assert max(values["recoil_above"], values["recoil_below"]) == pytest.approx(run.metrics["recoil_max_m"], rel=1e-3)
+
+
+def test_latin_hypercube_strata_and_log_scaling():
+    """One point per stratum per variable; log-uniform strata where the bounds span >= 10x."""
+    from designopt.problems.optimize import latin_hypercube
+    lower, upper = np.array([50.0, -1.0]), np.array([5000.0, 1.0])
+    pts = latin_hypercube(lower, upper, 20, seed=3)
+    assert pts.shape == (20, 2) and np.all(pts >= lower) and np.all(pts <= upper)
+    u_log = (np.log(pts[:, 0]) - np.log(50.0)) / (np.log(5000.0) - np.log(50.0))
+    u_lin = (pts[:, 1] + 1) / 2
+    for u in (u_log, u_lin):
+        assert sorted(np.floor(u * 20).astype(int)) == list(range(20))
+    assert np.array_equal(pts, latin_hypercube(lower, upper, 20, seed=3))
+    assert not np.array_equal(pts, latin_hypercube(lower, upper, 20, seed=4))

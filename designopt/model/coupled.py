@@ -17,7 +17,10 @@ robot. Lagrange's equations (eq. 1) of T, Pi, D and Q are formed symbolically by
 designopt.model.lagrange; qddot = M^-1 (Q - bias) (eq. 11).
 
 State x = [t, w (weapon), q, qdot, impulse of the external gas force along X0 (N s),
-impulse of the horizontal ground forces along X0 (N s)].
+impulse of the horizontal ground forces along X0 (N s), then for each coordinate c in
+``quadratures`` the time integrals of d and d^2 (``c_integral``, ``c_sq_integral``), d = c - c_ref
+from the nominal rest state c_ref; a design whose rest r differs takes its RMS deviation as a
+smooth function: int (c - r)^2 = int d^2 - 2 (r - c_ref) int d + (r - c_ref)^2 T].
 """
 from __future__ import annotations
 
@@ -52,6 +55,7 @@ class CoupledModel:
     signal_names: tuple
     round_phases: tuple
     duration_s: float
+    p: ca.SX = None                  # the parameter symbols the expressions hold (design variables)
 
     def schedule(self, rounds: int) -> list[str]:
         return list(self.round_phases) * rounds + ["settle"]
@@ -62,22 +66,26 @@ class CoupledModel:
 
 def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duration_s: float,
           method="cvodes", rtol=1e-8, atol=1e-9, step_scale=1.0, interval_s=None,
-          settle_max_step_s=2e-4, rest_guess=None, extra_peaks=(), compile=False) -> CoupledModel:
+          settle_max_step_s=2e-4, rest_guess=None, extra_peaks=(), quadratures=(), compile=False) -> CoupledModel:
     """Compile the coupled hybrid system (``robot`` and ``weapon`` may hold SX symbols of ``p``).
 
     ``rest_guess``: for a symbolic model, the static equilibrium of the nominal design
     (robot.static_equilibrium of a numeric model), from which the rest state is solved in p.
     ``extra_peaks``: coordinates or robot signals whose maximum (``<name>_max``) and minimum
     (``<name>_min``) over the whole run are located and differentiated (design metrics).
+    ``quadratures``: coordinates whose time integrals of c and c^2 are appended as states.
     ``compile``: integrator DAEs compiled to C (``HybridSystem``'s ``compile``).
     """
     rm = robot
     n = rm.n
     names = rm.coordinates
     states = (("t",) + wm.WEAPON_STATES + tuple(names) + tuple(f"{c}_dot" for c in names)
-              + ("impulse_gas_x", "impulse_ground_x"))
+              + ("impulse_gas_x", "impulse_ground_x")
+              + tuple(f"{c}_{kind}integral" for c in quadratures for kind in ("", "sq_")))
+    # a quadrature's size: the coordinate's (or its square's) over the run
     scales = ((1e-2,) + wm.WEAPON_SCALES + tuple(_Q_SCALE.get(c, 1e-3) for c in names)
-              + tuple(_QDOT_SCALE.get(c, 1e-2) for c in names) + (5.0, 5.0))
+              + tuple(_QDOT_SCALE.get(c, 1e-2) for c in names) + (5.0, 5.0)
+              + tuple(duration_s * _Q_SCALE.get(c, 1e-3) ** e for c in quadratures for e in (1, 2)))
     x = ca.SX.sym("x", len(states))
     t, w = x[0], x[1:1 + N_W]
     q, qdot = x[1 + N_W:1 + N_W + n], x[1 + N_W + n:1 + N_W + 2 * n]
@@ -98,26 +106,48 @@ def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duratio
     def to_x(expr):
         return ca.substitute(expr, ca.vertcat(rm.q, rm.qdot), ca.vertcat(q, qdot))
 
+    # rest state: gravity, supports, the return spring holding the carrier against its front stop
+    F_static = ca.substitute(mech_model.carrier_force(X, 0, 0, mech), rm.qdot, ca.DM.zeros(n))
+    Q_static = rm.generalized_force(0, F_static)
+    if rest_guess is None:
+        rest = robot_model.static_equilibrium(rm, Q_extra=Q_static)
+        q_rest = np.asarray(rest["q_rest"], dtype=float)
+        x0 = ca.Function("x0", [p], [ca.vertcat(0, wm.initial_weapon_state(weapon), q_rest, np.zeros(n), 0, 0,
+                                                np.zeros(2 * len(quadratures)))])
+    else:
+        # design parameters move the rest state: solve it as a CasADi rootfinder in p (its
+        # derivative is the implicit-function one), from the rest of the nominal design
+        rest = rest_guess
+        q_rest = np.asarray(rest["q_rest"], dtype=float)
+        eom_s = rm.eom(Q_static)
+        residual = ca.substitute(eom_s.K + eom_s.damping - eom_s.Q, rm.qdot, ca.DM.zeros(n))
+        solve = ca.rootfinder("rest_state", "newton", ca.Function("static", [rm.q, p], [residual]),
+                              {"abstol": 1e-9, "max_iter": 50})
+        pm = ca.MX.sym("p", p.numel())
+        w0 = ca.Function("w0", [p], [wm.initial_weapon_state(weapon)])
+        x0 = ca.Function("x0", [pm], [ca.vertcat(0, w0(pm), solve(ca.DM(q_rest), pm), ca.DM.zeros(n), 0, 0,
+                                                 ca.DM.zeros(2 * len(quadratures)))])
     order = wm.round_phases(weapon, fixed_interval=interval_s is not None)
     phases, signal_fns = [], {}
     for name in order + ("settle",):
         rates_as = "return" if name in ("lock", "wait", "settle") else name
         dw, f = wm.weapon_rates(rates_as, t, w, to_x(X), to_x(V), weapon)
         acc = to_x(ca.substitute(qddot, ca.vertcat(Fb, Fc), ca.vertcat(f["F_barrel"], f["F_carrier"])))
-        dx = ca.vertcat(1, dw, qdot, acc, -f["F_barrel"] * to_x(e_x), to_x(ground_x))
+        integrands = [(q[names.index(c)] - q_rest[names.index(c)]) ** e for c in quadratures for e in (1, 2)]
+        dx = ca.vertcat(1, dw, qdot, acc, -f["F_barrel"] * to_x(e_x), to_x(ground_x), *integrands)
         if name == "settle":
             g, armed = duration_s - t, 1.0
         elif name == "wait":
             g, armed = wm.interval_guard(t, w, interval_s), 1.0
         else:
             g, armed = wm.guards(name, t, w, to_x(X), to_x(V), weapon)
-        rest = x[1 + N_W:]
+        robot_x = x[1 + N_W:]
         if name == "bore_open":
-            trans = ca.vertcat(t, wm.muzzle_transition(t, w, weapon), rest)
+            trans = ca.vertcat(t, wm.muzzle_transition(t, w, weapon), robot_x)
         elif name == "return" and name != order[-1]:
-            trans = ca.vertcat(t, wm.battery_transition(t, w), rest)
+            trans = ca.vertcat(t, wm.battery_transition(t, w), robot_x)
         elif name == order[-1]:
-            trans = ca.vertcat(t, wm.next_round_transition(t, w, weapon), rest)
+            trans = ca.vertcat(t, wm.next_round_transition(t, w, weapon), robot_x)
         else:
             trans = None
         if name == "settle":
@@ -147,26 +177,7 @@ def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duratio
     system = HybridSystem(phases, peaks, scales, p.numel(), method=method, rtol=rtol, atol=atol, state_names=states,
                           compile=compile)
 
-    # rest state: gravity, supports, the return spring holding the carrier against its front stop
-    F_static = ca.substitute(mech_model.carrier_force(X, 0, 0, mech), rm.qdot, ca.DM.zeros(n))
-    Q_static = rm.generalized_force(0, F_static)
-    if rest_guess is None:
-        rest = robot_model.static_equilibrium(rm, Q_extra=Q_static)
-        q_rest = np.asarray(rest["q_rest"], dtype=float)
-        x0 = ca.Function("x0", [p], [ca.vertcat(0, wm.initial_weapon_state(weapon), q_rest, np.zeros(n), 0, 0)])
-    else:
-        # design parameters move the rest state: solve it as a CasADi rootfinder in p (its
-        # derivative is the implicit-function one), from the rest of the nominal design
-        rest = rest_guess
-        q_rest = np.asarray(rest["q_rest"], dtype=float)
-        eom_s = rm.eom(Q_static)
-        residual = ca.substitute(eom_s.K + eom_s.damping - eom_s.Q, rm.qdot, ca.DM.zeros(n))
-        solve = ca.rootfinder("rest_state", "newton", ca.Function("static", [rm.q, p], [residual]),
-                              {"abstol": 1e-9, "max_iter": 50})
-        pm = ca.MX.sym("p", p.numel())
-        w0 = ca.Function("w0", [p], [wm.initial_weapon_state(weapon)])
-        x0 = ca.Function("x0", [pm], [ca.vertcat(0, w0(pm), solve(ca.DM(q_rest), pm), ca.DM.zeros(n), 0, 0)])
-    return CoupledModel(rm, weapon, system, states, x0, q_rest, rest, signal_fns, sig_names, order, duration_s)
+    return CoupledModel(rm, weapon, system, states, x0, q_rest, rest, signal_fns, sig_names, order, duration_s, p)
 
 
 def signals_along(model: CoupledModel, traj, p) -> np.ndarray:

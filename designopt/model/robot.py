@@ -599,7 +599,7 @@ def build_robot(robot: RobotParams, ground: GroundParams, *, azimuth_rad: float,
             bodies.append(RigidBody.point_mass(f"{unit}_hub", hub_mass[unit], hubs[unit]))
             dl_unit = sup.suspension_compression(travel[unit], spec.inclination_rad)
             Pi_units += sup.suspension_potential(spec.stiffness_N_m, ca.fmax(dl_unit, 0))
-            Pi_units += 0.4 * spec.droop_stop_stiffness_N_m1_5 * ca.fmax(-dl_unit, 0) ** 2.5
+            Pi_units += 0.4 * spec.droop_stop_stiffness_N_m1_5 * sup.positive_power(-dl_unit, 2.5)
             corner[unit] = (approach, dl_unit)
         else:
             delta_unit, s_unit = sup.series_split(approach, k_tires, spec.vertical_stiffness)
@@ -644,14 +644,14 @@ def build_robot(robot: RobotParams, ground: GroundParams, *, azimuth_rad: float,
         shears.append(ca.horzcat(shear_x, shear_y))
 
     dl_rate = ca.jacobian(dl, q) @ qdot
-    stops = ca.vertcat(*(units[u].droop_stop_stiffness_N_m1_5 * ca.fmax(-dl[i], 0) ** 1.5 for i, u in enumerate(UNITS)))
+    stops = ca.vertcat(*(units[u].droop_stop_stiffness_N_m1_5 * sup.positive_power(-dl[i], 1.5) for i, u in enumerate(UNITS)))
     unit_force = k_units * ca.fmax(dl, 0) - stops + c_units * dl_rate
 
     if "recoil" in names:
         m = robot.mount
         Pi += 0.5 * m.stiffness_N_m * recoil ** 2
-        Pi += 0.4 * m.stop_stiffness_N_m1_5 * (ca.fmax(recoil - m.travel_m, 0) ** 2.5
-                                                + ca.fmax(-recoil - m.travel_m, 0) ** 2.5)
+        Pi += 0.4 * m.stop_stiffness_N_m1_5 * (sup.positive_power(recoil - m.travel_m, 2.5)
+                                                + sup.positive_power(-recoil - m.travel_m, 2.5))
         D += 0.5 * m.damping_N_s_m * qdot[names.index("recoil")] ** 2
 
     T = kinetic_energy(bodies, q, qdot)

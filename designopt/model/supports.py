@@ -70,18 +70,28 @@ def deflection_shares(force, k_tire, k_ground):
     return (f / k_tire) ** (2.0 / 3.0), (f / k_ground) ** (2.0 / 3.0)
 
 
+def positive_power(x, exponent):
+    """``max(x, 0)^exponent``, with derivatives of every order finite where x <= 0.
+
+    ``fmax(x, 0) ** e`` has NaN derivatives of order > e there (inf from 0^(e - k) times the zero
+    slope of fmax): a stiffness matrix's own derivative, e.g. for natural-frequency sensitivities,
+    would be NaN at every unloaded stop. ``if_else`` selects the branch instead of multiplying.
+    """
+    return ca.if_else(x > 0, ca.fmax(x, 0) ** exponent, 0)
+
+
 def hertz_potential(k_c, delta):
     """Elastic energy of the series Hertz element, ``2/5 k_c max(delta, 0)^(5/2)`` (J).
 
     Its derivative is the force of eq. (18), so the elastic part of the contact is conservative;
     it is C2 at first touch (value, slope and curvature all vanish at delta = 0).
     """
-    return 0.4 * k_c * ca.fmax(delta, 0) ** 2.5
+    return 0.4 * k_c * positive_power(delta, 2.5)
 
 
 def hertz_force(k_c, delta):
     """Eq. (18): ``F = k_c max(delta, 0)^(3/2)`` (N), zero when the wheel is off the ground."""
-    return k_c * ca.fmax(delta, 0) ** 1.5
+    return k_c * positive_power(delta, 1.5)
 
 
 def contact_gate(delta, width):

@@ -2,7 +2,7 @@
 
 ``DesignModel.build(cfg, paths)`` replaces the values at config key paths (robot, ground or
 weapon) by CasADi symbols, builds the coupled robot-weapon model on them, and solves the rest
-state as a rootfinder in the parameters. ``metric_function(names)`` is then a CasADi Function
+state as a rootfinder in the parameters. ``metric_function(rounds)`` is then a CasADi Function
 theta -> metrics whose Jacobian is exact: event times by the implicit-function theorem, peaks by
 the envelope theorem (each extremum is located by Newton's method on its rate, then differentiated
 at fixed time), the rest state by the implicit-function theorem (designopt.hybrid).
@@ -10,7 +10,10 @@ at fixed time), the rest state by the implicit-function theorem (designopt.hybri
 Peaks are measured from the design's own rest state: |pitch - pitch_rest| peaks at the larger of
 the maximum above and the minimum below it; both candidates are returned (``*_above`` and
 ``*_below``) so that a design problem takes the peak as an epigraph variable over them, never as
-a non-smooth max inside the objective.
+a non-smooth max inside the objective. RMS deviations from rest come from quadrature states
+(designopt.model.coupled ``quadratures``), static sinkages from the rest state (eq. 19's series
+law: the ground part of a wheel's deflection is (load / k_z)^(2/3)), natural frequencies from the
+linearization at rest (``natural_frequency_function``, eigenvalue derivatives).
 """
 from __future__ import annotations
 
@@ -21,15 +24,17 @@ import casadi as ca
 import numpy as np
 
 from designopt.config import Config
-from designopt.hybrid import HybridFunction
+from designopt.hybrid import ExactJacobianCallback, HybridFunction
 from designopt.model import coupled
 from designopt.model import robot as robot_model
 from designopt.symbolic import symbolic_config
 
-#: the DOFs whose extremes the design metrics track
+#: the DOFs whose extremes and RMS the design metrics track
 TRACKED = ("x", "pitch")
 #: signals whose minima the design metrics track (no lift-off)
 WHEEL_LOADS = tuple(f"{w}_load" for w in robot_model.WHEELS)
+#: suspension signals whose extremes are tracked when a design limits the suspension travel
+COMPRESSIONS = tuple(f"{u}_compression" for u in robot_model.UNITS)
 
 
 @dataclass
@@ -38,27 +43,44 @@ class DesignModel:
     paths: tuple
     theta: np.ndarray
     model: coupled.CoupledModel
+    #: coordinates and signals with ``*_above`` / ``*_below`` peak metrics
+    extremes: tuple
 
     @classmethod
     def build(cls, cfg: Config, paths):
+        """The symbolic coupled model; recoil peaks when the mount is elastic, suspension peaks
+        when the design limits their travel."""
         from designopt.robot_run import build_robot_model
         nominal = coupled.build(build_robot_model(cfg), cfg.weapon, ca.SX.sym("p", 0),
                                 duration_s=cfg.simulation.duration_s)  # checks that the robot stands
         cfg_sym, p, theta = symbolic_config(cfg, list(paths), file="design")
         rm = robot_model.build_robot(cfg_sym.robot, cfg_sym.ground, azimuth_rad=math.radians(cfg.aim.azimuth_deg),
                                      elevation_rad=math.radians(cfg.aim.elevation_deg))
+        extremes = TRACKED + (("recoil",) if "recoil" in rm.coordinates else ())
+        limits = cfg.design.constraints if cfg.design is not None else None
+        if limits is not None and limits.suspension_travel_max_m is not None:
+            extremes += COMPRESSIONS
         integ = cfg.integration
+        interval = cfg.firing.interval_s if cfg.firing.mode == "fixed_interval" else None
         model = coupled.build(rm, cfg_sym.weapon, p, duration_s=cfg.simulation.duration_s, method=integ.method,
-                              rtol=integ.rtol, atol=integ.atol, step_scale=integ.max_step_scale,
-                              rest_guess=nominal.rest, extra_peaks=TRACKED + WHEEL_LOADS, compile=integ.compile)
-        return cls(cfg, tuple(paths), theta, model)
+                              rtol=integ.rtol, atol=integ.atol, step_scale=integ.max_step_scale, interval_s=interval,
+                              rest_guess=nominal.rest, extra_peaks=extremes + WHEEL_LOADS, quadratures=TRACKED,
+                              compile=integ.compile)
+        return cls(cfg, tuple(paths), theta, model, extremes)
 
     def metric_names(self, rounds: int) -> list[str]:
-        names = [f"{d}_{side}" for d in TRACKED for side in ("above", "below")]
+        names = [f"{d}_{side}" for d in self.extremes for side in ("above", "below")]
+        names += [f"{d}_rms" for d in TRACKED]
         names += [f"{w}_min_N" for w in WHEEL_LOADS]
+        names += [f"{w}_sinkage_m" for w in robot_model.WHEELS]
         names += [f"muzzle_elevation_error_rad_{k}" for k in range(rounds)]
         names += [f"muzzle_azimuth_error_rad_{k}" for k in range(rounds)]
         return names
+
+    def _rest(self, p):
+        model, rm = self.model, self.model.robot
+        q0 = model.index(rm.coordinates[0])
+        return model.x0(p)[q0:q0 + rm.n]
 
     def metric_function(self, rounds: int) -> HybridFunction:
         """theta -> metric_names(rounds) as a CasADi Function with an exact Jacobian."""
@@ -66,26 +88,40 @@ class DesignModel:
         rm = model.robot
         q0 = model.index(rm.coordinates[0])
         direction = ca.Function("e", [rm.q], [rm.barrel_direction])
+        rest_loads = ca.Function("rest_loads", [rm.q, rm.qdot, model.p], [rm.wheel_load, rm.ground.k_z])
+        sig = model.signals["settle"]  # robot signals are the same expressions in every phase
 
         def angles(e):
             return ca.asin(e[2]), ca.atan2(e[1], e[0])
 
         def outputs(x_ends, x_peaks, t_events, p, traj):
-            x0 = model.x0(p)
-            rest = x0[q0:q0 + rm.n]
+            rest = self._rest(p)
             el0, az0 = angles(direction(rest))
+            rest_signals = sig(ca.vertcat(model.x0(p)), p)
             out = []
-            for d in TRACKED:
-                row, r = model.index(d), rest[rm.index(d)]
+            for d in self.extremes:
+                if d in rm.coordinates:
+                    value, r = (lambda j, row=model.index(d): x_peaks[row, j]), rest[rm.index(d)]
+                else:
+                    row = model.signal_names.index(d)
+                    value, r = (lambda j, row=row: sig(x_peaks[:, j], p)[row]), rest_signals[row]
                 above = [j for j, pk in enumerate(traj.peaks) if pk.name == f"{d}_max"]
                 below = [j for j, pk in enumerate(traj.peaks) if pk.name == f"{d}_min"]
-                out.append(ca.mmax(ca.vertcat(*[x_peaks[row, j] for j in above])) - r)
-                out.append(r - ca.mmin(ca.vertcat(*[x_peaks[row, j] for j in below])))
-            sig = model.signals["settle"]  # robot signals are the same expressions in every phase
+                out.append(ca.mmax(ca.vertcat(*[value(j) for j in above])) - r)
+                out.append(r - ca.mmin(ca.vertcat(*[value(j) for j in below])))
+            end = x_ends[:, -1]
+            duration = end[model.index("t")]
+            for d in TRACKED:
+                # int (c - r)^2 from the integrals of d = c - c_ref (coupled.build's quadratures)
+                shift = rest[rm.index(d)] - model.q_rest[rm.index(d)]
+                s1, s2 = end[model.index(f"{d}_integral")], end[model.index(f"{d}_sq_integral")]
+                out.append(ca.sqrt(ca.fmax(s2 - 2 * shift * s1 + shift ** 2 * duration, 0) / duration))
             for w in WHEEL_LOADS:
                 row = model.signal_names.index(w)
                 lows = [j for j, pk in enumerate(traj.peaks) if pk.name == f"{w}_min"]
                 out.append(ca.mmin(ca.vertcat(*[sig(x_peaks[:, j], p)[row] for j in lows])))
+            loads, k_z = rest_loads(rest, ca.DM.zeros(rm.n), p)
+            out.append((ca.fmax(loads, 0) / k_z) ** (2 / 3))
             exits = traj.phase_ends("bore_open")
             el = [angles(direction(x_ends[q0:q0 + rm.n, k]))[0] - el0 for k in exits]
             az = [angles(direction(x_ends[q0:q0 + rm.n, k]))[1] - az0 for k in exits]
@@ -93,3 +129,59 @@ class DesignModel:
 
         return HybridFunction("design_metrics", model.system, model.x0, model.schedule(rounds), outputs,
                               len(self.metric_names(rounds)))
+
+    def natural_frequency_function(self) -> "NaturalFrequencies":
+        """theta -> natural frequencies (Hz, ascending) of the robot at its rest state with the
+        carrier held (the bolt's row and column removed), with their exact Jacobian."""
+        model, rm = self.model, self.model.robot
+        keep = [i for i, c in enumerate(rm.coordinates) if c != "bolt"]
+        eom = rm.eom()
+        force = ca.substitute(eom.bias - eom.Q, rm.qdot, ca.DM.zeros(rm.n))
+        M = ca.substitute(eom.M, rm.qdot, ca.DM.zeros(rm.n))[keep, keep]
+        K = ca.jacobian(force, rm.q)[keep, keep]
+        mk = ca.Function("mk", [rm.q, model.p], [ca.vec(M), ca.vec(K)])
+        pm = ca.MX.sym("p", model.p.numel())
+        m_vec, k_vec = mk(self._rest(pm), pm)
+        values = ca.Function("mk_theta", [pm], [m_vec, k_vec])
+        jacobians = ca.Function("mk_theta_jac", [pm], [ca.jacobian(m_vec, pm), ca.jacobian(k_vec, pm)])
+        return NaturalFrequencies("natural_frequencies", values, jacobians, len(keep))
+
+
+class NaturalFrequencies(ExactJacobianCallback):
+    """theta -> f_i = sqrt(lambda_i) / (2 pi), lambda_i of K phi = lambda M phi (ascending).
+
+    With mass-normalized shapes, d lambda_i = phi_i^T (dK - lambda_i dM) phi_i (simple
+    eigenvalues); M and K and their theta-derivatives come from CasADi (through the rest state's
+    rootfinder), the eigenproblem from NumPy (the symmetric problem by M's Cholesky factor).
+    """
+
+    def __init__(self, name, values: ca.Function, jacobians: ca.Function, n: int):
+        ca.Callback.__init__(self)
+        self.values, self.jacobians, self.n = values, jacobians, n
+        self.n_p, self.n_out = values.size1_in(0), n
+        self.construct(name, {})
+
+    def _modes(self, theta):
+        m_vec, k_vec = (np.asarray(v).ravel() for v in self.values(theta))
+        M = m_vec.reshape(self.n, self.n, order="F")
+        K = k_vec.reshape(self.n, self.n, order="F")
+        L_inv = np.linalg.inv(np.linalg.cholesky(0.5 * (M + M.T)))
+        lam, y = np.linalg.eigh(L_inv @ (0.5 * (K + K.T)) @ L_inv.T)
+        return np.clip(lam, 0, None), L_inv.T @ y
+
+    def eval(self, arg):
+        lam, _ = self._modes(np.asarray(arg[0]).ravel())
+        return [np.sqrt(lam) / (2 * np.pi)]
+
+    def jacobian_at(self, theta):
+        theta = np.asarray(theta, dtype=float).ravel()
+        lam, phi = self._modes(theta)
+        dM, dK = (np.asarray(v) for v in self.jacobians(theta))
+        out = np.zeros((self.n, self.n_p))
+        for j in range(self.n_p):
+            dMj = dM[:, j].reshape(self.n, self.n, order="F")
+            dKj = 0.5 * (dK[:, j].reshape(self.n, self.n, order="F") + dK[:, j].reshape(self.n, self.n, order="F").T)
+            for i in range(self.n):
+                dlam = phi[:, i] @ (dKj - lam[i] * dMj) @ phi[:, i]
+                out[i, j] = dlam / (4 * np.pi * math.sqrt(max(lam[i], 1e-30)))
+        return out

@@ -1,32 +1,54 @@
-"""Design optimization by IPOPT, single shooting through the coupled transient (CVODES/IDAS).
+"""Design optimization by IPOPT: the design problem, its shooting transcription, and multi-start.
 
-The NLP, in scaled design variables s = theta / scale:
+The NLP, in scaled design variables s = theta / scale (``DesignProblem``):
 
-    minimize    w_pitch tau_pitch / pitch_0 + w_x tau_x / x_0
-    subject to  pitch_above(s) <= tau_pitch,  pitch_below(s) <= tau_pitch      (epigraph of the peak)
-                x_above(s) <= tau_x,          x_below(s) <= tau_x
-                wheel_load_min(s) >= margin                                      (every wheel, no lift-off)
+    minimize    sum_k w_k J_k / J_k(baseline)        J over the terms of config.OBJECTIVE_TERMS
+    subject to  pitch_above(s), pitch_below(s) <= tau_pitch J_pitch,0       (epigraph of the peak)
+                x_above(s), x_below(s) <= tau_x J_x,0
+                (del_el_k^2 + del_az_k^2)(s) <= (tau_muzzle J_muzzle,0)^2   at every projectile exit
+                wheel_load_min(s) >= margin                                  every wheel, no lift-off
+                recoil / suspension travel from rest, static sinkage <= limits      (when set)
+                f_min <= natural frequencies(s) <= f_max                     (when set)
                 lower / scale <= s <= upper / scale
 
-pitch_0 and x_0 are the baseline's peaks (the normalization). The peaks are measured from each
-design's own rest state; each candidate extremum is located exactly and differentiated by the
-envelope theorem (designopt.problems.design), event times and the rest state by the
+with J_pitch = tau_pitch J_pitch,0 etc.; RMS terms (pitch_rms, x_rms) enter the objective
+directly (smooth quadratures). Each term is normalized by the baseline design's value, so a
+weight says how much one baseline-fraction of that term is worth. The peaks are measured from
+each design's own rest state; each candidate extremum is located exactly and differentiated by
+the envelope theorem (designopt.problems.design), event times and the rest state by the
 implicit-function theorem: the Jacobian is exact, not finite differences. The epigraph keeps
 the max out of the objective, and makes f and g come from one simulation per iterate (cached).
 Hessian: limited-memory (the Jacobian is exact; second derivatives through the transient are
 not formed).
+
+Transcriptions: ``shooting`` (here; the full coupled model through CVODES/IDAS) and
+``collocation`` (designopt.problems.collocation). Multi-start: the configured start plus a
+Latin hypercube over the bounds, solved in worker processes; the best converged start wins.
 """
 from __future__ import annotations
 
+import math
+import os
 import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
+from multiprocessing import get_context
+from typing import Optional
 
 import casadi as ca
 import numpy as np
 
-from designopt.config import Config
-from designopt.problems.design import TRACKED, WHEEL_LOADS, DesignModel
+from designopt.config import OBJECTIVE_TERMS, Config
+from designopt.model import robot as robot_model
+from designopt.problems.design import COMPRESSIONS, TRACKED, WHEEL_LOADS, DesignModel
 from designopt.schema import ConfigError, get_path, replace_path
+
+#: terms taken as epigraph variables (peaks: non-smooth maxima over time or rounds)
+_PEAK_TERMS = ("pitch", "x", "muzzle")
+#: relative distance to a bound or a limit at which it is reported active
+_ACTIVE = 1e-4
+#: starts whose objective is within this of the best "reached the best value"
+_SAME_OPTIMUM = 1e-3
 
 
 def check_design(cfg: Config, file: str) -> None:
@@ -49,6 +71,259 @@ def check_design(cfg: Config, file: str) -> None:
         if not var.lower <= start <= var.upper:
             raise ConfigError(file, f"design.variables[{i}]", float(start),
                               f"the starting value of {var.path} within [{var.lower:g}, {var.upper:g}]")
+    limits = cfg.design.constraints
+    if limits.recoil_travel_max_m is not None and cfg.robot.mount.mode != "elastic":
+        raise ConfigError(file, "design.constraints.recoil_travel_max_m", limits.recoil_travel_max_m,
+                          "null for a rigid mount", reason="the gun does not recoil on a rigid mount (robot.mount.mode)")
+    if cfg.design.transcription == "collocation" and (limits.natural_frequency_min_Hz is not None
+                                                     or limits.natural_frequency_max_Hz is not None):
+        raise ConfigError(file, "design.transcription", "collocation", "shooting with natural-frequency bounds",
+                          reason="natural-frequency bounds are implemented in the shooting transcription only")
+
+
+def latin_hypercube(lower, upper, n: int, seed: int = 0) -> np.ndarray:
+    """n points (rows) of a Latin hypercube over [lower, upper]: one point in each of n equal
+    strata per variable, strata paired at random; log-uniform where upper / lower >= 10 (> 0)."""
+    lower, upper = np.asarray(lower, float), np.asarray(upper, float)
+    rng = np.random.default_rng(seed)
+    u = (np.stack([rng.permutation(n) for _ in lower], axis=1) + rng.random((n, lower.size))) / n
+    log = (lower > 0) & (upper / np.where(lower > 0, lower, 1) >= 10)
+    out = lower + u * (upper - lower)
+    out[:, log] = np.exp(np.log(lower[log]) + u[:, log] * (np.log(upper[log]) - np.log(lower[log])))
+    return out
+
+
+def summarize(values: dict, rounds: int) -> dict:
+    """The design metrics a user reads (SI): peaks, RMS, muzzle error, loads, travels, sinkage."""
+    out = {f"{d}_peak": max(values[f"{d}_above"], values[f"{d}_below"]) for d in TRACKED}
+    out.update({f"{d}_rms": values[f"{d}_rms"] for d in TRACKED})
+    errors = [math.hypot(values[f"muzzle_elevation_error_rad_{k}"], values[f"muzzle_azimuth_error_rad_{k}"])
+              for k in range(rounds)]
+    out["muzzle_peak"] = max(errors)
+    out["muzzle_error_rad_by_round"] = errors
+    out["wheel_load_min_N"] = min(values[f"{w}_min_N"] for w in WHEEL_LOADS)
+    out["static_sinkage_max_m"] = max(values[f"{w}_sinkage_m"] for w in robot_model.WHEELS)
+    if "recoil_above" in values:
+        out["recoil_travel_m"] = max(values["recoil_above"], values["recoil_below"])
+    if f"{COMPRESSIONS[0]}_above" in values:
+        out["suspension_travel_m"] = max(values[f"{c}_{side}"] for c in COMPRESSIONS for side in ("above", "below"))
+    return out
+
+
+def term_value(summary: dict, term: str) -> float:
+    """An objective term's value (before normalization) from ``summarize``'s output."""
+    return summary[f"{term}_peak"] if term in _PEAK_TERMS else summary[term]
+
+
+@dataclass
+class StartResult:
+    """One IPOPT run of the design NLP."""
+    start: np.ndarray
+    theta: np.ndarray
+    objective: float
+    status: str
+    success: bool
+    iterations: int
+    wall_time_s: float
+    feasible: bool
+    error: Optional[str] = None
+
+    def to_dict(self) -> dict:
+        return {"start": self.start.tolist(), "final": self.theta.tolist(), "objective": self.objective,
+                "status": self.status, "success": self.success, "iterations": self.iterations,
+                "wall_time_s": self.wall_time_s, "feasible": self.feasible, "error": self.error}
+
+
+class DesignProblem:
+    """The design NLP of a config: variables, normalized objective, constraints (shooting)."""
+
+    def __init__(self, cfg: Config, norm: Optional[dict] = None):
+        check_design(cfg, "config")
+        design = cfg.design
+        self.cfg = cfg
+        self.rounds = cfg.firing.rounds
+        self.paths = [v.path for v in design.variables]
+        start_cfg = cfg
+        for v in design.variables:
+            if v.initial is not None:
+                start_cfg = replace_path(start_cfg, v.path, v.initial)
+        self.dm = DesignModel.build(start_cfg, self.paths)
+        self.names = self.dm.metric_names(self.rounds)
+        self.F = self.dm.metric_function(self.rounds)
+        self.theta0 = self.dm.theta
+        self.scale = np.array([v.scale if v.scale is not None else (abs(t) if t != 0 else 1.0)
+                               for v, t in zip(design.variables, self.theta0)])
+        self.lower = np.array([v.lower for v in design.variables])
+        self.upper = np.array([v.upper for v in design.variables])
+        self.weights = {t: w for t, w in design.weights.items() if w > 0}
+        limits = design.constraints
+        self.freq = (self.dm.natural_frequency_function()
+                     if limits.natural_frequency_min_Hz is not None or limits.natural_frequency_max_Hz is not None
+                     else None)
+        self.baseline = self.evaluate(self.theta0)
+        self.norm = norm if norm is not None else {t: max(term_value(self.baseline, t), 1e-12) for t in OBJECTIVE_TERMS}
+        # wheel loads are scaled by the baseline's mean static load
+        self.load_scale = float(np.mean(list(self.dm.model.rest["wheel_loads"].values())))
+
+    # ------------------------------------------------------------------ numbers
+
+    def evaluate(self, theta) -> dict:
+        """Every design metric at theta (the raw ones of design.py and ``summarize``'s)."""
+        values = dict(zip(self.names, np.asarray(self.F(np.asarray(theta, float))).ravel()))
+        out = {**values, **summarize(values, self.rounds)}
+        if self.freq is not None:
+            out["natural_frequencies_Hz"] = np.asarray(self.freq(np.asarray(theta, float))).ravel().tolist()
+        return out
+
+    def objective(self, metrics: dict) -> float:
+        return float(sum(w * term_value(metrics, t) / self.norm[t] for t, w in self.weights.items()))
+
+    def violations(self, metrics: dict) -> dict:
+        """Constraint name -> violation (> 0: violated; in the constraint's unit)."""
+        limits = self.cfg.design.constraints
+        out = {f"{w}_min_N >= margin": self.cfg.design.wheel_load_margin_N - metrics[f"{w}_min_N"]
+               for w in WHEEL_LOADS}
+        if limits.recoil_travel_max_m is not None:
+            out["recoil_travel_m <= limit"] = metrics["recoil_travel_m"] - limits.recoil_travel_max_m
+        if limits.suspension_travel_max_m is not None:
+            out["suspension_travel_m <= limit"] = metrics["suspension_travel_m"] - limits.suspension_travel_max_m
+        if limits.static_sinkage_max_m is not None:
+            out["static_sinkage_max_m <= limit"] = metrics["static_sinkage_max_m"] - limits.static_sinkage_max_m
+        freqs = metrics.get("natural_frequencies_Hz")
+        if limits.natural_frequency_min_Hz is not None:
+            out["natural_frequency_min_Hz"] = limits.natural_frequency_min_Hz - min(freqs)
+        if limits.natural_frequency_max_Hz is not None:
+            out["natural_frequency_max_Hz"] = max(freqs) - limits.natural_frequency_max_Hz
+        return out
+
+    def feasible(self, metrics: dict, rtol: float = 1e-4) -> bool:
+        """Every constraint met, to ``rtol`` of the mean static wheel load (loads) or of the limit
+        (IPOPT's default constr_viol_tol on the NLP's scaled constraints)."""
+        limits = self.cfg.design.constraints
+        size = {"recoil": limits.recoil_travel_max_m, "suspension": limits.suspension_travel_max_m,
+                "static": limits.static_sinkage_max_m, "natural_frequency_min_Hz": limits.natural_frequency_min_Hz,
+                "natural_frequency_max_Hz": limits.natural_frequency_max_Hz}
+        return all(v <= rtol * next((s for k2, s in size.items() if k.startswith(k2)), self.load_scale)
+                   for k, v in self.violations(metrics).items())
+
+    def active_constraints(self, metrics: dict) -> list[str]:
+        limits = self.cfg.design.constraints
+        margin = self.cfg.design.wheel_load_margin_N
+        out = [f"{w} >= {margin:g} N" for w in WHEEL_LOADS
+               if metrics[f"{w}_min_N"] <= margin + _ACTIVE * self.load_scale]
+        for key, limit, what in (("recoil_travel_m", limits.recoil_travel_max_m, "recoil travel"),
+                                 ("suspension_travel_m", limits.suspension_travel_max_m, "suspension travel"),
+                                 ("static_sinkage_max_m", limits.static_sinkage_max_m, "static sinkage")):
+            if limit is not None and metrics[key] >= limit * (1 - 10 * _ACTIVE):
+                out.append(f"{what} <= {limit:g} m")
+        freqs = metrics.get("natural_frequencies_Hz")
+        if limits.natural_frequency_min_Hz is not None and min(freqs) <= limits.natural_frequency_min_Hz * (1 + 10 * _ACTIVE):
+            out.append(f"lowest natural frequency >= {limits.natural_frequency_min_Hz:g} Hz")
+        if limits.natural_frequency_max_Hz is not None and max(freqs) >= limits.natural_frequency_max_Hz * (1 - 10 * _ACTIVE):
+            out.append(f"highest natural frequency <= {limits.natural_frequency_max_Hz:g} Hz")
+        for d in TRACKED:
+            if d in self.weights:
+                sides = [s for s in ("above", "below") if metrics[f"{d}_{s}"] >= 0.999 * metrics[f"{d}_peak"]]
+                out.append(f"peak |{d}| set by its extreme {' and '.join(sides)} the rest state")
+        if "muzzle" in self.weights:
+            errors = metrics["muzzle_error_rad_by_round"]
+            worst = [k for k, e in enumerate(errors) if e >= 0.999 * max(errors)]
+            out.append(f"muzzle error set by round(s) {', '.join(str(k + 1) for k in worst)}")
+        return out
+
+    def active_bounds(self, theta) -> list[str]:
+        span = self.upper - self.lower
+        out = []
+        for p, v, lo, hi, sp in zip(self.paths, theta, self.lower, self.upper, span):
+            if abs(v - lo) <= 1e-6 * sp:
+                out.append(f"{p} at lower bound")
+            elif abs(v - hi) <= 1e-6 * sp:
+                out.append(f"{p} at upper bound")
+        return out
+
+    # ------------------------------------------------------------------ the shooting NLP
+
+    def _nlp(self, term_limits: dict):
+        design, limits = self.cfg.design, self.cfg.design.constraints
+        peak_terms = [t for t in _PEAK_TERMS if t in self.weights or t in term_limits]
+        s = ca.MX.sym("s", len(self.paths))
+        tau = ca.MX.sym("tau", len(peak_terms))
+        theta = s * self.scale
+        m = self.F(theta)
+        idx = {n: i for i, n in enumerate(self.names)}
+        g, lbg, ubg = [], [], []
+
+        def add(expr, lo, hi):
+            g.append(expr); lbg.append(lo); ubg.append(hi)
+
+        term = {}
+        for k, t in enumerate(peak_terms):
+            term[t] = tau[k]
+            if t == "muzzle":
+                for r in range(self.rounds):
+                    el, az = m[idx[f"muzzle_elevation_error_rad_{r}"]], m[idx[f"muzzle_azimuth_error_rad_{r}"]]
+                    add((el ** 2 + az ** 2) / self.norm[t] ** 2 - tau[k] ** 2, -np.inf, 0.0)
+            else:
+                for side in ("above", "below"):
+                    add(m[idx[f"{t}_{side}"]] / self.norm[t] - tau[k], -np.inf, 0.0)
+        for t in ("pitch_rms", "x_rms"):
+            term[t] = m[idx[t]] / self.norm[t]
+        for w in WHEEL_LOADS:
+            add(m[idx[f"{w}_min_N"]] / self.load_scale, design.wheel_load_margin_N / self.load_scale, np.inf)
+        if limits.recoil_travel_max_m is not None:
+            for side in ("above", "below"):
+                add(m[idx[f"recoil_{side}"]] / limits.recoil_travel_max_m, -np.inf, 1.0)
+        if limits.suspension_travel_max_m is not None:
+            for c in COMPRESSIONS:
+                for side in ("above", "below"):
+                    add(m[idx[f"{c}_{side}"]] / limits.suspension_travel_max_m, -np.inf, 1.0)
+        if limits.static_sinkage_max_m is not None:
+            for w in robot_model.WHEELS:
+                add(m[idx[f"{w}_sinkage_m"]] / limits.static_sinkage_max_m, -np.inf, 1.0)
+        if self.freq is not None:
+            f_lo, f_hi = limits.natural_frequency_min_Hz, limits.natural_frequency_max_Hz
+            ref = f_lo if f_lo is not None else f_hi
+            add(self.freq(theta) / ref, (f_lo or 0.0) / ref, (f_hi or np.inf) / ref)
+        # epsilon constraints (Pareto studies): a term's value at most a given one
+        for t, limit in term_limits.items():
+            add(term[t] * self.norm[t] / limit, -np.inf, 1.0)
+        f = sum(w * term[t] for t, w in self.weights.items())
+        lbg = np.concatenate([np.atleast_1d(np.broadcast_to(v, (e.numel(),))) for v, e in zip(lbg, g)])
+        ubg = np.concatenate([np.atleast_1d(np.broadcast_to(v, (e.numel(),))) for v, e in zip(ubg, g)])
+        return {"x": ca.vertcat(s, tau), "f": f, "g": ca.vertcat(*g)}, lbg, ubg, peak_terms
+
+    def solve(self, theta_start=None, *, term_limits=None, echo=True, log_file=None) -> StartResult:
+        """One IPOPT run of the shooting NLP from ``theta_start`` (default: the configured start).
+
+        ``term_limits``: term -> largest value (the term's own unit), for epsilon-constraint studies.
+        """
+        design = self.cfg.design
+        term_limits = dict(term_limits or {})
+        theta_start = self.theta0 if theta_start is None else np.clip(np.asarray(theta_start, float),
+                                                                      self.lower, self.upper)
+        nlp, lbg, ubg, peak_terms = self._nlp(term_limits)
+        opts = {"hessian_approximation": "limited-memory", "max_iter": design.max_iter, "tol": design.tol,
+                "acceptable_tol": 10 * design.tol, "acceptable_iter": 3, "print_level": 5 if echo else 0, "sb": "yes"}
+        if log_file is not None:
+            opts.update(output_file=str(log_file), file_print_level=5)
+        solver = ca.nlpsol("design", "ipopt", nlp, {"ipopt": opts, "print_time": False})
+        start = self.evaluate(theta_start)
+        tau0 = np.array([term_value(start, t) / self.norm[t] for t in peak_terms])
+        t0 = time.perf_counter()
+        sol = solver(x0=np.concatenate([theta_start / self.scale, tau0]),
+                     lbx=np.concatenate([self.lower / self.scale, np.zeros(len(peak_terms))]),
+                     ubx=np.concatenate([self.upper / self.scale, np.full(len(peak_terms), np.inf)]),
+                     lbg=lbg, ubg=ubg)
+        wall = time.perf_counter() - t0
+        stats = solver.stats()
+        x = np.asarray(sol["x"]).ravel()
+        theta = np.clip(x[:len(self.paths)] * self.scale, self.lower, self.upper)
+        final = self.evaluate(theta)
+        feasible = self.feasible(final) and all(
+            term_value(final, t) <= limit * (1 + 1e-4) for t, limit in term_limits.items())
+        return StartResult(start=theta_start, theta=theta, objective=self.objective(final),
+                           status=stats["return_status"], success=bool(stats["success"]),
+                           iterations=int(stats["iter_count"]), wall_time_s=wall, feasible=feasible)
 
 
 @dataclass
@@ -66,8 +341,15 @@ class DesignResult:
     success: bool
     iterations: int
     wall_time_s: float
+    transcription: str = "shooting"
     active_bounds: list = field(default_factory=list)
     active_constraints: list = field(default_factory=list)
+    starts: list = field(default_factory=list)        # StartResult.to_dict() of every start
+    n_best: int = 1                                   # starts that reached the best value
+    normalization: dict = field(default_factory=dict)
+    weights: dict = field(default_factory=dict)
+    collocation: Optional[dict] = None                # the collocation passes and the reduction's error
+    violated: dict = field(default_factory=dict)      # constraint -> violation (its unit) at the final design
 
     def config(self, cfg: Config, theta=None) -> Config:
         theta = self.final if theta is None else theta
@@ -76,79 +358,81 @@ class DesignResult:
         return cfg
 
 
-def _peaks(values: dict) -> dict:
-    out = {f"{d}_peak": max(values[f"{d}_above"], values[f"{d}_below"]) for d in TRACKED}
-    out["wheel_load_min_N"] = min(values[f"{w}_min_N"] for w in WHEEL_LOADS)
-    return out
+def _solve_in_worker(cfg: Config, norm: dict, theta_start, log_file) -> StartResult:
+    """A worker process's start: its own model (CasADi objects do not cross processes)."""
+    try:
+        return DesignProblem(cfg, norm).solve(theta_start, echo=False, log_file=log_file)
+    except Exception as err:  # a start that fails is reported, the others go on
+        return StartResult(start=np.asarray(theta_start, float), theta=np.asarray(theta_start, float),
+                           objective=float("nan"), status="Error", success=False, iterations=0, wall_time_s=0.0,
+                           feasible=False, error=f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}")
 
 
-def optimize(cfg: Config, *, log_file=None, echo=True) -> DesignResult:
-    check_design(cfg, "config")
+def _run_starts(problem: DesignProblem, points: np.ndarray, *, echo, log_dir, say) -> list[StartResult]:
+    """The multi-start runs: the first in this process (IPOPT's log on the terminal if ``echo``),
+    the rest in worker processes."""
+    ms = problem.cfg.design.multistart
+    workers = ms.workers or os.cpu_count() or 1
+    log = (lambda k: None) if log_dir is None else (
+        lambda k: log_dir / ("ipopt.log" if k == 0 else f"ipopt_start_{k:02d}.log"))
+    results: list = [None] * len(points)
+    if len(points) == 1 or workers == 1:
+        for k, pt in enumerate(points):
+            results[k] = problem.solve(pt, echo=echo and k == 0, log_file=log(k))
+            say(f"start {k + 1}/{len(points)}: {results[k].status}, objective {results[k].objective:.5g}")
+        return results
+    # spawn: a fresh interpreter per worker (fork would copy CasADi and SUNDIALS state)
+    with ProcessPoolExecutor(max_workers=min(workers, len(points)), mp_context=get_context("spawn")) as pool:
+        futures = {pool.submit(_solve_in_worker, problem.cfg, problem.norm, pt, log(k)): k
+                   for k, pt in enumerate(points)}
+        for fut in as_completed(futures):
+            k = futures[fut]
+            results[k] = fut.result()
+            say(f"start {k + 1}/{len(points)}: {results[k].status}, objective {results[k].objective:.5g}"
+                + (f" ({results[k].error})" if results[k].error else ""))
+    return results
+
+
+def optimize(cfg: Config, *, log_file=None, echo=True, say=print) -> DesignResult:
+    """Solve the design problem of ``cfg`` (its transcription, its starts); the best start wins:
+    lowest objective among converged feasible starts, else among feasible ones, else all."""
+    problem = DesignProblem(cfg)
     design = cfg.design
-    paths = [v.path for v in design.variables]
-    start_cfg = cfg
-    for v in design.variables:
-        if v.initial is not None:
-            start_cfg = replace_path(start_cfg, v.path, v.initial)
-    dm = DesignModel.build(start_cfg, paths)
-    rounds = cfg.firing.rounds
-    names = dm.metric_names(rounds)
-    F = dm.metric_function(rounds)
-    theta0 = dm.theta
-    scale = np.array([v.scale if v.scale is not None else (abs(t) if t != 0 else 1.0)
-                      for v, t in zip(design.variables, theta0)])
-    lower = np.array([v.lower for v in design.variables])
-    upper = np.array([v.upper for v in design.variables])
-
-    m0 = dict(zip(names, np.asarray(F(theta0)).ravel()))
-    base = _peaks(m0)
-    norm = {d: max(base[f"{d}_peak"], 1e-12) for d in TRACKED}
-    weights = {d: design.weights.get(d, 0.0) for d in TRACKED}
-
-    s = ca.MX.sym("s", len(paths))
-    tau = ca.MX.sym("tau", len(TRACKED))
-    m = F(s * scale)
-    idx = {n: i for i, n in enumerate(names)}
-    g, lbg, ubg = [], [], []
-    for k, d in enumerate(TRACKED):
-        for side in ("above", "below"):
-            g.append(m[idx[f"{d}_{side}"]] / norm[d] - tau[k]); lbg.append(-np.inf); ubg.append(0.0)
-    for w in WHEEL_LOADS:
-        g.append(m[idx[f"{w}_min_N"]]); lbg.append(design.wheel_load_margin_N); ubg.append(np.inf)
-    f = sum(weights[d] * tau[k] for k, d in enumerate(TRACKED))
-    nlp = {"x": ca.vertcat(s, tau), "f": f, "g": ca.vertcat(*g)}
-    opts = {"hessian_approximation": "limited-memory", "max_iter": design.max_iter, "tol": design.tol,
-            "acceptable_tol": 10 * design.tol, "acceptable_iter": 3, "print_level": 5 if echo else 0, "sb": "yes"}
-    if log_file is not None:
-        opts.update(output_file=str(log_file), file_print_level=5)
-    solver = ca.nlpsol("design", "ipopt", nlp, {"ipopt": opts, "print_time": False})
-    tau0 = np.array([base[f"{d}_peak"] / norm[d] for d in TRACKED])
     t0 = time.perf_counter()
-    sol = solver(x0=np.concatenate([theta0 / scale, tau0]),
-                 lbx=np.concatenate([lower / scale, np.zeros(len(TRACKED))]),
-                 ubx=np.concatenate([upper / scale, np.full(len(TRACKED), np.inf)]),
-                 lbg=lbg, ubg=ubg)
+    collocation_report = None
+    if design.transcription == "collocation":
+        from designopt.problems.collocation import solve_collocation
+        col = solve_collocation(cfg, problem.paths, theta0=problem.theta0, scale=problem.scale, lower=problem.lower,
+                                upper=problem.upper, norm=problem.norm, weights=problem.weights, echo=echo,
+                                log_file=log_file)
+        final = problem.evaluate(col.theta)
+        best = StartResult(start=problem.theta0, theta=col.theta, objective=problem.objective(final),
+                           status=col.status, success=col.success, iterations=col.iterations,
+                           wall_time_s=col.wall_time_s, feasible=problem.feasible(final))
+        starts = [best]
+        collocation_report = {"passes": col.passes, "n_variables": col.n_variables,
+                              "reduction_error": col.reduction_error, "history": col.history}
+    else:
+        points = np.vstack([problem.theta0[None, :], latin_hypercube(
+            problem.lower, problem.upper, design.multistart.starts - 1, design.multistart.seed)]) \
+            if design.multistart.starts > 1 else problem.theta0[None, :]
+        log_dir = None if log_file is None else log_file.parent
+        starts = _run_starts(problem, points, echo=echo, log_dir=log_dir,
+                             say=say if design.multistart.starts > 1 else (lambda *_: None))
+        ranked = ([r for r in starts if r.success and r.feasible] or [r for r in starts if r.feasible]
+                  or [r for r in starts if np.isfinite(r.objective)] or starts)
+        best = min(ranked, key=lambda r: r.objective if np.isfinite(r.objective) else np.inf)
     wall = time.perf_counter() - t0
-    stats = solver.stats()
-    x = np.asarray(sol["x"]).ravel()
-    final = np.clip(x[:len(paths)] * scale, lower, upper)
-    m1 = dict(zip(names, np.asarray(F(final)).ravel()))
-    objective0 = float(sum(weights[d] * base[f"{d}_peak"] / norm[d] for d in TRACKED))
-    final_peaks = _peaks(m1)
-    objective1 = float(sum(weights[d] * final_peaks[f"{d}_peak"] / norm[d] for d in TRACKED))
-    span = upper - lower
-    active_bounds = [f"{p} at {'lower' if abs(v - lo) <= 1e-6 * sp else 'upper'} bound"
-                     for p, v, lo, hi, sp in zip(paths, final, lower, upper, span)
-                     if abs(v - lo) <= 1e-6 * sp or abs(v - hi) <= 1e-6 * sp]
-    active_constraints = [f"{w} >= {design.wheel_load_margin_N} N" for w in WHEEL_LOADS
-                          if m1[f"{w}_min_N"] <= design.wheel_load_margin_N * (1 + 1e-3)]
-    for d in TRACKED:
-        sides = [side for side in ("above", "below") if m1[f"{d}_{side}"] >= 0.999 * final_peaks[f"{d}_peak"]]
-        if weights[d] > 0:
-            active_constraints.append(f"peak |{d}| set by its extreme {' and '.join(sides)} the rest state")
+    final = problem.evaluate(best.theta)
+    n_best = sum(1 for r in starts if r.feasible and np.isfinite(r.objective)
+                 and r.objective <= best.objective + _SAME_OPTIMUM * max(abs(best.objective), 1e-12))
     return DesignResult(
-        paths=paths, lower=lower, upper=upper, initial=theta0, final=final,
-        objective_initial=objective0, objective_final=objective1,
-        metrics_initial={**m0, **base}, metrics_final={**m1, **final_peaks},
-        status=stats["return_status"], success=bool(stats["success"]), iterations=int(stats["iter_count"]),
-        wall_time_s=wall, active_bounds=active_bounds, active_constraints=active_constraints)
+        paths=problem.paths, lower=problem.lower, upper=problem.upper, initial=problem.theta0, final=best.theta,
+        objective_initial=problem.objective(problem.baseline), objective_final=problem.objective(final),
+        metrics_initial=problem.baseline, metrics_final=final, status=best.status,
+        success=best.success and best.feasible, iterations=best.iterations, wall_time_s=wall,
+        transcription=design.transcription, active_bounds=problem.active_bounds(best.theta),
+        active_constraints=problem.active_constraints(final), starts=[r.to_dict() for r in starts], n_best=n_best,
+        normalization={t: problem.norm[t] for t in problem.weights}, weights=dict(problem.weights),
+        collocation=collocation_report,
+        violated={k: v for k, v in problem.violations(final).items() if v > 0 and not problem.feasible(final)})

@@ -1,0 +1,280 @@
+"""The `export` command: a run's optimized parameter set, for the people who build the robot.
+
+The source is a `designopt optimize` run directory (summary.json, optimized.yaml) or one point
+of a Pareto study directory (summary.json, front.csv, points/NNN.yaml, config.yaml). yaml and
+json give the optimized config itself (complete, validated, `extends:` resolved; yaml carries
+the design table as comments), csv one row per design parameter, md a Markdown table.
+
+The design table ({path: {unit, initial, final, lower, upper}}, the shape of summary.json's
+"design") and its Markdown rows live here and are shared with the `optimize` report.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from designopt.config import load_config
+from designopt.rundir import RunDir, RunDirError
+from designopt.schema import get_path
+
+FORMATS = ("yaml", "json", "csv", "md")
+CSV_HEADER = ("path", "unit", "baseline", "optimized", "change_percent", "lower", "upper")
+_SUFFIX_FORMAT = {".yaml": "yaml", ".yml": "yaml", ".json": "json", ".csv": "csv", ".md": "md"}
+_RUN_KINDS = "a run directory of `designopt optimize` (summary.json, optimized.yaml) or `designopt pareto` " \
+             "(summary.json, front.csv, points/)"
+
+
+# --------------------------------------------------------------------------- the design table
+
+
+def unit_of(path: str) -> str:
+    """The unit a config key path names by its suffix (`stiffness_N_m` -> "N/m"); "-" if none."""
+    leaf = path.rsplit(".", 1)[-1]
+    for suffix, unit in (("_N_s_m", "N s/m"), ("_N_m1_5", "N/m^1.5"), ("_N_m", "N/m"), ("_kg", "kg"), ("_m", "m"),
+                         ("_deg", "deg"), ("_Pa", "Pa"), ("_N", "N")):
+        if leaf.endswith(suffix):
+            return unit
+    return "-"
+
+
+def change_percent(baseline: float, optimized: float) -> float:
+    """100 (optimized - baseline) / baseline; NaN for a zero baseline."""
+    return 100 * (optimized - baseline) / baseline if baseline else float("nan")
+
+
+def design_table_md(design: dict) -> list[str]:
+    """Markdown rows of a design table: parameter, unit, baseline, optimized, change, bounds."""
+    rows = ["| parameter | unit | baseline | optimized | change | bounds |", "|---|---|---:|---:|---:|---|"]
+    for p, d in design.items():
+        rows.append(f"| {p} | {d['unit']} | {d['initial']:.6g} | {d['final']:.6g} "
+                    f"| {change_percent(d['initial'], d['final']):+.1f} % | [{d['lower']:g}, {d['upper']:g}] |")
+    return rows
+
+
+# --------------------------------------------------------------------------- reading a run directory
+
+
+@dataclass(frozen=True)
+class ExportSource:
+    """What an export shows: the optimized config (plain, validated) and its design table."""
+
+    run_dir: Path
+    config_file: Path
+    config: dict
+    design: dict
+    summary: dict
+    point: int | None = None
+    front_row: dict = field(default_factory=dict)  # the point's front.csv row, less `point` and the design paths
+
+
+def load_source(run_dir, point: int | None = None) -> ExportSource:
+    """Read and check a run directory (and `point` of a Pareto study); RunDirError/ConfigError if unusable."""
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        what = "not a directory" if run_dir.exists() else "no such directory"
+        raise RunDirError(f"{run_dir}: {what}; expected {_RUN_KINDS}")
+    summary_file = run_dir / "summary.json"
+    if not summary_file.is_file():
+        raise RunDirError(f"{run_dir}: not a run directory (no summary.json); expected {_RUN_KINDS}")
+    summary = _read_summary(summary_file)
+    if (run_dir / "front.csv").exists() or (run_dir / "points").is_dir():
+        return _pareto_source(run_dir, summary, point)
+    if point is not None:
+        raise RunDirError(f"{run_dir}: --point {point} given for an optimize run; --point selects a point of a "
+                          "Pareto study directory (front.csv, points/), export an optimize run without it")
+    return _optimize_source(run_dir, summary)
+
+
+def _read_summary(file: Path) -> dict:
+    try:
+        summary = json.loads(file.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as err:
+        raise RunDirError(f"{file}: corrupt: invalid JSON at line {err.lineno}, column {err.colno} ({err.msg}); "
+                          "expected the summary.json a designopt run writes") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise RunDirError(f"{file}: cannot read: {getattr(err, 'strerror', None) or err}") from None
+    if not isinstance(summary, dict):
+        raise _corrupt(file, "the top level", summary, "a JSON object")
+    return summary
+
+
+def _corrupt(file: Path, where: str, value, expected: str) -> RunDirError:
+    text = repr(value)
+    text = text if len(text) <= 80 else text[:77] + "..."
+    return RunDirError(f"{file}: corrupt: {where}: got {text}; expected {expected}")
+
+
+def _number(file: Path, where: str, value) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise _corrupt(file, where, value, "a number")
+    return float(value)
+
+
+def _optimized_config(file: Path, missing: str) -> dict:
+    """A config file loaded and validated (extends resolved), as plain data without null sections."""
+    if not file.is_file():
+        raise RunDirError(f"{file}: missing; expected {missing}")
+    _, plain = load_config(file)
+    return {k: v for k, v in plain.items() if v is not None}
+
+
+def _value_at(config: dict, path: str, file: Path) -> float:
+    value = get_path(config, path, file=str(file))
+    return _number(file, path, value)
+
+
+def _optimize_source(run_dir: Path, summary: dict) -> ExportSource:
+    file = run_dir / "summary.json"
+    design = summary.get("design")
+    if not isinstance(design, dict) or not design:
+        raise _corrupt(file, "design", design, "a mapping of design paths to {initial, final, lower, upper, unit}")
+    for key in ("objective_initial", "objective_final"):
+        _number(file, key, summary.get(key))
+    if not isinstance(summary.get("status"), str):
+        raise _corrupt(file, "status", summary.get("status"), "the IPOPT status (a string)")
+    config_file = run_dir / "optimized.yaml"
+    config = _optimized_config(config_file, "the optimized config `designopt optimize` writes (did the run finish?)")
+    table = {}
+    for path, entry in design.items():
+        if not isinstance(entry, dict):
+            raise _corrupt(file, f"design.{path}", entry, "a mapping with initial, final, lower, upper")
+        initial, lower, upper = (_number(file, f"design.{path}.{k}", entry.get(k)) for k in ("initial", "lower", "upper"))
+        table[path] = _row(path, initial, _value_at(config, path, config_file), lower, upper)
+    return ExportSource(run_dir, config_file, config, table, summary)
+
+
+def _row(path: str, initial: float, final: float, lower: float, upper: float) -> dict:
+    return {"unit": unit_of(path), "initial": initial, "final": final, "lower": lower, "upper": upper}
+
+
+def _pareto_source(run_dir: Path, summary: dict, point: int | None) -> ExportSource:
+    front_file = run_dir / "front.csv"
+    rows = _read_front(front_file)
+    numbers = [row["point"] for row in rows]
+    if point is None:
+        raise RunDirError(f"{run_dir}: a Pareto study with {len(rows)} points; expected --point N with N in "
+                          f"{_range_text(numbers)}")
+    if point not in numbers:
+        raise RunDirError(f"{run_dir}: --point {point} out of range; expected N in {_range_text(numbers)} "
+                          f"({len(rows)} points in front.csv)")
+    baseline_file = run_dir / "config.yaml"
+    if not baseline_file.is_file():
+        raise RunDirError(f"{baseline_file}: missing; expected the config the Pareto study ran (its baseline)")
+    baseline_cfg, baseline = load_config(baseline_file)
+    if baseline_cfg.design is None:
+        raise RunDirError(f"{baseline_file}: no design section; expected the study's design.variables")
+    point_file = run_dir / "points" / f"{point:03d}.yaml"
+    config = _optimized_config(point_file, f"the config of point {point} (front.csv lists it)")
+    table = {v.path: _row(v.path, _value_at(baseline, v.path, baseline_file), _value_at(config, v.path, point_file),
+                          v.lower, v.upper)
+             for v in baseline_cfg.design.variables}
+    row = next(r for r in rows if r["point"] == point)
+    extra = {k: v for k, v in row.items() if k != "point" and k not in table}
+    return ExportSource(run_dir, point_file, config, table, summary, point, extra)
+
+
+def _read_front(file: Path) -> list[dict]:
+    if not file.is_file():
+        raise RunDirError(f"{file}: missing; expected the Pareto front (a row per point, column `point`)")
+    try:
+        rows = list(csv.DictReader(io.StringIO(file.read_text(encoding="utf-8"))))
+    except (OSError, UnicodeDecodeError, csv.Error) as err:
+        raise RunDirError(f"{file}: cannot read: {getattr(err, 'strerror', None) or err}") from None
+    for i, row in enumerate(rows):
+        try:
+            row["point"] = int(row.get("point") or "")
+        except ValueError:
+            raise _corrupt(file, f"row {i + 2}, column point", row.get("point"), "a point number") from None
+    if not rows:
+        raise RunDirError(f"{file}: corrupt: no points; expected a row per point with a column `point`")
+    return rows
+
+
+def _range_text(numbers: list[int]) -> str:
+    lo, hi = min(numbers), max(numbers)
+    return f"{lo}..{hi}" if sorted(numbers) == list(range(lo, hi + 1)) else ", ".join(map(str, sorted(numbers)))
+
+
+# --------------------------------------------------------------------------- formats
+
+
+def render(source: ExportSource, fmt: str) -> str:
+    """The export in `fmt` (one of FORMATS) as text."""
+    if fmt == "yaml":
+        comments = [*_md_header(source), "", *design_table_md(source.design), "",
+                    "The config below is complete (no extends:); run or load it as is."]
+        return "".join(f"# {line}".rstrip() + "\n" for line in comments) + \
+            yaml.safe_dump(source.config, sort_keys=False, allow_unicode=True)
+    if fmt == "json":
+        return json.dumps(source.config, indent=2) + "\n"
+    if fmt == "csv":
+        buffer = io.StringIO()
+        writer = csv.writer(buffer, lineterminator="\n")
+        writer.writerow(CSV_HEADER)
+        for p, d in source.design.items():
+            numbers = (d["initial"], d["final"], change_percent(d["initial"], d["final"]), d["lower"], d["upper"])
+            writer.writerow([p, d["unit"], *map(repr, numbers)])
+        return buffer.getvalue()
+    if fmt == "md":
+        return "\n".join([*_md_header(source), "", *design_table_md(source.design)]) + "\n"
+    raise ValueError(f"unknown export format {fmt!r}; expected one of {', '.join(FORMATS)}")
+
+
+def _md_header(source: ExportSource) -> list[str]:
+    s = source.summary
+    what = "" if source.point is None else f", Pareto point {source.point}"
+    status = s.get("status") if isinstance(s.get("status"), str) else "n/a"
+    objective = " -> ".join(_g(s.get(k)) for k in ("objective_initial", "objective_final"))
+    lines = [f"Design parameters of {source.run_dir}{what} ({source.config_file.name}); IPOPT: {status}; "
+             f"objective {objective}"]
+    if source.front_row:
+        lines.append("front.csv: " + ", ".join(f"{k} = {v}" for k, v in source.front_row.items()))
+    return [line.replace("\n", " ") for line in lines]
+
+
+def _g(x) -> str:
+    return f"{x:.4g}" if isinstance(x, (int, float)) and not isinstance(x, bool) else "n/a"
+
+
+# --------------------------------------------------------------------------- the command
+
+
+def format_for(fmt: str | None, out: Path | None) -> str:
+    """--format if given, else the one --out's suffix names, else yaml."""
+    if fmt is not None:
+        return fmt
+    return _SUFFIX_FORMAT.get(out.suffix.lower(), "yaml") if out is not None else "yaml"
+
+
+def write_output(text: str, out: Path, *, force: bool) -> Path:
+    """Write `text` to `out` atomically; refuse an existing file unless `force`, and a directory always."""
+    if out.is_dir():
+        raise RunDirError(f"{out}: is a directory; expected a file path for --out")
+    if out.exists() and not force:
+        raise RunDirError(f"{out}: exists; pass --force to overwrite it or choose another --out")
+    try:
+        return RunDir(out.parent).write_text(out.name, text)
+    except OSError as err:
+        raise RunDirError(f"{out}: cannot write: {err.strerror or err}") from None
+
+
+def run_export_command(args) -> int:
+    source = load_source(args.run_dir, args.point)
+    fmt = format_for(args.format, args.out)
+    text = render(source, fmt)
+    success = source.summary.get("success")
+    if success is False:
+        print(f"designopt export: warning: the optimizer did not converge ({source.summary.get('status')}); "
+              f"{source.config_file} is its last iterate", file=sys.stderr)
+    if args.out is None:
+        print(text, end="")
+    else:
+        path = write_output(text, args.out, force=args.force)
+        print(f"designopt export: {fmt} of {source.config_file} -> {path}")
+    return 0
