@@ -19,5 +19,5 @@ design:
     - {path: robot.suspension.rear.damping_N_s_m, lower: 50.0, upper: 5000.0}
   weights: {pitch: 1.0, x: 1.0}   # each peak normalized by the baseline's
   wheel_load_margin_N: 20.0
-  max_iter: 30
-  tol: 1.0e-4
+  max_iter: 40
+  tol: 1.0e-3                     # the gradient is as accurate as the integration (rtol 1e-8); see README

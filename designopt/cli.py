@@ -43,6 +43,8 @@ def _prepare(args, check=None):
     overrides = list(args.overrides)
     if getattr(args, "rounds", None) is not None:
         overrides.append(f"firing.rounds={args.rounds}")
+    if getattr(args, "points", None) is not None:
+        overrides.append(f"pareto.points={args.points}")
     cfg, plain = load_config(args.config, overrides)
     if check is not None:
         check(cfg)
@@ -110,6 +112,21 @@ def cmd_optimize(args) -> int:
                             "(design.variables[].initial), more design.multistart.starts or wider bounds")
 
 
+def cmd_pareto(args) -> int:
+    from designopt.pareto_cmd import check_pareto, run_pareto_command
+    if args.resume:
+        if args.out is None:
+            raise RunDirError("--resume needs --out DIR, the study to continue")
+        args.force = True  # the study's own directory: its finished points are kept, not overwritten
+    summary, out = _run_command(args, run_pareto_command, check_pareto)
+    if not summary["success"]:
+        raise CommandFailed(f"the Pareto study is incomplete ({summary['n_points']} of {summary['n_planned']} points, "
+                            f"failed: {summary['failed']}); finished points are in {out / 'points'}. "
+                            f"Try `designopt pareto {args.config} --out {out} --resume`, other bounds or more "
+                            "design.max_iter.")
+    return 0
+
+
 def cmd_export(args) -> int:
     from designopt.export_cmd import run_export_command
     return run_export_command(args)
@@ -138,6 +155,7 @@ COMMANDS = {
     "simulate": (cmd_simulate, "the robot-weapon transient under a single shot or a burst"),
     "check": (cmd_check, "validate a config; static equilibrium, natural frequencies, mode shapes, damping"),
     "optimize": (cmd_optimize, "IPOPT design of suspension, tire and mount parameters for firing stability"),
+    "pareto": (cmd_pareto, "a Pareto front between two design objectives (epsilon-constraint), in parallel"),
     "export": (cmd_export, "a run's optimized parameter set as a config (yaml, json) or a table (csv, md)"),
 }
 
@@ -165,6 +183,12 @@ def build_parser() -> argparse.ArgumentParser:
         _common(p, out=name != "check")
         if name in ("weapon", "simulate"):
             p.add_argument("--rounds", type=int, default=None, help="rounds to fire (overrides firing.rounds)")
+        if name == "pareto":
+            p.add_argument("--points", type=int, default=None, help="points on the front (overrides pareto.points)")
+            p.add_argument("--workers", type=int, default=None,
+                           help="worker processes (default pareto.executor.workers, else the machine's cores)")
+            p.add_argument("--resume", action="store_true",
+                           help="continue the study in --out: finished points are kept, the rest computed")
     return parser
 
 

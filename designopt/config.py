@@ -95,7 +95,7 @@ class DesignVariable:
 
 
 #: objective terms of a design, each normalized by the baseline design's value
-OBJECTIVE_TERMS = ("pitch", "x", "pitch_rms", "x_rms", "muzzle")
+OBJECTIVE_TERMS = ("pitch", "x", "pitch_rms", "x_rms", "muzzle", "recoil_travel", "suspension_travel")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -146,7 +146,9 @@ class Design:
     weights: dict[str, float] = param(doc="objective weights, each term normalized by the baseline design's value: "
                                           "pitch and x (peak |.| from rest over the run), pitch_rms and x_rms (RMS "
                                           "deviation from rest over the run), muzzle (largest angular pointing error "
-                                          "at a projectile's exit)", default={"pitch": 1.0, "x": 1.0}, ge=0)
+                                          "at a projectile's exit), recoil_travel (largest recoil on an elastic mount "
+                                          "from rest), suspension_travel (largest travel of any suspension unit from "
+                                          "rest)", default={"pitch": 1.0, "x": 1.0}, ge=0)
     wheel_load_margin_N: float = param(unit="N", doc="every wheel keeps at least this load through the burst (no lift-off)",
                                        default=20.0, ge=0)
     constraints: DesignConstraints = section_field(doc="further limits on the design", default=DesignConstraints())
@@ -157,7 +159,14 @@ class Design:
     collocation: CollocationOptions = section_field(doc="direct-collocation settings", default=CollocationOptions())
     multistart: MultiStart = section_field(doc="several starts (space-filling), in parallel", default=MultiStart())
     max_iter: int = param(doc="IPOPT iteration limit", default=40, ge=1)
-    tol: float = param(unit="-", doc="IPOPT tolerance", default=1e-4, gt=0)
+    tol: float = param(unit="-", doc="IPOPT tolerance (the scaled NLP's optimality error)", default=1e-4, gt=0)
+    acceptable_tol: Optional[float] = param(
+        unit="-", doc="IPOPT stops at an 'acceptable' point (status Solved_To_Acceptable_Level, reported as such) when "
+                      "this tolerance holds for 3 iterations and the objective changes by less than "
+                      "acceptable_obj_change_tol (null: 10 tol). Gradients through an adaptive integrator are accurate "
+                      "to about its tolerance, which bounds what tol can reach", default=None, gt=0)
+    acceptable_obj_change_tol: float = param(unit="-", doc="relative objective change per iteration below which an "
+                                                           "acceptable point is taken", default=1e-5, gt=0)
 
     def check(self) -> None:
         unknown = set(self.weights) - set(OBJECTIVE_TERMS)
@@ -165,6 +174,45 @@ class Design:
             raise ValueError("weights", f"weights of {', '.join(OBJECTIVE_TERMS)} only (got {sorted(unknown)})")
         if not any(w > 0 for w in self.weights.values()):
             raise ValueError("weights", "at least one positive weight")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Executor:
+    kind: Literal["process", "serial", "dask"] = param(
+        doc="process: worker processes on this machine; serial: in this process; dask: a Dask distributed cluster "
+            "(pip install designopt[dask])", default="process")
+    address: Optional[str] = param(doc="dask: the scheduler's address, e.g. tcp://10.0.0.5:8786 (null: a local "
+                                       "cluster of `workers` processes)", default=None)
+    workers: Optional[int] = param(doc="worker processes (null: the machine's cores; --workers overrides)", default=None,
+                                   ge=1, le=1024)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Pareto:
+    objectives: tuple[str, ...] = param(doc="two or three objective terms to trade (design.weights' names), e.g. "
+                                            "[pitch, x]", default=("pitch", "x"))
+    points: int = param(doc="points on the front, the anchors (each objective alone) included (--points overrides)",
+                        default=7, ge=2, le=400)
+    chains: int = param(doc="warm-start chains along the front, solved in parallel; each point starts from its "
+                            "neighbour's optimum. Fixed by the config, not by the workers, so the front does not "
+                            "depend on the executor", default=2, ge=1, le=64)
+    reference_point: Optional[tuple[float, ...]] = param(
+        doc="hypervolume reference point in normalized objectives (each over its baseline value); null: 1.1 times "
+            "the worst value of each objective over the anchors", default=None)
+    executor: Executor = section_field(doc="where the points are solved", default=Executor())
+
+    def check(self) -> None:
+        if not 2 <= len(self.objectives) <= 3:
+            raise ValueError("objectives", "two or three objective terms")
+        unknown = [o for o in self.objectives if o not in OBJECTIVE_TERMS]
+        if unknown:
+            raise ValueError("objectives", f"terms among {', '.join(OBJECTIVE_TERMS)} (got {unknown})")
+        if len(set(self.objectives)) != len(self.objectives):
+            raise ValueError("objectives", "distinct terms")
+        if self.reference_point is not None and len(self.reference_point) != len(self.objectives):
+            raise ValueError("reference_point", f"{len(self.objectives)} numbers, one per objective")
+        if self.points < len(self.objectives):
+            raise ValueError("points", f"at least {len(self.objectives)} (the anchors)")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -179,6 +227,7 @@ class Config:
     aim: Aim = section_field(doc="azimuth and elevation of the weapon", default=Aim())
     simulation: Simulation = section_field(doc="the transient of the robot under fire", default=Simulation())
     design: Optional[Design] = section_field(doc="what `designopt optimize` chooses, and how", default=None)
+    pareto: Optional[Pareto] = section_field(doc="what `designopt pareto` trades off", default=None)
 
     def check(self) -> None:
         if (self.robot is None) != (self.ground is None):

@@ -684,6 +684,7 @@ class HybridFunction(ExactJacobianCallback):
         ca.Callback.__init__(self)
         self.system, self.x0_fun, self.schedule, self.outputs_fn, self.n_out = system, x0, list(schedule), outputs, n_out
         self.n_p = system.n_p
+        self.last_error: Optional[SimulationError] = None
         self._cache: dict[bytes, tuple] = {}
         self._fns: dict[tuple, tuple[ca.Function, ca.Function]] = {}
         self.construct(name, opts or {})
@@ -713,14 +714,24 @@ class HybridFunction(ExactJacobianCallback):
             frac = ca.MX.sym("f", len(names))
             res = g(x0=self.x0_fun(p), p=p, durations=dur, peak_fractions=frac)
             out = self.outputs_fn(res["x_ends"], res["x_peaks"], res["t_events"], p, traj)
-            value = ca.Function("graph_value", [p, dur, frac], [out])
             jac = ca.Function("graph_jacobian", [p, dur, frac], [ca.jacobian(out, p)])
+            # the value needs no second integration: the same outputs of the numeric pass's states
+            # (equal to the graph's to the integration tolerance; the graph is for derivatives)
+            xe = ca.MX.sym("x_ends", *traj.x_ends().shape)
+            xk = ca.MX.sym("x_peaks", *traj.x_peaks().shape)
+            te = ca.MX.sym("t_events", len(traj.segments))
+            value = ca.Function("outputs_value", [xe, xk, te, p], [self.outputs_fn(xe, xk, te, p, traj)])
             self._fns[key] = (value, jac)
         return self._fns[key]
 
     def eval(self, arg):
-        traj, dur, frac, value_fn, _ = self._evaluate(arg[0])
-        return [value_fn(np.asarray(arg[0]).ravel(), dur, frac)]
+        try:
+            traj, dur, frac, value_fn, _ = self._evaluate(arg[0])
+        except SimulationError as err:
+            # CasADi turns exceptions in callbacks into RuntimeErrors; keep ours for the caller
+            self.last_error = err
+            raise
+        return [value_fn(traj.x_ends(), traj.x_peaks(), traj.event_times(), np.asarray(arg[0]).ravel())]
 
     def jacobian_at(self, theta):
         _, dur, frac, _, jac_fn = self._evaluate(theta)

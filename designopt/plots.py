@@ -119,3 +119,34 @@ def overlay_plots(baseline, optimized):
     axes[1].set_xlabel("time [ms]")
     fig.tight_layout()
     return {"pitch_x.png": fig}
+
+
+def pareto_plots(records: dict, front: list, knee, objectives, units: dict, baseline: dict, paths, unit_of):
+    """The front (non-dominated points, the dominated ones faint, the baseline and the knee
+    marked) and each design variable along it, against the first objective."""
+    o1, o2 = objectives
+    fig, axes = _figure(1, 1, height=4.0)
+    ax = axes[0]
+    done = {k: r for k, r in records.items() if r["objectives"]}
+    pts = sorted(front, key=lambda k: done[k]["objectives"][o1])
+    ax.plot([done[k]["objectives"][o1] for k in pts], [done[k]["objectives"][o2] for k in pts], "o-", label="front")
+    others = [k for k in done if k not in front]
+    if others:
+        ax.plot([done[k]["objectives"][o1] for k in others], [done[k]["objectives"][o2] for k in others], "x",
+                color="0.6", label="dominated / infeasible")
+    ax.plot([baseline[o1]], [baseline[o2]], "s", color="k", label="baseline")
+    if knee is not None:
+        ax.plot([done[knee]["objectives"][o1]], [done[knee]["objectives"][o2]], "*", ms=14, color="C3",
+                label=f"knee (point {knee})")
+    ax.set(xlabel=f"{o1} [{units[o1]}]", ylabel=f"{o2} [{units[o2]}]", title=f"Pareto front: {o1} vs {o2}")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig2, axes2 = _figure(len(paths), 1, height=2.2)
+    for j, (ax, path) in enumerate(zip(axes2, paths)):
+        ax.plot([done[k]["objectives"][o1] for k in pts], [done[k]["theta"][j] for k in pts], "o-")
+        ax.set_ylabel(f"{path.rsplit('.', 2)[-2]}.{path.rsplit('.', 1)[-1]}\n[{unit_of(path)}]", fontsize=8)
+        ax.grid(alpha=0.3)
+    axes2[-1].set_xlabel(f"{o1} [{units[o1]}] along the front")
+    fig2.tight_layout()
+    return {"front.png": fig, "design_along_front.png": fig2}

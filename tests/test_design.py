@@ -90,7 +90,7 @@ def test_optimize_command_reports_a_non_converged_run_and_keeps_the_last_iterate
     assert (out / "report.md").exists() and (out / "pitch_x.png").read_bytes()[:4] == b"\x89PNG"
     # round trip: `designopt simulate optimized.yaml` reproduces every optimized metric to 0.1 %
     assert main(["simulate", str(out / "optimized.yaml"), "--out", str(tmp_path / "again"), "--json"]) == 0
-    again = json.loads((tmp_path / "again" / "summary.json").read_text())["metrics"]
+    again = json.loads((tmp_path / "again" / "summary.json").read_text())
     final = summary["design_metrics_final"]
     for key, sim_key in (("pitch_peak", "pitch_max_rad"), ("x_peak", "x_max_m"), ("pitch_rms", "pitch_rms_rad"),
                          ("wheel_load_min_N", "wheel_load_min_N"), ("recoil_travel_m", "recoil_max_m")):
@@ -116,15 +116,15 @@ def test_multistart_runs_every_start_in_parallel_and_reports_them(tmp_path):
     """Three starts (the configured one and two of a Latin hypercube) in two worker processes:
     each is run and reported; the best is the lowest objective; the count of starts reaching it."""
     import json
-    r, out = _optimize_cli(tmp_path, "  multistart: {starts: 3, workers: 2, seed: 1}\n  max_iter: 2\n")
-    assert r.returncode == 4, r.stderr  # two iterations do not converge: still every start is reported
+    r, out = _optimize_cli(tmp_path, "  multistart: {starts: 3, workers: 2, seed: 1}\n  max_iter: 1\n")
+    assert r.returncode == 4, r.stderr  # one iteration does not converge: still every start is reported
     summary = json.loads((out / "summary.json").read_text())
     runs = summary["multistart"]["runs"]
     assert len(runs) == 3 and all(run["error"] is None for run in runs)
     starts = [run["start"][0] for run in runs]
     assert starts[0] == pytest.approx(500.0) and len(set(starts)) == 3 and all(50 <= s <= 5000 for s in starts)
     best = min(run["objective"] for run in runs if run["feasible"])
-    assert summary["objective_final"] == pytest.approx(best, rel=1e-9)
+    assert summary["objective_final"] == pytest.approx(best, rel=1e-6)  # re-evaluated in the parent process
     assert 1 <= summary["multistart"]["reached_best"] <= 3
     assert (out / "ipopt_start_01.log").exists() and (out / "ipopt_start_02.log").exists()
     assert "start 3/3" in r.stderr or "start 2/3" in r.stderr

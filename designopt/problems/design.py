@@ -57,8 +57,9 @@ class DesignModel:
         rm = robot_model.build_robot(cfg_sym.robot, cfg_sym.ground, azimuth_rad=math.radians(cfg.aim.azimuth_deg),
                                      elevation_rad=math.radians(cfg.aim.elevation_deg))
         extremes = TRACKED + (("recoil",) if "recoil" in rm.coordinates else ())
-        limits = cfg.design.constraints if cfg.design is not None else None
-        if limits is not None and limits.suspension_travel_max_m is not None:
+        if cfg.design is not None and (cfg.design.constraints.suspension_travel_max_m is not None
+                                       or cfg.design.weights.get("suspension_travel", 0) > 0
+                                       or (cfg.pareto is not None and "suspension_travel" in cfg.pareto.objectives)):
             extremes += COMPRESSIONS
         integ = cfg.integration
         interval = cfg.firing.interval_s if cfg.firing.mode == "fixed_interval" else None

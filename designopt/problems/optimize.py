@@ -44,7 +44,9 @@ from designopt.problems.design import COMPRESSIONS, TRACKED, WHEEL_LOADS, Design
 from designopt.schema import ConfigError, get_path, replace_path
 
 #: terms taken as epigraph variables (peaks: non-smooth maxima over time or rounds)
-_PEAK_TERMS = ("pitch", "x", "muzzle")
+_PEAK_TERMS = ("pitch", "x", "muzzle", "recoil_travel", "suspension_travel")
+#: term -> its key in ``summarize``'s output (the other terms: f"{term}_peak" or the term itself)
+_TERM_KEY = {"recoil_travel": "recoil_travel_m", "suspension_travel": "suspension_travel_m"}
 #: relative distance to a bound or a limit at which it is reported active
 _ACTIVE = 1e-4
 #: starts whose objective is within this of the best "reached the best value"
@@ -75,6 +77,11 @@ def check_design(cfg: Config, file: str) -> None:
     if limits.recoil_travel_max_m is not None and cfg.robot.mount.mode != "elastic":
         raise ConfigError(file, "design.constraints.recoil_travel_max_m", limits.recoil_travel_max_m,
                           "null for a rigid mount", reason="the gun does not recoil on a rigid mount (robot.mount.mode)")
+    used = [t for t, w in cfg.design.weights.items() if w > 0] + list(cfg.pareto.objectives if cfg.pareto else ())
+    if "recoil_travel" in used and cfg.robot.mount.mode != "elastic":
+        raise ConfigError(file, "design.weights" if "recoil_travel" in cfg.design.weights else "pareto.objectives",
+                          "recoil_travel", "an objective the design can have",
+                          reason="the gun does not recoil on a rigid mount (robot.mount.mode: elastic frees it)")
     if cfg.design.transcription == "collocation" and (limits.natural_frequency_min_Hz is not None
                                                      or limits.natural_frequency_max_Hz is not None):
         raise ConfigError(file, "design.transcription", "collocation", "shooting with natural-frequency bounds",
@@ -110,8 +117,37 @@ def summarize(values: dict, rounds: int) -> dict:
     return out
 
 
+#: objective term -> the `designopt simulate` metric that measures it (list: the largest entry)
+SIMULATED_TERM = {"pitch": "pitch_max_rad", "x": "x_max_m", "pitch_rms": "pitch_rms_rad", "x_rms": "x_rms_m",
+                  "muzzle": "muzzle_error_rad", "recoil_travel": "recoil_max_m",
+                  "suspension_travel": "suspension_travel_max_m"}
+
+
+def simulated_objective(metrics: dict, weights: dict, norm: dict) -> float:
+    """The design objective from `simulate`'s metrics (an independent check of an optimum)."""
+    def value(t):
+        v = metrics[SIMULATED_TERM[t]]
+        return max(v) if isinstance(v, list) else v
+    return float(sum(w * value(t) / norm[t] for t, w in weights.items()))
+
+
+def simulated_violations(metrics: dict, design) -> dict:
+    """Constraint -> violation (> 0: violated) from `simulate`'s metrics (natural frequencies: not
+    measured by `simulate`, not included)."""
+    limits = design.constraints
+    out = {"wheel_load_min_N >= margin": design.wheel_load_margin_N - metrics["wheel_load_min_N"]}
+    for key, limit in (("recoil_max_m", limits.recoil_travel_max_m),
+                       ("suspension_travel_max_m", limits.suspension_travel_max_m),
+                       ("static_sinkage_max_m", limits.static_sinkage_max_m)):
+        if limit is not None:
+            out[f"{key} <= limit"] = metrics[key] - limit
+    return out
+
+
 def term_value(summary: dict, term: str) -> float:
     """An objective term's value (before normalization) from ``summarize``'s output."""
+    if term in _TERM_KEY:
+        return summary[_TERM_KEY[term]]
     return summary[f"{term}_peak"] if term in _PEAK_TERMS else summary[term]
 
 
@@ -161,7 +197,8 @@ class DesignProblem:
                      if limits.natural_frequency_min_Hz is not None or limits.natural_frequency_max_Hz is not None
                      else None)
         self.baseline = self.evaluate(self.theta0)
-        self.norm = norm if norm is not None else {t: max(term_value(self.baseline, t), 1e-12) for t in OBJECTIVE_TERMS}
+        self.norm = norm if norm is not None else {t: max(term_value(self.baseline, t), 1e-12) for t in OBJECTIVE_TERMS
+                                                   if t not in _TERM_KEY or _TERM_KEY[t] in self.baseline}
         # wheel loads are scaled by the baseline's mean static load
         self.load_scale = float(np.mean(list(self.dm.model.rest["wheel_loads"].values())))
 
@@ -169,7 +206,12 @@ class DesignProblem:
 
     def evaluate(self, theta) -> dict:
         """Every design metric at theta (the raw ones of design.py and ``summarize``'s)."""
-        values = dict(zip(self.names, np.asarray(self.F(np.asarray(theta, float))).ravel()))
+        try:
+            values = dict(zip(self.names, np.asarray(self.F(np.asarray(theta, float))).ravel()))
+        except RuntimeError:
+            if self.F.last_error is not None:  # the simulation failed: say where, not CasADi's wrapper
+                raise self.F.last_error from None
+            raise
         out = {**values, **summarize(values, self.rounds)}
         if self.freq is not None:
             out["natural_frequencies_Hz"] = np.asarray(self.freq(np.asarray(theta, float))).ravel().tolist()
@@ -232,12 +274,14 @@ class DesignProblem:
         return out
 
     def active_bounds(self, theta) -> list[str]:
+        # IPOPT's barrier keeps bound-active variables a little inside (bound_push, mu): within
+        # 1e-3 of the span counts as at the bound
         span = self.upper - self.lower
         out = []
         for p, v, lo, hi, sp in zip(self.paths, theta, self.lower, self.upper, span):
-            if abs(v - lo) <= 1e-6 * sp:
+            if abs(v - lo) <= 1e-3 * sp:
                 out.append(f"{p} at lower bound")
-            elif abs(v - hi) <= 1e-6 * sp:
+            elif abs(v - hi) <= 1e-3 * sp:
                 out.append(f"{p} at upper bound")
         return out
 
@@ -264,8 +308,10 @@ class DesignProblem:
                     el, az = m[idx[f"muzzle_elevation_error_rad_{r}"]], m[idx[f"muzzle_azimuth_error_rad_{r}"]]
                     add((el ** 2 + az ** 2) / self.norm[t] ** 2 - tau[k] ** 2, -np.inf, 0.0)
             else:
-                for side in ("above", "below"):
-                    add(m[idx[f"{t}_{side}"]] / self.norm[t] - tau[k], -np.inf, 0.0)
+                signals = COMPRESSIONS if t == "suspension_travel" else ("recoil",) if t == "recoil_travel" else (t,)
+                for sig in signals:
+                    for side in ("above", "below"):
+                        add(m[idx[f"{sig}_{side}"]] / self.norm[t] - tau[k], -np.inf, 0.0)
         for t in ("pitch_rms", "x_rms"):
             term[t] = m[idx[t]] / self.norm[t]
         for w in WHEEL_LOADS:
@@ -303,7 +349,9 @@ class DesignProblem:
                                                                       self.lower, self.upper)
         nlp, lbg, ubg, peak_terms = self._nlp(term_limits)
         opts = {"hessian_approximation": "limited-memory", "max_iter": design.max_iter, "tol": design.tol,
-                "acceptable_tol": 10 * design.tol, "acceptable_iter": 3, "print_level": 5 if echo else 0, "sb": "yes"}
+                "acceptable_tol": design.acceptable_tol or 10 * design.tol, "acceptable_iter": 3,
+                "acceptable_obj_change_tol": design.acceptable_obj_change_tol,
+                "print_level": 5 if echo else 0, "sb": "yes"}
         if log_file is not None:
             opts.update(output_file=str(log_file), file_print_level=5)
         solver = ca.nlpsol("design", "ipopt", nlp, {"ipopt": opts, "print_time": False})

@@ -1,0 +1,159 @@
+"""The `pareto` command: a trade-off study, written point by point (resumable), then analysed."""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import time
+
+import yaml
+
+from designopt import __version__, plots
+from designopt.config import Config
+from designopt.export_cmd import unit_of
+from designopt.problems.optimize import DesignProblem, check_design, term_value
+from designopt.problems.pareto import Progress, Study, analyse, default_workers, make_executor, run_study
+from designopt.rundir import RunDir, RunDirError
+from designopt.schema import ConfigError, replace_path, to_plain
+
+#: the SI unit of each objective term
+TERM_UNITS = {"pitch": "rad", "x": "m", "pitch_rms": "rad", "x_rms": "m", "muzzle": "rad", "recoil_travel": "m",
+              "suspension_travel": "m"}
+
+
+def check_pareto(cfg: Config, file: str) -> None:
+    check_design(cfg, file)
+    if cfg.pareto is None:
+        raise ConfigError(file, "pareto", None, "a pareto section (objectives, points)",
+                          reason="missing required section; `designopt pareto` needs pareto.objectives")
+    if len(cfg.pareto.objectives) != 2:
+        raise ConfigError(file, "pareto.objectives", list(cfg.pareto.objectives), "two objective terms",
+                          reason="three-objective fronts are not implemented yet")
+    if cfg.design.transcription != "shooting":
+        raise ConfigError(file, "design.transcription", cfg.design.transcription, "shooting",
+                          reason="Pareto points are solved by the shooting transcription")
+
+
+def _read_records(rundir: RunDir) -> dict:
+    out = {}
+    folder = rundir.path / "points"
+    if folder.is_dir():
+        for f in sorted(folder.glob("[0-9][0-9][0-9].json")):
+            try:
+                rec = json.loads(f.read_text())
+                out[int(rec["task"]["index"])] = rec
+            except (ValueError, KeyError, TypeError):
+                continue  # an unreadable record is computed again
+    return out
+
+
+def run_pareto_command(cfg: Config, plain: dict, rundir: RunDir, args, say) -> dict:
+    existing = _read_records(rundir) if args.resume else {}
+    if args.resume:
+        old = rundir.path / "config.yaml"
+        if not old.exists():
+            raise RunDirError(f"--resume: {rundir.path} holds no study (no config.yaml); run without --resume")
+        if yaml.safe_load(old.read_text()) != json.loads(json.dumps(plain)):
+            raise RunDirError(f"--resume: {old} differs from this config (and --points); a study resumes only with "
+                              "the config it started with")
+    else:
+        rundir.write_provenance(plain, args.config.read_text(), args.argv)
+    t0 = time.perf_counter()
+    baseline_problem = DesignProblem(cfg)
+    study = Study(cfg, baseline_problem.norm, baseline_problem.theta0, baseline_problem.lower,
+                  baseline_problem.upper, cfg.pareto.points, log_dir=str(rundir.log_path("points/ipopt").parent))
+    ex = cfg.pareto.executor
+    workers = default_workers(args.workers or ex.workers)
+    executor = make_executor(ex.kind, workers, ex.address)
+    progress = Progress(cfg.pareto.points, enabled=not args.json)
+    computed = []
+
+    def on_record(rec, was_computed):
+        k = rec["task"]["index"]
+        rundir.write_json(f"points/{k:03d}.json", rec)
+        point_cfg = cfg
+        for path, value in zip(baseline_problem.paths, rec["theta"]):
+            point_cfg = replace_path(point_cfg, path, float(value))
+        rundir.write_yaml(f"points/{k:03d}.yaml", {key: v for key, v in to_plain(point_cfg).items() if v is not None})
+        if was_computed:
+            computed.append(k)
+            with rundir.log_path("computed.log").open("a") as log:
+                log.write(f"{k}\n")
+
+    say(f"designopt pareto: {cfg.pareto.points} points of {cfg.pareto.objectives[0]} vs {cfg.pareto.objectives[1]}, "
+        f"{cfg.pareto.chains} chains, executor {ex.kind}" + ("" if ex.kind == "serial" else f" ({workers} workers)")
+        + (f"; resuming with {len(existing)} finished points" if existing else ""))
+    try:
+        records = run_study(study, executor, existing=existing, on_record=on_record, progress=progress)
+    finally:
+        executor.close()
+    wall = time.perf_counter() - t0
+    result = analyse(study, records, cfg.pareto.reference_point)
+    return _write_outputs(cfg, study, baseline_problem, records, result, rundir, wall, computed, existing, say)
+
+
+def _write_outputs(cfg, study, problem, records, result, rundir, wall, computed, existing, say) -> dict:
+    objs = study.objectives
+    metric_keys = sorted({k for r in records.values() for k in r["metrics"]})
+    header = (["point", "kind", "status", "iterations", "converged", "feasible", "dominated"]
+              + [f"{o}_{TERM_UNITS[o]}" for o in objs] + [f"{o}_normalized" for o in objs]
+              + list(problem.paths) + metric_keys)
+    rows = []
+    for k in sorted(records):
+        r = records[k]
+        rows.append([k, r["task"]["kind"], r["status"], r["iterations"], r["success"], r["feasible"],
+                     k in result["dominated"]]
+                    + [r["objectives"].get(o, float("nan")) for o in objs]
+                    + [r["objectives"].get(o, float("nan")) / study.norm[o] for o in objs]
+                    + list(r["theta"]) + [r["metrics"].get(m, float("nan")) for m in metric_keys])
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(header)
+    w.writerows(rows)
+    rundir.write_text("front.csv", buf.getvalue())
+    front = result["nondominated"]
+    baseline = {o: term_value(problem.baseline, o) for o in objs}
+    summary = {
+        "objectives": list(objs), "method": "epsilon-constraint (minimize the first, bound the second)",
+        "n_points": len(records), "n_planned": study.n_points,
+        "n_converged": sum(1 for r in records.values() if r["success"]),
+        "n_nondominated": len(front), "nondominated": front, "dominated": result["dominated"],
+        "failed": result["failed"], "knee_index": result["knee_index"],
+        "knee_criterion": "largest distance to the line through the extreme points, objectives rescaled to [0, 1]",
+        "hypervolume": result["hypervolume"], "reference_point": result["reference_point"],
+        "hypervolume_space": "objectives normalized by the baseline design's values",
+        "normalization": {o: study.norm[o] for o in objs}, "baseline": baseline,
+        "executor": cfg.pareto.executor.kind, "chains": cfg.pareto.chains,
+        "computed_points": sorted(computed), "reused_points": sorted(existing),
+        "wall_time_s": wall, "designopt_version": __version__,
+    }
+    rundir.write_json("summary.json", summary)
+    figs = plots.pareto_plots(records, front, result["knee_index"], objs, TERM_UNITS, baseline, problem.paths,
+                              unit_of)
+    for name, fig in figs.items():
+        rundir.save_figure(name, fig, dpi=110)
+    plots.close(figs)
+    lines = ["# Pareto study", "",
+             f"{objs[0]} against {objs[1]} by the epsilon-constraint method: {len(records)} of {study.n_points} points, "
+             f"{summary['n_converged']} converged, {len(front)} non-dominated, {len(result['failed'])} failed; "
+             f"{wall:.0f} s on {cfg.pareto.executor.kind}.", "",
+             f"Knee (recommended compromise): point {result['knee_index']} ({summary['knee_criterion']}). "
+             f"Hypervolume {result['hypervolume']:.4g} against {result['reference_point']} (objectives over the "
+             "baseline's).", "",
+             "| point | " + " | ".join(f"{o} [{TERM_UNITS[o]}]" for o in objs) + " | " + " | ".join(problem.paths)
+             + " | status |", "|" + "---|" * (len(objs) + len(problem.paths) + 2)]
+    for k in sorted(records):
+        r = records[k]
+        mark = " (knee)" if k == result["knee_index"] else " (dominated)" if k in result["dominated"] else ""
+        lines.append(f"| {k}{mark} | " + " | ".join(f"{r['objectives'].get(o, float('nan')):.5g}" for o in objs)
+                     + " | " + " | ".join(f"{v:.5g}" for v in r["theta"]) + f" | {r['status']} |")
+    lines += ["", f"Baseline: " + ", ".join(f"{o} = {baseline[o]:.5g} {TERM_UNITS[o]}" for o in objs), "",
+              "![front](front.png)", "", "![design along the front](design_along_front.png)", "",
+              "Every point's complete config is points/NNN.yaml (`designopt export RUN_DIR --point N`).", ""]
+    rundir.write_text("report.md", "\n".join(lines))
+    say(f"designopt pareto: {len(front)} non-dominated of {len(records)} points, knee {result['knee_index']}, "
+        f"hypervolume {result['hypervolume']:.4g}, {wall:.0f} s; run directory {rundir.path}")
+    summary["success"] = len(result["failed"]) == 0 and len(records) == study.n_points
+    summary["status"] = "complete" if summary["success"] else "incomplete"
+    rundir.write_json("summary.json", summary)
+    return summary

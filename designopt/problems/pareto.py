@@ -1,0 +1,432 @@
+"""Pareto fronts of two design objectives by the epsilon-constraint method, on any executor.
+
+The method. Objectives f1, f2 are terms of the design problem (config.OBJECTIVE_TERMS), each
+normalized by the baseline design's value. The anchors minimize each alone (point 0: f1, point
+N-1: f2). The interior points k = 1 .. N-2 minimize f1 subject to f2 <= eps_k, with eps_k evenly
+spaced between f2 at the two anchors: the front is sampled evenly in f2, and every point is a
+(weakly) Pareto-optimal one. Epsilon-constraint rather than weighted sums because weighted sums
+cannot reach non-convex parts of a front; it needs no normal-constraint machinery for two
+objectives, and its even spacing in f2 is what a designer reading off "how much pitch for a mm
+of x" wants. Each point is the shooting NLP of designopt.problems.optimize with the epsilon bound
+as an extra constraint, solved by IPOPT with exact derivatives.
+
+Warm starts survive parallelism by chains. The interior is cut into ``pareto.chains`` contiguous
+blocks (fixed by the config, not by the number of workers); a block's points are solved in order,
+each from its neighbour's optimum: the first block walks from anchor 0, the last from anchor N-1
+backwards, middle blocks from the anchors' designs interpolated at their first point. The
+anchors are solved first (one wave), then the chains run in parallel. Which point starts from
+which design never depends on the executor, so serial, process and Dask runs compute the same
+front (up to IPOPT's tolerance; in practice bit for bit).
+
+Nothing is lost: the client writes every finished point (points/NNN.json, the record; points/
+NNN.yaml, the complete config) atomically as its future completes. ``resume`` reuses every
+record that matches the planned task and computes only the rest. A failed point (an exception,
+a worker that died twice) is recorded with its status and its chain goes on from the last good
+design.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import sys
+import time
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor
+from concurrent.futures import wait as futures_wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+from multiprocessing import get_context
+from typing import Optional
+
+import numpy as np
+
+from designopt.config import Config
+from designopt.schema import replace_path, to_plain
+
+#: a worker process's design problems, by (config digest, minimized term): built once per worker
+_PROBLEMS: dict = {}
+
+
+# --------------------------------------------------------------------------- tasks
+
+
+def point_config(cfg: Config, objective: str) -> Config:
+    """The config whose design problem minimizes ``objective`` alone."""
+    return replace_path(cfg, "design.weights", {objective: 1.0})
+
+
+def _digest(cfg: Config) -> str:
+    return hashlib.sha256(json.dumps(to_plain(cfg), sort_keys=True, default=str).encode()).hexdigest()
+
+
+def solve_point(cfg: Config, task: dict, norm: dict, log_file: Optional[str] = None) -> dict:
+    """Solve one point (in a worker): minimize task['objective'] subject to task['limits'].
+
+    Returns the record: the task, the design, every metric, the objectives, IPOPT's status.
+    ``log_file``: IPOPT's log of this point (on the worker's file system)."""
+    from designopt.problems.optimize import DesignProblem, term_value
+    key = (_digest(cfg), task["objective"])
+    t0 = time.perf_counter()
+    try:
+        if key not in _PROBLEMS:
+            _PROBLEMS[key] = DesignProblem(point_config(cfg, task["objective"]), norm)
+        problem = _PROBLEMS[key]
+        res = problem.solve(np.asarray(task["theta_start"], float), term_limits=task["limits"], echo=False,
+                            log_file=log_file)
+        metrics = problem.evaluate(res.theta)
+        return {"task": task, "theta": res.theta.tolist(), "status": res.status, "success": res.success,
+                "feasible": res.feasible, "iterations": res.iterations, "wall_time_s": time.perf_counter() - t0,
+                "objectives": {t: term_value(metrics, t) for t in norm},
+                "metrics": {k: v for k, v in metrics.items() if isinstance(v, (int, float))}, "error": None}
+    except Exception as err:  # recorded; the chain goes on
+        return {"task": task, "theta": list(task["theta_start"]), "status": "Error", "success": False,
+                "feasible": False, "iterations": 0, "wall_time_s": time.perf_counter() - t0, "objectives": {},
+                "metrics": {}, "error": f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}"}
+
+
+# --------------------------------------------------------------------------- executors
+
+
+class SerialExecutor:
+    kind = "serial"
+
+    def submit(self, fn, *args):
+        fut = Future()
+        try:
+            fut.set_result(fn(*args))
+        except BaseException as err:  # noqa: BLE001 - delivered through the future, like a pool's
+            fut.set_exception(err)
+        return fut
+
+    def wait_first(self, pending):
+        return set(pending)
+
+    def restart(self):
+        pass
+
+    def close(self):
+        pass
+
+
+class ProcessExecutor:
+    """Worker processes (spawn: fresh interpreters; CasADi objects never cross a process)."""
+    kind = "process"
+
+    def __init__(self, workers: int):
+        self.workers = workers
+        self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"))
+
+    def submit(self, fn, *args):
+        return self.pool.submit(fn, *args)
+
+    def wait_first(self, pending):
+        return futures_wait(pending, return_when=FIRST_COMPLETED)[0]
+
+    def restart(self):
+        self.pool.shutdown(wait=False, cancel_futures=True)
+        self.pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=get_context("spawn"))
+
+    def close(self):
+        self.pool.shutdown(wait=False, cancel_futures=True)
+
+
+class DaskExecutor:
+    """A Dask distributed cluster: the scheduler at ``address``, or a local cluster of processes."""
+    kind = "dask"
+
+    def __init__(self, workers: int, address: Optional[str]):
+        try:
+            from dask.distributed import Client, LocalCluster
+        except ImportError:
+            raise RuntimeError("executor kind 'dask' needs Dask distributed: pip install 'designopt[dask]'") from None
+        self.cluster = None
+        if address is None:
+            self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                        dashboard_address=None)
+            self.client = Client(self.cluster)
+        else:
+            self.client = Client(address)
+
+    def submit(self, fn, *args):
+        return self.client.submit(fn, *args, pure=False)
+
+    def wait_first(self, pending):
+        from dask.distributed import wait
+        return set(wait(list(pending), return_when="FIRST_COMPLETED").done)
+
+    def restart(self):
+        pass
+
+    def close(self):
+        self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+
+
+def make_executor(kind: str, workers: int, address: Optional[str] = None):
+    if kind == "serial":
+        return SerialExecutor()
+    if kind == "process":
+        return ProcessExecutor(workers)
+    return DaskExecutor(workers, address)
+
+
+# --------------------------------------------------------------------------- front analysis
+
+
+def nondominated(F: np.ndarray) -> np.ndarray:
+    """Mask of the rows of F (minimized objectives) that no other row dominates."""
+    keep = np.ones(len(F), bool)
+    for i in range(len(F)):
+        others = np.delete(F, i, axis=0)
+        dominated = np.any(np.all(others <= F[i], axis=1) & np.any(others < F[i], axis=1))
+        keep[i] = not dominated
+    return keep
+
+
+def hypervolume_2d(F: np.ndarray, ref) -> float:
+    """Area dominated by the points F (n x 2, minimized) and bounded by ``ref``."""
+    pts = np.array([f for f in F if np.all(f < ref)])
+    if pts.size == 0:
+        return 0.0
+    pts = pts[np.argsort(pts[:, 0])]
+    area, f2_prev = 0.0, ref[1]
+    for f1, f2 in pts:
+        if f2 < f2_prev:
+            area += (ref[0] - f1) * (f2_prev - f2)
+            f2_prev = f2
+    return float(area)
+
+
+def knee_index(F: np.ndarray) -> int:
+    """The point farthest from the line through the two extreme points, on the side of the
+    origin, in objectives rescaled to [0, 1] by the front's range (row index into F)."""
+    lo, hi = F.min(axis=0), F.max(axis=0)
+    G = (F - lo) / np.where(hi > lo, hi - lo, 1.0)
+    a, b = G[np.argmin(G[:, 0])], G[np.argmin(G[:, 1])]
+    d = b - a
+    norm = math.hypot(*d)
+    if norm == 0:
+        return int(np.argmin(G.sum(axis=1)))
+    # signed distance, positive towards the origin (below the line for a convex front)
+    dist = ((G - a) @ np.array([d[1], -d[0]])) / norm
+    return int(np.argmax(dist))
+
+
+# --------------------------------------------------------------------------- the study
+
+
+@dataclass
+class Study:
+    """A Pareto study of a config: plans the tasks, runs them, keeps the records."""
+    cfg: Config
+    norm: dict
+    theta0: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    n_points: int
+    log_dir: Optional[str] = None   # where each point's IPOPT log goes (points/NNN_ipopt.log)
+
+    @property
+    def objectives(self) -> tuple:
+        return tuple(self.cfg.pareto.objectives)
+
+    def anchor_tasks(self) -> list[dict]:
+        f1, f2 = self.objectives
+        return [{"index": 0, "kind": "anchor", "objective": f1, "limits": {}, "theta_start": self.theta0.tolist()},
+                {"index": self.n_points - 1, "kind": "anchor", "objective": f2, "limits": {},
+                 "theta_start": self.theta0.tolist()}]
+
+    def epsilons(self, anchors: dict) -> dict:
+        """Point index -> the bound on f2 (its own unit), evenly spaced between the anchors'."""
+        f2 = self.objectives[1]
+        hi, lo = anchors[0]["objectives"][f2], anchors[self.n_points - 1]["objectives"][f2]
+        n = self.n_points
+        return {k: hi + (lo - hi) * k / (n - 1) for k in range(1, n - 1)}
+
+    def chains(self, anchors: dict) -> list[list[int]]:
+        """The interior point indices as warm-start chains, each in solving order."""
+        interior = list(range(1, self.n_points - 1))
+        if not interior:
+            return []
+        blocks = [list(b) for b in np.array_split(interior, min(self.cfg.pareto.chains, len(interior)))]
+        blocks = [[int(i) for i in b] for b in blocks if len(b)]
+        if len(blocks) > 1:
+            blocks[-1] = blocks[-1][::-1]  # the last walks back from anchor N-1
+        return blocks
+
+    def chain_start(self, chain: list[int], anchors: dict) -> np.ndarray:
+        first, n = chain[0], self.n_points
+        a0, a1 = np.asarray(anchors[0]["theta"]), np.asarray(anchors[n - 1]["theta"])
+        if first == 1 or len(chain) == 1 and first < (n - 1) / 2:
+            return a0
+        if first == n - 2:
+            return a1
+        # a middle block: the anchors' designs interpolated (log-wise for positive bounds) at its position
+        w = first / (n - 1)
+        pos = (self.lower > 0) & (a0 > 0) & (a1 > 0)
+        out = (1 - w) * a0 + w * a1
+        out[pos] = np.exp((1 - w) * np.log(a0[pos]) + w * np.log(a1[pos]))
+        return out
+
+    def interior_task(self, k: int, eps: dict, theta_start) -> dict:
+        f1, f2 = self.objectives
+        return {"index": k, "kind": "epsilon", "objective": f1, "limits": {f2: eps[k]},
+                "theta_start": [float(v) for v in theta_start]}
+
+
+def same_task(a: dict, b: dict) -> bool:
+    """Whether a stored record's task is the planned one (same point, objective and bound)."""
+    if a["index"] != b["index"] or a["objective"] != b["objective"] or set(a["limits"]) != set(b["limits"]):
+        return False
+    return all(math.isclose(a["limits"][k], b["limits"][k], rel_tol=1e-9) for k in a["limits"])
+
+
+class Progress:
+    """points done / total, elapsed, ETA: one line on stderr, redrawn (quiet when disabled)."""
+
+    def __init__(self, total: int, enabled: bool, stream=None):
+        self.total, self.enabled, self.stream = total, enabled, stream or sys.stderr
+        self.done, self.t0, self.computed = 0, time.perf_counter(), 0
+
+    def update(self, done: int, computed: bool, note: str = ""):
+        self.done = done
+        self.computed += computed
+        if not self.enabled:
+            return
+        elapsed = time.perf_counter() - self.t0
+        rate = elapsed / self.computed if self.computed else None
+        eta = "?" if rate is None else _clock(rate * (self.total - done))
+        width = 24
+        bar = "#" * int(width * done / self.total) + "." * (width - int(width * done / self.total))
+        self.stream.write(f"\r[{bar}] {done}/{self.total} points, elapsed {_clock(elapsed)}, ETA {eta} {note[:40]:40s}")
+        self.stream.flush()
+        if done == self.total:
+            self.stream.write("\n")
+
+
+def _clock(seconds: float) -> str:
+    seconds = int(round(seconds))
+    return f"{seconds // 60}:{seconds % 60:02d}"
+
+
+def run_study(study: Study, executor, *, existing: dict, on_record, progress: Progress, retries: int = 1) -> dict:
+    """Solve every point not in ``existing`` (index -> record); ``on_record(record, computed)`` is
+    called as each finishes (the caller writes it). Returns index -> record."""
+    records = dict(existing)
+    attempts: dict = {}
+
+    def submit(task):
+        log = None if study.log_dir is None else os.path.join(study.log_dir, f"{task['index']:03d}_ipopt.log")
+        return executor.submit(solve_point, study.cfg, task, study.norm, log)
+
+    def finish(task, rec, computed):
+        records[task["index"]] = rec
+        on_record(rec, computed)
+        progress.update(len(records), computed, f"point {task['index']}: {rec['status']}")
+
+    def failed(task, why):
+        return {"task": task, "theta": task["theta_start"], "status": "Error", "success": False, "feasible": False,
+                "iterations": 0, "wall_time_s": 0.0, "objectives": {}, "metrics": {}, "error": why}
+
+    def run_wave(tasks: list[dict], follow):
+        """Run tasks; ``follow(record) -> next task or None`` continues a chain."""
+        pending = {submit(task): task for task in tasks}
+        while pending:
+            lost = []
+            for fut in executor.wait_first(set(pending)):
+                task = pending.pop(fut)
+                try:
+                    rec = fut.result()
+                except BrokenProcessPool:
+                    lost.append(task)
+                    continue
+                except Exception as err:  # e.g. Dask's KilledWorker after its own retries
+                    rec = failed(task, f"{type(err).__name__}: {err}")
+                finish(task, rec, True)
+                nxt = follow(rec)
+                if nxt is not None:
+                    pending[submit(nxt)] = nxt
+            if lost:
+                # a worker died: every task of the broken pool is retried on a fresh one, then failed
+                lost += list(pending.values())
+                executor.restart()
+                pending = {}
+                for task in lost:
+                    attempts[task["index"]] = attempts.get(task["index"], 0) + 1
+                    if attempts[task["index"]] <= retries:
+                        pending[submit(task)] = task
+                        continue
+                    finish(task, failed(task, "the worker process died"), True)
+                    nxt = follow(records[task["index"]])
+                    if nxt is not None:
+                        pending[submit(nxt)] = nxt
+
+    # wave 1: the anchors
+    anchors = [t for t in study.anchor_tasks() if not (t["index"] in records and same_task(records[t["index"]]["task"], t))]
+    for t in study.anchor_tasks():
+        if t["index"] in records and t not in anchors:
+            progress.update(len(records), False)
+    run_wave(anchors, lambda rec: None)
+    anchor_recs = {k: records[k] for k in (0, study.n_points - 1)}
+    if any(not r["objectives"] for r in anchor_recs.values()):
+        return records  # an anchor failed: no epsilon range
+    eps = study.epsilons(anchor_recs)
+
+    # wave 2: the chains, each point from its neighbour's optimum
+    chain_of = {}
+    for chain in study.chains(anchor_recs):
+        for pos, k in enumerate(chain):
+            chain_of[k] = (chain, pos)
+
+    def next_in_chain(chain, pos, theta_prev):
+        """The first point of ``chain`` from ``pos`` on that is not already done (done ones are skipped,
+        their designs carried as the warm start)."""
+        while pos < len(chain):
+            k = chain[pos]
+            task = study.interior_task(k, eps, theta_prev)
+            if k in records and same_task(records[k]["task"], task):
+                if records[k]["objectives"]:
+                    theta_prev = records[k]["theta"]
+                pos += 1
+                continue
+            return task
+        return None
+
+    def follow(rec):
+        chain, pos = chain_of[rec["task"]["index"]]
+        theta = rec["theta"] if rec["objectives"] else rec["task"]["theta_start"]
+        return next_in_chain(chain, pos + 1, theta)
+
+    firsts = []
+    for chain in study.chains(anchor_recs):
+        task = next_in_chain(chain, 0, study.chain_start(chain, anchor_recs))
+        if task is not None:
+            firsts.append(task)
+    run_wave(firsts, follow)
+    return records
+
+
+def analyse(study: Study, records: dict, reference=None) -> dict:
+    """Dominance, knee and hypervolume of the finished points (normalized objectives)."""
+    objs = study.objectives
+    idx = sorted(records)
+    good = [k for k in idx if records[k]["objectives"] and records[k]["feasible"]]
+    F = np.array([[records[k]["objectives"][o] / study.norm[o] for o in objs] for k in good]) if good else np.zeros((0, 2))
+    mask = nondominated(F) if len(F) else np.zeros(0, bool)
+    front = [k for k, m in zip(good, mask) if m]
+    Ff = F[mask] if len(F) else F
+    if reference is None:
+        anchors = [records[k] for k in (0, study.n_points - 1) if k in records and records[k]["objectives"]]
+        worst = np.max([[a["objectives"][o] / study.norm[o] for o in objs] for a in anchors], axis=0) if anchors else None
+        reference = None if worst is None else (1.1 * worst).tolist()
+    hv = hypervolume_2d(Ff, np.asarray(reference)) if reference is not None and len(Ff) else 0.0
+    knee = front[knee_index(Ff)] if len(Ff) >= 1 else None
+    return {"nondominated": front, "dominated": [k for k, m in zip(good, mask) if not m],
+            "failed": [k for k in idx if k not in good], "knee_index": knee, "hypervolume": hv,
+            "reference_point": reference}
+
+
+def default_workers(requested: Optional[int]) -> int:
+    return requested or os.cpu_count() or 1
