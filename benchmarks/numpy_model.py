@@ -513,6 +513,21 @@ class CoupledNumpy:
         bias[b] += 0.5 * dMr * qd[b] ** 2
         return M, Q - bias, ground_x, e[0]
 
+    def wheel_loads(self, x):
+        """Normal ground force on each wheel at state x (N; front_left, front_right, rear_left,
+        rear_right): the Hertz force plus the gated ground damping, clipped as in ``forces``."""
+        n, iq = self.n, self.i_q
+        qd = x[iq + n:iq + 2 * n]
+        pos, J = self.kinematics(x[iq:iq + n], qd)[:2]
+        out = np.empty(len(self.wheels))
+        for k, (_, corner) in enumerate(self.wheels):
+            r = self.point[corner]
+            dp = max(-pos[2, r], 0.0)
+            F_hertz = self.k_c * dp ** 1.5
+            gate = math.tanh((dp / self.gate_width) ** 2)
+            out[k] = F_hertz + max(self.c_z * gate * (-J[2, r] @ qd), -F_hertz)
+        return out
+
     # -------------------------------------------------------------------------- phases
     def rhs(self, phase, x):
         n, iq = self.n, self.i_q
