@@ -161,22 +161,24 @@ def test_collocation_optimum_is_the_shooting_optimum():
     cfg = _config()
     shooting = optimize(cfg, echo=False)
     assert shooting.success, shooting.status
-    norm, weights = shooting.normalization, shooting.weights
-    result = col.solve_collocation(cfg, [MOUNT], theta0=shooting.initial, scale=shooting.initial,
-                                   lower=shooting.lower, upper=shooting.upper, norm=norm, weights=weights,
-                                   echo=False)
+    # the collocation through optimize(), as `designopt optimize` runs it (design.transcription)
+    res = optimize(replace_path(cfg, "design.transcription", "collocation"), echo=False)
+    assert res.transcription == "collocation" and res.collocation is not None
+    norm = shooting.normalization
     print(f"shooting: {shooting.final} in {shooting.iterations} iterations, {shooting.wall_time_s:.0f} s; "
-          f"collocation: {result.theta} in {result.passes} passes ({result.iterations} iterations, "
-          f"{result.n_variables} variables), {result.wall_time_s:.0f} s")
-    for h in result.history:
+          f"collocation: {res.final} in {res.collocation['passes']} passes ({res.iterations} iterations, "
+          f"{res.collocation['n_variables']} variables), {res.wall_time_s:.0f} s")
+    for h in res.collocation["history"]:
         print("  pass:", {k: (round(v, 6) if isinstance(v, float) else v) for k, v in h.items()})
-    assert result.success, result.status
-    metrics = simulate(replace_path(cfg, MOUNT, float(result.theta[0]))).metrics
+    # optimize() re-evaluates the collocation design on the full model: the same yardstick
+    assert res.objective_final == pytest.approx(shooting.objective_final, rel=1e-2)
+    assert res.success, res.status
+    metrics = simulate(replace_path(cfg, MOUNT, float(res.final[0]))).metrics
     objective = metrics["pitch_max_rad"] / norm["pitch"] + metrics["x_max_m"] / norm["x"]
     print(f"objective: shooting {shooting.objective_final:.6f}, collocation {objective:.6f} (full model)")
     assert objective == pytest.approx(shooting.objective_final, rel=1e-2)
-    assert result.theta[0] == pytest.approx(shooting.final[0], rel=1e-2)
+    assert res.final[0] == pytest.approx(shooting.final[0], rel=1e-2)
     assert metrics["recoil_max_m"] == pytest.approx(6.5e-3, rel=1e-3)
-    for name, err in result.reduction_error.items():
+    for name, err in res.collocation["reduction_error"].items():
         print(f"  reduction error {name}: {err['relative']:.2e}")
         assert err["relative"] < 2e-3, name
