@@ -41,9 +41,11 @@ def _read_records(rundir: RunDir) -> dict:
         for f in sorted(folder.glob("[0-9][0-9][0-9].json")):
             try:
                 rec = json.loads(f.read_text())
-                out[int(rec["task"]["index"])] = rec
+                index = int(rec["task"]["index"])
             except (ValueError, KeyError, TypeError):
                 continue  # an unreadable record is computed again
+            if rec.get("status") != "Error":  # an exception or a dead worker is retried; IPOPT's verdicts are kept
+                out[index] = rec
     return out
 
 
@@ -147,7 +149,7 @@ def _write_outputs(cfg, study, problem, records, result, rundir, wall, computed,
         mark = " (knee)" if k == result["knee_index"] else " (dominated)" if k in result["dominated"] else ""
         lines.append(f"| {k}{mark} | " + " | ".join(f"{r['objectives'].get(o, float('nan')):.5g}" for o in objs)
                      + " | " + " | ".join(f"{v:.5g}" for v in r["theta"]) + f" | {r['status']} |")
-    lines += ["", f"Baseline: " + ", ".join(f"{o} = {baseline[o]:.5g} {TERM_UNITS[o]}" for o in objs), "",
+    lines += ["", "Baseline: " + ", ".join(f"{o} = {baseline[o]:.5g} {TERM_UNITS[o]}" for o in objs), "",
               "![front](front.png)", "", "![design along the front](design_along_front.png)", "",
               "Every point's complete config is points/NNN.yaml (`designopt export RUN_DIR --point N`).", ""]
     rundir.write_text("report.md", "\n".join(lines))

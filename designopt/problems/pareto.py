@@ -365,9 +365,8 @@ def run_study(study: Study, executor, *, existing: dict, on_record, progress: Pr
 
     # wave 1: the anchors
     anchors = [t for t in study.anchor_tasks() if not (t["index"] in records and same_task(records[t["index"]]["task"], t))]
-    for t in study.anchor_tasks():
-        if t["index"] in records and t not in anchors:
-            progress.update(len(records), False)
+    if records:
+        progress.update(len(records), False, "resumed")
     run_wave(anchors, lambda rec: None)
     anchor_recs = {k: records[k] for k in (0, study.n_points - 1)}
     if any(not r["objectives"] for r in anchor_recs.values()):
