@@ -149,7 +149,8 @@ class DesignModel:
 
 
 class NaturalFrequencies(ExactJacobianCallback):
-    """theta -> f_i = sqrt(lambda_i) / (2 pi), lambda_i of K phi = lambda M phi (ascending).
+    """theta -> f_i = sqrt(lambda_i) / (2 pi), lambda_i of K phi = lambda M phi (ascending): eq. (11)
+    linearized at the rest state, M the mass matrix, K = d(bias - Q)/dq (as robot.linear_modes).
 
     With mass-normalized shapes, d lambda_i = phi_i^T (dK - lambda_i dM) phi_i (simple
     eigenvalues); M and K and their theta-derivatives come from CasADi (through the rest state's
