@@ -80,6 +80,9 @@ class Phase:
     #: guards that only split the phase where the right-hand side has a kink (e.g. burnout), so
     #: no integrator step straddles it; the phase continues after a split
     splits: tuple = ()
+    #: what it means when the guard is already <= 0 at the phase's start (a time guard the run
+    #: has passed): the error then says this at once instead of integrating max_duration_s
+    passed: str = ""
 
 
 @dataclass(frozen=True)
@@ -456,6 +459,8 @@ class HybridSystem:
         """
         h = ph.max_duration_s / (ph.samples * _CHUNKS)
         x_left, elapsed, kept = np.asarray(x0, dtype=float), 0.0, []
+        if ph.passed and float(ph.guard(x_left, p)) <= 0:
+            raise SimulationError(f"phase '{ph.name}' starts at t = {x_left[0]:.6g} s: {ph.passed}")
         for _ in range(_CHUNKS):
             xd = self._integrate(ph.name, x_left, p, h * ph.samples, search=True)
             xd = np.hstack([x_left[:, None], xd])

@@ -79,19 +79,22 @@ def robot_metrics(model: coupled.CoupledModel, traj: Trajectory, signals: np.nda
     out["wheel_load_min_N"] = float(loads.min())
     out["wheel_load_min_by_wheel_N"] = {w: float(loads[i].min()) for i, w in enumerate(robot_model.WHEELS)}
     direction = ca.Function("e", [rm.q], [rm.barrel_direction])
-    el0, az0 = barrel_angles(direction(model.q_rest))
-    elevation, azimuth, exit_times = [], [], []
+    e0 = np.asarray(direction(model.q_rest)).ravel()
+    el0, az0 = barrel_angles(e0)
+    elevation, azimuth, errors, exit_times = [], [], [], []
     q_slice = slice(model.index(rm.coordinates[0]), model.index(rm.coordinates[0]) + rm.n)
     x_ends = traj.x_ends()
     for k in traj.phase_ends("bore_open"):
         x_exit = x_ends[:, k]
-        el, az = barrel_angles(direction(x_exit[q_slice]))
+        e = np.asarray(direction(x_exit[q_slice])).ravel()
+        el, az = barrel_angles(e)
+        errors.append(float(dispersion.pointing_error(dispersion.pointing_haversine(e, e0))))
         elevation.append(el - el0)
         azimuth.append(az - az0)
         exit_times.append(traj.event_times()[k])
     out["muzzle_elevation_error_rad"] = elevation
     out["muzzle_azimuth_error_rad"] = azimuth
-    out["muzzle_error_rad"] = [math.hypot(e, a) for e, a in zip(elevation, azimuth)]
+    out["muzzle_error_rad"] = errors   # the angle between the bore lines (not hypot(del_el, del_az))
     out.update(dispersion_metrics(model, traj, cfg))
     # RMS deviation from rest over the run (trapezoid on the integrator's output grid)
     for name, unit in (("x", "m"), ("pitch", "rad")):

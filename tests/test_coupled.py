@@ -143,6 +143,15 @@ def test_simulate_rejects_a_weapon_only_config(tmp_path):
     assert not (tmp_path / "run").exists()
 
 
+def test_a_run_shorter_than_its_burst_says_so(tmp_path):
+    """duration_s ends before the 3-round burst (about 0.2 s): the settle phase would start with
+    its time guard already passed; the error says which setting to change, at once, no traceback."""
+    r = run_cli("simulate", BURST, "--set", "simulation.duration_s=0.1", "--out", tmp_path / "run")
+    assert r.returncode == 3, r.stderr
+    assert "simulation.duration_s = 0.1 s" in r.stderr and "phase 'settle' starts at t = 0.2" in r.stderr
+    assert "Traceback" not in r.stderr
+
+
 def test_check_prints_rest_state_and_sane_paper_baseline():
     """Acceptance: static sinkage < 20 mm, bounce and pitch modes in 1-40 Hz, every wheel loaded."""
     r = run_cli("check", ROOT / "configs" / "paper_experiment_0deg.yaml", "--json")

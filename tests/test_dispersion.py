@@ -105,6 +105,38 @@ def test_the_geometry_is_the_same_on_casadi_symbols():
     assert np.allclose(np.asarray(f(np.concatenate([M0, m, e, w, [850.0]]))).ravel(), ref, rtol=1e-13, atol=1e-16)
 
 
+def test_pointing_error_is_the_angle_between_the_bore_lines():
+    """The muzzle pointing error from |e - e0|: the arccos of e . e0, the haversine formula in
+    (del_el, del_az), and NOT hypot(del_el, del_az), whose azimuth part is 1 / cos(el0) too big."""
+    rng = np.random.default_rng(3)
+    for el0 in (0.0, math.radians(15.0), math.radians(60.0)):
+        e0 = direction(el0, AZ0)
+        for d_el, d_az in rng.normal(0.0, 5e-3, (5, 2)):
+            e = direction(el0 + d_el, AZ0 + d_az)
+            hav = dispersion.pointing_haversine(e, e0)
+            theta = dispersion.pointing_error(hav)
+            # arccos loses digits near 0: compare with atan2(|e x e0|, e . e0)
+            assert theta == pytest.approx(math.atan2(np.linalg.norm(np.cross(e, e0)), e @ e0), rel=1e-12)
+            formula = math.sin(d_el / 2) ** 2 + math.cos(el0) * math.cos(el0 + d_el) * math.sin(d_az / 2) ** 2
+            assert hav == pytest.approx(formula, rel=1e-12)
+            # to second order: the azimuth arc at the mean elevation
+            assert theta == pytest.approx(math.hypot(d_el, math.cos(el0 + d_el / 2) * d_az), rel=1e-4)
+    # a pure azimuth error at 60 deg: half the naive value
+    e0, e = direction(math.radians(60.0), 0.0), direction(math.radians(60.0), 4e-3)
+    assert dispersion.pointing_error(dispersion.pointing_haversine(e, e0)) == pytest.approx(2e-3, rel=1e-5)
+
+
+def test_pointing_error_row_is_the_epigraph_of_the_angle():
+    """(hav - sin^2(t n / 2)) / sin^2(n / 2) <= 0 exactly when theta <= t n, and it is 0 there."""
+    norm = 2.5e-3
+    for theta in (1e-4, 2e-3, 7e-3):
+        hav = math.sin(theta / 2) ** 2
+        t = theta / norm
+        assert dispersion.pointing_error_row(hav, t, norm) == pytest.approx(0.0, abs=1e-12)
+        assert dispersion.pointing_error_row(hav, 1.01 * t, norm) < 0 < dispersion.pointing_error_row(hav, 0.99 * t, norm)
+    assert dispersion.pointing_error_row(math.sin(norm / 2) ** 2, 0.0, norm) == pytest.approx(1.0, rel=1e-12)
+
+
 def test_group_metrics_of_known_groups():
     """Extreme spread and mean radius by hand; NATO mils (1/6400 circle) at the range."""
     pts = [(0.0, 0.0), (0.03, 0.0), (0.0, 0.04)]              # a 3-4-5 triangle, cm
@@ -220,6 +252,22 @@ def test_design_model_dispersion_equals_simulate(burst2, design2):
         assert summary[key] == pytest.approx(run.metrics[key], rel=1e-5), key
     for key in ("dispersion_impact_horizontal_m", "dispersion_impact_vertical_m"):
         assert summary[key] == pytest.approx(run.metrics[key], rel=1e-5, abs=1e-8), key
+    assert summary["muzzle_error_rad_by_round"] == pytest.approx(run.metrics["muzzle_error_rad"], rel=1e-5)
+
+
+def test_simulate_muzzle_error_is_the_haversine_of_its_angle_errors(burst2):
+    """At 15 deg elevation `simulate`'s muzzle error is the angle between the bore lines, the
+    haversine of its own elevation and azimuth errors from rest (the rest elevation is 15 deg plus
+    the static pitch)."""
+    _, run = burst2
+    m = run.metrics
+    rm = run.model.robot
+    e0 = np.asarray(ca.Function("e", [rm.q], [rm.barrel_direction])(run.model.q_rest)).ravel()
+    el0 = math.asin(e0[2])
+    assert el0 == pytest.approx(EL0, abs=2e-2)
+    for err, d_el, d_az in zip(m["muzzle_error_rad"], m["muzzle_elevation_error_rad"], m["muzzle_azimuth_error_rad"]):
+        hav = math.sin(d_el / 2) ** 2 + math.cos(el0) * math.cos(el0 + d_el) * math.sin(d_az / 2) ** 2
+        assert err == pytest.approx(2 * math.asin(math.sqrt(hav)), rel=1e-9)
 
 
 def test_dispersion_jacobian_matches_central_differences_of_simulate(burst2, design2):
@@ -236,10 +284,12 @@ def test_dispersion_jacobian_matches_central_differences_of_simulate(burst2, des
     def sim_value(m, name):
         if name == "dispersion_mean_radius_m":
             return 1e-3 * m["dispersion_mean_radius_mm"]
+        if name.startswith("muzzle_haversine_"):
+            return math.sin(m["muzzle_error_rad"][int(name.rsplit("_", 1)[1])] / 2) ** 2
         axis, k = name.rsplit("_m_", 1)
         return m[f"dispersion_impact_{axis.split('_')[1]}_m"][int(k)]
 
-    for name in (n for n in names if n.startswith("dispersion_")):
+    for name in (n for n in names if n.startswith(("dispersion_", "muzzle_haversine_"))):
         fd = (sim_value(sims[0], name) - sim_value(sims[1], name)) / (2 * h)
         ad = J[names.index(name)]
         assert ad == pytest.approx(fd, rel=2e-2, abs=1e-3 * abs(values[name]) / theta[0]), (name, ad, fd)

@@ -162,7 +162,10 @@ def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duratio
             armed=ca.Function(f"armed_{name}", [x, p], [armed]),
             transition=None if trans is None else ca.Function(f"jump_{name}", [x, p], [trans]),
             max_duration_s=max_duration, max_step_s=max_step * step_scale, samples=samples,
-            splits=(ca.Function(f"burnout_{name}", [x, p], [wm.burnout_guard(w, weapon)]),) if name in BORE_PHASES else ()))
+            splits=(ca.Function(f"burnout_{name}", [x, p], [wm.burnout_guard(w, weapon)]),) if name in BORE_PHASES else (),
+            passed=(f"the burst ends after simulation.duration_s = {duration_s:g} s; set simulation.duration_s "
+                    "longer than the burst (the time when the last round's carrier is back in battery)"
+                    if name == "settle" else "")))
         sig = [to_x(v) for v in robot_sig.values()] + [to_x(f["F_receiver"]), to_x(f["F_barrel"]),
                                                        to_x(f["F_carrier"]), f["p_breech"], f["p_chamber"]]
         signal_fns[name] = ca.Function(f"signals_{name}", [x, p], [ca.vertcat(*sig)])

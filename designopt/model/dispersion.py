@@ -60,6 +60,17 @@ radius"; armsvault.com glossary "mean radius"):
   0.982 mrad; telemeter.wndsn.com "MIL vs. MRAD vs. NATO-MIL"): ES / R / (2 pi / 6400).
 
 A single round has ES = MR = 0; its offset from the aim point is (H_0, V_0').
+
+Muzzle pointing error (at the muzzle, before any flight): the angle theta_k between the barrel
+directions at the round's exit and at rest, by the chord of the two unit vectors,
+
+    hav(theta_k) = sin^2(theta_k / 2) = |e_k - e0|^2 / 4,    theta_k = 2 asin(sqrt(hav)),
+
+exact for any angle and the same as the haversine formula
+hav(theta) = hav(del_el) + cos(el0) cos(el0 + del_el) hav(del_az). The sum of squares
+hypot(del_el, del_az) would overstate the azimuth part by 1 / cos(el0) (3.5 % at 15 deg). The
+design model exports hav(theta_k), a smooth function of the state (no square root at theta = 0);
+an epigraph theta_k <= t is written ``pointing_error_row`` in hav form.
 """
 from __future__ import annotations
 
@@ -75,6 +86,24 @@ _SMOOTH_M = 1e-9
 
 def _dot(a, b):
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def pointing_haversine(e, e0):
+    """hav(theta) = |e - e0|^2 / 4 of the angle theta between unit barrel directions e and e0
+    (module docstring: the muzzle pointing error)."""
+    d = (e[0] - e0[0], e[1] - e0[1], e[2] - e0[2])
+    return _dot(d, d) / 4
+
+
+def pointing_error(hav):
+    """The angle theta (rad) of its haversine hav = sin^2(theta / 2); numbers or CasADi."""
+    return 2 * ca.asin(ca.sqrt(hav))
+
+
+def pointing_error_row(hav, bound, norm):
+    """(hav - sin^2(bound norm / 2)) / sin^2(norm / 2): <= 0 exactly when theta <= bound * norm
+    (theta, norm in rad, bound norm < pi); scaled so that it is O(1) near the baseline norm."""
+    return (hav - ca.sin(bound * norm / 2) ** 2) / ca.sin(norm / 2) ** 2
 
 
 def sight_frame(e0):

@@ -55,8 +55,9 @@ Objective: the sum over terms with weight w > 0 of w * value / norm[term]:
   collocation point;
 * ``pitch_rms``, ``x_rms``: sqrt(1/T integral (dof - rest)^2 dt) by the Radau quadrature,
   written as rho^2 >= the integral (a sparse Hessian, not the dense one of a square root);
-* ``muzzle``: max over rounds of sqrt(d_el^2 + d_az^2) at each projectile exit (barrel
-  elevation and azimuth minus at rest), as mu^2 >= d_el^2 + d_az^2 per round.
+* ``muzzle``: max over rounds of the pointing error theta at each projectile exit (the angle
+  between the bore lines at exit and at rest, designopt.model.dispersion), as
+  hav(theta) <= sin^2(mu norm / 2) per round (``pointing_error_row``).
 
 Constraints: every wheel load >= design.wheel_load_margin_N at every point, and the optional
 limits of design.constraints (recoil and suspension travel from rest at every point, static
@@ -105,7 +106,8 @@ import casadi as ca
 import numpy as np
 
 from designopt.config import Config
-from designopt.robot_run import barrel_angles, build_robot_model, simulate
+from designopt.model import dispersion
+from designopt.robot_run import build_robot_model, simulate
 from designopt.schema import replace_path
 from designopt.symbolic import symbolic_config
 
@@ -595,7 +597,7 @@ class Transcription:
             nlp.linear(last, acc[-1:], 1.0)
             nlp.block(derivs["neg_square"], layout["rho"][k:k + 1, None], None, last[:, None])
 
-        # --- muzzle: per round, (d_el^2 + d_az^2) / norm^2 - mu^2 <= 0
+        # --- muzzle: per round, theta <= mu norm (in hav form)
         if self.muzzle:
             exits = np.array(ref.exits, dtype=int)
             n_x = exits.size
@@ -683,9 +685,9 @@ def point_metrics(red: ReducedRobot, ref: Reference, q, qdot, q_rest, theta, dur
             continue
         out[t] = (float(np.max(np.abs(dev))) if t in PEAK_TERMS
                   else math.sqrt(float(np.sum(ref.weights * dev ** 2)) / duration))
-    el0, az0 = barrel_angles(rest[4])
-    errors = [barrel_angles(direction[:, k]) for k in ref.exits]
-    out["muzzle"] = max((math.hypot(el - el0, az - az0) for el, az in errors), default=0.0)
+    e0 = np.asarray(rest[4]).ravel()
+    out["muzzle"] = max((float(dispersion.pointing_error(dispersion.pointing_haversine(direction[:, k], e0)))
+                         for k in ref.exits), default=0.0)
     out["wheel_load_min_N"] = float(np.min(loads))
     return out
 
@@ -738,11 +740,10 @@ def point_functions(red: ReducedRobot, sc: Scales, scale, *, travel=None, sinkag
     ym = ca.SX.sym("y", 2 * nr + 1)
     dm = ca.SX.sym("exit", 3)   # bolt at exit, bolt at rest, norm
 
-    def angles(q_free, b):
-        e = red.physics(red.full(base + size * q_free, b), ca.DM.zeros(nr + 1), ca.DM.zeros(n_p), 0)[4]
-        return ca.asin(e[2]), ca.atan2(e[1], e[0])
-    (el1, az1), (el0, az0) = angles(ym[:nr], dm[0]), angles(ym[nr:2 * nr], dm[1])
-    fns["muzzle"] = ca.Function("muzzle", [ym, dm], [((el1 - el0) ** 2 + (az1 - az0) ** 2) / dm[2] ** 2 - ym[-1] ** 2])
+    def bore(q_free, b):
+        return red.physics(red.full(base + size * q_free, b), ca.DM.zeros(nr + 1), ca.DM.zeros(n_p), 0)[4]
+    hav = dispersion.pointing_haversine(bore(ym[:nr], dm[0]), bore(ym[nr:2 * nr], dm[1]))
+    fns["muzzle"] = ca.Function("muzzle", [ym, dm], [dispersion.pointing_error_row(hav, ym[-1], dm[2])])
     return {k: BlockDerivatives(f) for k, f in fns.items()}
 
 

@@ -80,6 +80,7 @@ class DesignModel:
         names += [f"{w}_sinkage_m" for w in robot_model.WHEELS]
         names += [f"muzzle_elevation_error_rad_{k}" for k in range(rounds)]
         names += [f"muzzle_azimuth_error_rad_{k}" for k in range(rounds)]
+        names += [f"muzzle_haversine_{k}" for k in range(rounds)]   # hav of the pointing error (dispersion)
         names += dispersion_names(rounds)
         return names
 
@@ -114,7 +115,8 @@ class DesignModel:
 
         def outputs(x_ends, x_peaks, t_events, p, traj):
             rest = self._rest(p)
-            el0, az0 = angles(direction(rest))
+            e0 = direction(rest)
+            el0, az0 = angles(e0)
             rest_signals = sig(ca.vertcat(model.x0(p)), p)
             out = []
             for d in self.extremes:
@@ -143,7 +145,8 @@ class DesignModel:
             exits = traj.phase_ends("bore_open")
             el = [angles(direction(x_ends[q0:q0 + rm.n, k]))[0] - el0 for k in exits]
             az = [angles(direction(x_ends[q0:q0 + rm.n, k]))[1] - az0 for k in exits]
-            return ca.vertcat(*out, *el, *az, *impacts(x_ends, traj, rest))
+            hav = [dispersion.pointing_haversine(direction(x_ends[q0:q0 + rm.n, k]), e0) for k in exits]
+            return ca.vertcat(*out, *el, *az, *hav, *impacts(x_ends, traj, rest))
 
         return HybridFunction("design_metrics", model.system, model.x0, model.schedule(rounds), outputs,
                               len(self.metric_names(rounds)))

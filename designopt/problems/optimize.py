@@ -5,7 +5,7 @@ The NLP, in scaled design variables s = theta / scale (``DesignProblem``):
     minimize    sum_k w_k J_k / J_k(baseline)        J over the terms of config.OBJECTIVE_TERMS
     subject to  pitch_above(s), pitch_below(s) <= tau_pitch J_pitch,0       (epigraph of the peak)
                 x_above(s), x_below(s) <= tau_x J_x,0
-                (del_el_k^2 + del_az_k^2)(s) <= (tau_muzzle J_muzzle,0)^2   at every projectile exit
+                theta_k(s) <= tau_muzzle J_muzzle,0      (pointing error, hav form) at every exit
                 |P_i - P_j|^2(s) <= (tau_spread J_spread,0)^2              every pair of impact points
                 wheel_load_min(s) >= margin                                  every wheel, no lift-off
                 recoil / suspension travel from rest, static sinkage <= limits      (when set)
@@ -137,8 +137,7 @@ def summarize(values: dict, rounds: int, range_m: Optional[float] = None) -> dic
     with ``range_m`` (the target's, m) the burst's group on the target (dispersion, mm and mil)."""
     out = {f"{d}_peak": max(values[f"{d}_above"], values[f"{d}_below"]) for d in TRACKED}
     out.update({f"{d}_rms": values[f"{d}_rms"] for d in TRACKED})
-    errors = [math.hypot(values[f"muzzle_elevation_error_rad_{k}"], values[f"muzzle_azimuth_error_rad_{k}"])
-              for k in range(rounds)]
+    errors = [float(dispersion.pointing_error(values[f"muzzle_haversine_{k}"])) for k in range(rounds)]
     out["muzzle_peak"] = max(errors)
     out["muzzle_error_rad_by_round"] = errors
     out["wheel_load_min_N"] = min(values[f"{w}_min_N"] for w in WHEEL_LOADS)
@@ -358,8 +357,8 @@ class DesignProblem:
                     add(1e6 * d2 / self.norm[t] ** 2 - tau[k] ** 2, -np.inf, 0.0)
             elif t == "muzzle":
                 for r in range(self.rounds):
-                    el, az = m[idx[f"muzzle_elevation_error_rad_{r}"]], m[idx[f"muzzle_azimuth_error_rad_{r}"]]
-                    add((el ** 2 + az ** 2) / self.norm[t] ** 2 - tau[k] ** 2, -np.inf, 0.0)
+                    add(dispersion.pointing_error_row(m[idx[f"muzzle_haversine_{r}"]], tau[k], self.norm[t]),
+                        -np.inf, 0.0)
             else:
                 signals = COMPRESSIONS if t == "suspension_travel" else ("recoil",) if t == "recoil_travel" else (t,)
                 for sig in signals:

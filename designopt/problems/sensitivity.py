@@ -23,7 +23,8 @@ gives): the peak |pitch| and |x| from rest (and recoil and suspension travel whe
 tracks them) are the larger of the maximum above and the minimum below the rest state; the
 derivative of a max (min) is the active candidate's, which is reported with the relative gap to
 the runner-up (a derivative is one-sided where that gap is ~0). The muzzle error of a round is
-hypot(elevation error, azimuth error) at the projectile's exit, differentiated by the chain rule.
+the angle between the bore lines at the projectile's exit and at rest (from its haversine,
+designopt.model.dispersion), differentiated by the chain rule.
 
 Which parameters (``model_parameters``): every numeric leaf (a float; not an int, a flag, a
 choice or null) of the sections the coupled model is built from (robot, ground, weapon), less
@@ -66,6 +67,7 @@ from typing import Callable, Optional, Sequence
 import numpy as np
 
 from designopt.config import Config
+from designopt.model import dispersion
 from designopt.model import robot as robot_model
 from designopt.problems.design import COMPRESSIONS, WHEEL_LOADS, DesignModel
 from designopt.schema import ConfigError, get_path, replace_path
@@ -149,7 +151,8 @@ def check_parameters(cfg: Config, paths: Sequence[str], file: str, key: str) -> 
 
 def summary_definitions(raw_names: Sequence[str], rounds: int) -> dict:
     """Summary metric -> (kind, raw metric names): kind 'max' / 'min' over candidates, 'same' (one
-    raw metric), 'hypot' (the muzzle error of a round), 'hypot-max' (the largest over rounds)."""
+    raw metric), 'angle' (the muzzle error of a round, from its haversine), 'angle-max' (the
+    largest over rounds)."""
     have = set(raw_names)
     out = {"pitch_peak": ("max", ("pitch_above", "pitch_below")),
            "x_peak": ("max", ("x_above", "x_below"))}
@@ -161,10 +164,10 @@ def summary_definitions(raw_names: Sequence[str], rounds: int) -> dict:
     out["x_rms"] = ("same", ("x_rms",))
     out["wheel_load_min_N"] = ("min", tuple(f"{w}_min_N" for w in WHEEL_LOADS))
     out["static_sinkage_max_m"] = ("max", tuple(f"{w}_sinkage_m" for w in robot_model.WHEELS))
-    pairs = tuple((f"muzzle_elevation_error_rad_{k}", f"muzzle_azimuth_error_rad_{k}") for k in range(rounds))
-    for k, pair in enumerate(pairs):
-        out[f"muzzle_error_rad_{k}"] = ("hypot", pair)
-    out["muzzle_peak"] = ("hypot-max", tuple(n for pair in pairs for n in pair))
+    havs = tuple(f"muzzle_haversine_{k}" for k in range(rounds))
+    for k, hav in enumerate(havs):
+        out[f"muzzle_error_rad_{k}"] = ("angle", (hav,))
+    out["muzzle_peak"] = ("angle-max", havs)
     return out
 
 
@@ -177,17 +180,17 @@ def summarize_with_gradient(raw: dict, jac: dict, rounds: int) -> dict:
     """Summary metric -> {value, gradient (dJ/dtheta), active candidate, gap to the runner-up}.
 
     ``raw``: raw metric -> value, ``jac``: raw metric -> dm/dtheta (design.py's metric_names).
-    A max / min takes the derivative of its active candidate; hypot(el, az) the chain rule
-    (el del + az daz) / hypot.
+    A max / min takes the derivative of its active candidate; the pointing error theta =
+    2 asin(sqrt(h)) of its haversine h the chain rule d theta = dh / sqrt(h (1 - h)).
     """
     out = {}
     for name, (kind, cands) in summary_definitions(list(raw), rounds).items():
-        if kind in ("hypot", "hypot-max"):
+        if kind in ("angle", "angle-max"):
             rows = []
-            for el, az in zip(cands[::2], cands[1::2]):
-                v = math.hypot(raw[el], raw[az])
-                g = (raw[el] * jac[el] + raw[az] * jac[az]) / v if v > 0 else np.zeros_like(jac[el])
-                rows.append((el.replace("elevation_", ""), v, g))
+            for hav in cands:
+                h = raw[hav]
+                g = jac[hav] / math.sqrt(h * (1 - h)) if h > 0 else np.zeros_like(jac[hav])
+                rows.append((hav.replace("haversine", "error_rad"), float(dispersion.pointing_error(h)), g))
         else:
             rows = [(c, raw[c], jac[c]) for c in cands]
         if kind == "min":
