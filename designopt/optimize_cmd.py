@@ -57,6 +57,13 @@ def run_optimize_command(cfg: Config, plain: dict, rundir: RunDir, args, say) ->
                   "lower": float(result.lower[i]), "upper": float(result.upper[i]), "unit": unit_of(p)}
               for i, p in enumerate(result.paths)}
     ms = cfg.design.multistart
+    lower = []
+    for k in result.lower_unconverged:   # each a complete config: its design, to continue from
+        run = result.starts[k]
+        name = f"starts/{k + 1:02d}.yaml"
+        rundir.write_yaml(name, {key: v for key, v in to_plain(result.config(cfg, np.asarray(run["final"]))).items()
+                                 if v is not None})
+        lower.append({"start": k + 1, "objective": run["objective"], "status": run["status"], "config": name})
     transcription = (f"single shooting, {cfg.integration.method}" if result.transcription == "shooting" else
                      "direct collocation (Radau) of the robot, weapon forcing from the full coupled simulation")
     summary = {
@@ -70,7 +77,8 @@ def run_optimize_command(cfg: Config, plain: dict, rundir: RunDir, args, say) ->
         "active_bounds": result.active_bounds, "active_constraints": result.active_constraints,
         "violated_constraints": result.violated,
         "transcription": transcription, "collocation": result.collocation,
-        "multistart": {"starts": ms.starts, "seed": ms.seed, "reached_best": result.n_best, "runs": result.starts},
+        "multistart": {"starts": ms.starts, "seed": ms.seed, "reached_best": result.n_best, "runs": result.starts,
+                       "lower_unconverged": lower},
         "round_trip": checks, "round_trip_max_relative": worst[1]["relative"],
         "config_sha256": sha, "designopt_version": __version__,
     }
@@ -94,11 +102,17 @@ def run_optimize_command(cfg: Config, plain: dict, rundir: RunDir, args, say) ->
                    f"reached the best value (within {1e-3:g} relative)." if ms.starts > 1 else
                    "One start (design.multistart.starts: 1): the landscape can have several local optima; "
                    "set design.multistart.starts to search more of it.")
+    lower_lines = [f"Start {c['start']} stopped ({c['status']}) at a lower objective, {c['objective']:.5g}, than the "
+                   f"best converged start ({result.objective_final:.5g}): a better feasible design without IPOPT's "
+                   f"certificate, saved as {c['config']}; raise design.max_iter, or continue it with "
+                   f"`designopt optimize {c['config']}` (its objective is then normalized by that design)."
+                   for c in lower]
     report = [
         "# Design optimization", "",
         f"IPOPT: {result.status} after {result.iterations} iterations, {result.wall_time_s:.1f} s ({transcription}); "
         f"objective {result.objective_initial:.4g} -> {result.objective_final:.4g}.", "",
         f"Objective: {terms} (each term over its baseline value, SI units).", "", starts_line, "",
+        *(line for c in lower_lines for line in (c, "")),
         "## Design", "", *rows, "", "## Metrics (re-simulated by `designopt simulate optimized.yaml`)", "", *mrows, "",
         f"Round trip: the optimizer's metrics and the re-simulation agree to {worst[1]['relative']:.2g} relative "
         f"(worst: {worst[0]}; required {ROUND_TRIP_RTOL:g}).", "",
@@ -121,6 +135,8 @@ def run_optimize_command(cfg: Config, plain: dict, rundir: RunDir, args, say) ->
     if worst[1]["relative"] > ROUND_TRIP_RTOL:
         say(f"designopt optimize: WARNING: re-simulating the optimum differs from the optimizer's metrics by "
             f"{worst[1]['relative']:.2g} in {worst[0]} (more than {ROUND_TRIP_RTOL:g}); tighten integration.rtol")
+    for line in lower_lines:
+        say(f"designopt optimize: NOTE: {line}")
     say(f"designopt optimize: {result.status}, {result.iterations} iterations, {result.wall_time_s:.1f} s; "
         f"objective {result.objective_initial:.4g} -> {result.objective_final:.4g}; run directory {rundir.path}",
         *rows, *mrows)

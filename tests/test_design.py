@@ -130,6 +130,43 @@ def test_multistart_runs_every_start_in_parallel_and_reports_them(tmp_path):
     assert "start 3/3" in r.stderr or "start 2/3" in r.stderr
 
 
+def test_a_start_stopped_early_below_the_converged_best_is_saved_and_reported(tmp_path, monkeypatch):
+    """Multi-start where the lowest feasible objective belongs to a start that hit its iteration
+    limit: the converged start still wins (it has IPOPT's certificate), `reached_best` counts only
+    starts within 1e-3 of the winner (not lower ones), and the lower design is saved as a complete
+    config, named in summary.json, report.md and on stderr."""
+    import json
+    from designopt.cli import main
+    from designopt.problems import optimize as opt
+
+    def two_starts(problem, points, **_):
+        thetas = [np.array([500.0]), np.array([2500.0])]
+        js = [problem.objective(problem.evaluate(th)) for th in thetas]
+        lo, hi = (1, 0) if js[1] < js[0] else (0, 1)
+        assert abs(js[0] - js[1]) > 1e-2 * js[hi]   # a real difference between the two designs
+        done = opt.StartResult(start=points[0], theta=thetas[hi], objective=js[hi], status="Solve_Succeeded",
+                               success=True, iterations=5, wall_time_s=1.0, feasible=True)
+        early = opt.StartResult(start=points[1], theta=thetas[lo], objective=js[lo],
+                                status="Maximum_Iterations_Exceeded", success=False, iterations=3, wall_time_s=1.0,
+                                feasible=True)
+        return [done, early]
+
+    monkeypatch.setattr(opt, "_run_starts", two_starts)
+    cfg_file = tmp_path / "ms.yaml"
+    cfg_file.write_text(SMALL.format(base=ROOT / "configs" / "paper_single_15deg.yaml")
+                        + "  multistart: {starts: 2, workers: 1}\n")
+    out = tmp_path / "run"
+    assert main(["optimize", str(cfg_file), "--out", str(out), "--json"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    ms = summary["multistart"]
+    assert summary["status"] == "Solve_Succeeded" and ms["reached_best"] == 1
+    (lower,) = ms["lower_unconverged"]
+    assert lower["start"] == 2 and lower["objective"] < summary["objective_final"]
+    saved = load_config(out / lower["config"])[0]
+    assert saved.robot.mount.damping_N_s_m == pytest.approx(ms["runs"][1]["final"][0])
+    assert "Start 2 stopped (Maximum_Iterations_Exceeded)" in (out / "report.md").read_text()
+
+
 def test_natural_frequencies_and_their_exact_derivatives(design):
     """The natural-frequency constraint: the frequencies equal `check`'s linearization with the
     carrier held, and their eigenvalue derivatives (through the rest state's rootfinder) match

@@ -454,6 +454,7 @@ class DesignResult:
     active_constraints: list = field(default_factory=list)
     starts: list = field(default_factory=list)        # StartResult.to_dict() of every start
     n_best: int = 1                                   # starts that reached the best value
+    lower_unconverged: list = field(default_factory=list)   # starts (0-based) stopped early below the best
     normalization: dict = field(default_factory=dict)
     weights: dict = field(default_factory=dict)
     collocation: Optional[dict] = None                # the collocation passes and the reduction's error
@@ -541,8 +542,11 @@ def optimize(cfg: Config, *, log_file=None, echo=True, say=print) -> DesignResul
         best = min(ranked, key=lambda r: r.objective if np.isfinite(r.objective) else np.inf)
     wall = time.perf_counter() - t0
     final = problem.evaluate(best.theta)
-    n_best = sum(1 for r in starts if r.feasible and np.isfinite(r.objective)
-                 and r.objective <= best.objective + _SAME_OPTIMUM * max(abs(best.objective), 1e-12))
+    tol = _SAME_OPTIMUM * max(abs(best.objective), 1e-12)
+    n_best = sum(1 for r in starts if r.feasible and np.isfinite(r.objective) and abs(r.objective - best.objective) <= tol)
+    # a start that stopped early (an iteration or time limit) below the converged best: a better
+    # design without IPOPT's certificate; the command saves it and says so
+    lower = [k for k, r in enumerate(starts) if r.feasible and not r.success and r.objective < best.objective - tol]
     return DesignResult(
         paths=problem.paths, lower=problem.lower, upper=problem.upper, initial=problem.theta0, final=best.theta,
         objective_initial=problem.objective(problem.baseline), objective_final=problem.objective(final),
@@ -550,6 +554,7 @@ def optimize(cfg: Config, *, log_file=None, echo=True, say=print) -> DesignResul
         success=best.success and best.feasible, iterations=best.iterations, wall_time_s=wall,
         transcription=design.transcription, active_bounds=problem.active_bounds(best.theta),
         active_constraints=problem.active_constraints(final), starts=[r.to_dict() for r in starts], n_best=n_best,
+        lower_unconverged=lower,
         normalization={t: problem.norm[t] for t in problem.weights}, weights=dict(problem.weights),
         collocation=collocation_report,
         violated={k: v for k, v in problem.violations(final).items() if v > 0 and not problem.feasible(final)})
