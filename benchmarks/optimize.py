@@ -2,13 +2,16 @@
 
 Run: python benchmarks/optimize.py [--config benchmarks/configs_optimize_small.yaml] [--budget S]
          [--eps E] [--method LSODA] [--fallback BDF] [--stall-factor F] [--repeats N] [--verbose]
+         [--no-compiled]
 
 Issue acceptance item: ``designopt optimize`` side by side, in one run, with what a user would do
 without designopt, on the same model and the same objective:
 
   designopt: ``designopt.problems.optimize.optimize`` (IPOPT, single shooting through CVODES,
       exact derivatives: event times by the implicit-function theorem, peaks by the envelope
-      theorem); and its ``collocation`` transcription when designopt.problems.collocation exists;
+      theorem); the same with ``integration.compile: true`` (the DAEs compiled to C and cached;
+      the build, about 2 minutes once per robot, is timed apart); and its ``collocation``
+      transcription when designopt.problems.collocation exists;
   (a) scipy.optimize.minimize(method="SLSQP"), finite-difference gradients, each function value
       a scipy.integrate.solve_ivp run of the hybrid system (benchmarks/simulate.py's
       ``scipy_hybrid``) with the NumPy right-hand side of benchmarks/numpy_model.py, rebuilt at
@@ -389,7 +392,7 @@ def write_json(record):
 
 
 def report_aims(rows, ratio_g):
-    """Print whether each aim of the issue is met; rows[0] is designopt's shooting run. The time
+    """Print whether each aim of the issue is met; rows[0] is the designopt run compared. The time
     ratios leave out the scipy runs' stalled LSODA attempts (scipy's time as if BDF had been
     chosen for those points from the start), the all-in ratio is printed beside."""
     print("\n== aims")
@@ -419,8 +422,9 @@ def report_aims(rows, ratio_g):
         print(f"designopt vs {r['label']}: wall time ratio scipy / designopt {bound}{ratio:.2f}{stalls} "
               f"(aim >= {AIMS[key]:g}); designopt's checked objective {'same or better' if same else 'WORSE'} "
               f"({fmt(diff and 100 * diff, '+.3f')} % relative to scipy's): {verdict}")
-    aims["gradient"] = dict(ratio=ratio_g, verdict="met" if ratio_g <= AIMS["gradient"] else "NOT met")
-    print(f"gradient / simulation: {ratio_g:.2f} (aim <= {AIMS['gradient']:g}): {aims['gradient']['verdict']}")
+    if ratio_g is not None:
+        aims["gradient"] = dict(ratio=ratio_g, verdict="met" if ratio_g <= AIMS["gradient"] else "NOT met")
+        print(f"gradient / simulation: {ratio_g:.2f} (aim <= {AIMS['gradient']:g}): {aims['gradient']['verdict']}")
     return aims
 
 
@@ -435,6 +439,8 @@ def main():
     ap.add_argument("--stall-factor", type=float, default=10.0,
                     help="a simulation (and its peaks) longer than this times the baseline's is taken as stalled")
     ap.add_argument("--verbose", action="store_true", help="a line per scipy simulation (design point, objective)")
+    ap.add_argument("--no-compiled", dest="compiled", action="store_false",
+                    help="leave out the row of designopt with integration.compile: true")
     args = ap.parse_args()
 
     print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f} at start")
@@ -462,6 +468,16 @@ def main():
     print("\n== designopt optimize (IPOPT, shooting, exact derivatives)")
     rows.append(run_designopt("designopt (shooting)", cfg))
     print(f"  {rows[-1]['status']}, objective {fmt(rows[-1]['objective'], '.6g')}, {rows[-1]['wall_s']:.1f} s")
+    if args.compiled:
+        # integration.compile: the phases' DAEs as C (gcc -O2), cached by content: built once per
+        # robot (values other than the design variables are constants in the code), timed apart
+        cfg_c = replace_path(cfg, "integration.compile", True)
+        t0 = time.perf_counter()
+        DesignProblem(cfg_c)
+        record["compile_s"] = time.perf_counter() - t0
+        print(f"  building the compiled model (or loading it from the cache): {record['compile_s']:.1f} s, not counted below")
+        rows.append(run_designopt("designopt (shooting, compiled)", cfg_c))
+        print(f"  compiled: {rows[-1]['status']}, objective {fmt(rows[-1]['objective'], '.6g')}, {rows[-1]['wall_s']:.1f} s")
     ok, why = collocation_available()
     if ok:
         rows.append(run_designopt("designopt (collocation)", replace_path(cfg, "design.transcription", "collocation")))
@@ -528,6 +544,10 @@ def main():
 
     # ---------------------------------------------------------------- aims
     record["aims"] = report_aims(rows, record["gradient"]["ratio"])
+    compiled = next((r for r in rows if r["label"] == "designopt (shooting, compiled)"), None)
+    if compiled is not None and compiled.get("check") is not None:
+        print(f"-- the same aims for {compiled['label']} (its library built beforehand, {record['compile_s']:.0f} s):")
+        record["aims_compiled"] = report_aims([compiled] + [r for r in rows if "key" in r], None)
     print(f"load average {os.getloadavg()[0]:.2f} at the end (2 cores shared: wall times are noisy)")
     print(f"written: {write_json(record).relative_to(ROOT)}")
 

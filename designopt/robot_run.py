@@ -1,6 +1,7 @@
 """`designopt simulate` and `designopt check`: the robot-weapon transient and the rest state."""
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -136,8 +137,14 @@ def settle_time(t, deviation: dict, band: float) -> float:
     return last
 
 
-def simulate(cfg: Config) -> RobotRun:
+def simulate(cfg: Config, *, at_design_point: bool = False) -> RobotRun:
+    """The robot-weapon transient of ``cfg``. ``at_design_point``: one of many designs (a
+    re-simulation inside optimize, Pareto, collocation, robust or Sobol' runs): interpreted even
+    with integration.compile, whose library has every robot value built in and would be compiled
+    again (minutes) for each new design; the numbers are the same to round-off."""
     t0 = time.perf_counter()
+    if at_design_point and cfg.integration.compile:
+        cfg = dataclasses.replace(cfg, integration=dataclasses.replace(cfg.integration, compile=False))
     model = build_coupled(cfg)
     x0 = np.asarray(model.x0([])).ravel()
     traj = model.system.simulate(x0, [], model.schedule(cfg.firing.rounds))

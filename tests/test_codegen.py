@@ -112,3 +112,21 @@ def test_idas_runs_on_the_compiled_dae_too(cfg, cache_dir, monkeypatch):
     assert all(f is not None for f in model.mount.system._compiled.values())
     for name, value in runs[0].items():
         assert runs[1][name] == pytest.approx(value, rel=1e-6, abs=1e-300), name
+
+
+def test_a_design_point_is_simulated_without_compiling(monkeypatch):
+    """simulate(at_design_point=True) (the re-simulations of optimize, collocation, robust and
+    Sobol' runs) stays interpreted under integration.compile: a compiled library has every robot
+    value built in, so each new design would be compiled again."""
+    from designopt.hybrid import HybridSystem
+    from designopt.robot_run import simulate
+
+    def refuse(self):
+        raise AssertionError("a design point must not be compiled")
+
+    monkeypatch.setattr(HybridSystem, "_compile_daes", refuse)
+    base = replace_path(load_config(ROOT / "configs" / "paper_single_15deg.yaml")[0], "simulation.duration_s", 0.08)
+    run = simulate(replace_path(base, "integration.compile", True), at_design_point=True)
+    assert run.metrics["pitch_max_rad"] > 0
+    with pytest.raises(AssertionError, match="must not be compiled"):
+        simulate(replace_path(base, "integration.compile", True))

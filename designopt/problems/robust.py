@@ -207,7 +207,7 @@ def compare_designs(cfg: Config, designs: dict, norms: dict) -> dict:
             case = base
             for path, value in zip(paths, theta):
                 case = replace_path(case, path, float(value))
-            metrics = simulate(case).metrics
+            metrics = simulate(case, at_design_point=True).metrics
             table[sc.name][label] = {
                 "metrics": {k: metrics[k] for k in keys},
                 "objective": simulated_objective(metrics, weights, norms[sc.name]),
