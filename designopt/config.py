@@ -202,6 +202,11 @@ class Design:
     collocation: CollocationOptions = section_field(doc="direct-collocation settings", default=CollocationOptions())
     multistart: MultiStart = section_field(doc="several starts (space-filling), in parallel", default=MultiStart())
     max_iter: int = param(doc="IPOPT iteration limit", default=40, ge=1)
+    hessian: Literal["limited-memory", "finite-difference"] = param(
+        doc="shooting's Hessian of the Lagrangian: limited-memory (IPOPT's L-BFGS; one simulation and one exact "
+            "Jacobian per iteration) or finite-difference (forward differences of the exact Jacobian: n more "
+            "Jacobians per iteration for n design variables, which pays where L-BFGS crawls in a flat valley)",
+        default="limited-memory")
     tol: float = param(unit="-", doc="IPOPT tolerance (the scaled NLP's optimality error)", default=1e-4, gt=0)
     acceptable_tol: Optional[float] = param(
         unit="-", doc="IPOPT stops at an 'acceptable' point (status Solved_To_Acceptable_Level, reported as such) when "

@@ -780,12 +780,18 @@ class ExactJacobianCallback(ca.Callback):
     """A CasADi Function theta (n_p) -> outputs (n_out) computed in Python, whose Jacobian is
     ``jacobian_at(theta)`` (subclasses give ``n_p``, ``n_out``, ``eval`` and ``jacobian_at``).
 
-    Second derivatives are taken as zero: a Hessian of a least-squares objective built on it is
-    then the Gauss-Newton one, J^T J; an NLP on it uses a quasi-Newton Hessian.
+    Second derivatives (``second_order``): "zero" by default, so a Hessian of a least-squares
+    objective built on it is the Gauss-Newton one, J^T J, and an NLP on it uses a quasi-Newton
+    Hessian; "finite-difference": forward differences of the exact Jacobian, d J / d theta_i ~
+    (J(theta + h_i e_i) - J(theta)) / h_i with h_i = ``fd_step`` max(|theta_i|, 1e-8) (n_p more
+    Jacobians; the truncation error is about fd_step relative, and the Jacobian's own error,
+    about the integration tolerance, is amplified by 1 / fd_step).
     """
 
     n_p: int
     n_out: int
+    second_order: str = "zero"
+    fd_step: float = 1e-3
 
     def get_n_in(self): return 1
     def get_n_out(self): return 1
@@ -813,11 +819,40 @@ class ExactJacobianCallback(ca.Callback):
             def get_jacobian(self, name2, inames, onames, opts):
                 n_p, n_out = parent.n_p, parent.n_out
                 args = [ca.MX.sym("x", n_p), ca.MX.sym("out", n_out), ca.MX.sym("jac", n_out, n_p)]
+                if parent.second_order == "finite-difference":
+                    self._hess = _SecondDerivative(name2 + "_fd", parent)
+                    return ca.Function(name2, args, [self._hess(args[0]), ca.MX(n_out * n_p, n_out)], inames, onames)
                 zeros = [ca.MX(n_out * n_p, n_p), ca.MX(n_out * n_p, n_out)]
                 return ca.Function(name2, args, zeros, inames, onames)
 
         self._jac = _Jac()  # keep a reference: CasADi does not own Python callbacks
         return self._jac
+
+
+class _SecondDerivative(ca.Callback):
+    """theta -> d vec(J) / d theta (n_out n_p x n_p, vec column-major) of an ExactJacobianCallback
+    by forward differences of its exact Jacobian (ExactJacobianCallback.second_order)."""
+
+    def __init__(self, name, parent: ExactJacobianCallback):
+        ca.Callback.__init__(self)
+        self.parent = parent
+        self.construct(name, {})
+
+    def get_n_in(self): return 1
+    def get_n_out(self): return 1
+    def get_sparsity_in(self, i): return ca.Sparsity.dense(self.parent.n_p, 1)
+    def get_sparsity_out(self, i): return ca.Sparsity.dense(self.parent.n_out * self.parent.n_p, self.parent.n_p)
+
+    def eval(self, arg):
+        theta = np.asarray(arg[0], dtype=float).ravel()
+        J0 = np.asarray(self.parent.jacobian_at(theta))
+        cols = []
+        for i in range(theta.size):
+            h = self.parent.fd_step * max(abs(theta[i]), 1e-8)
+            shifted = theta.copy()
+            shifted[i] += h
+            cols.append((np.asarray(self.parent.jacobian_at(shifted)) - J0).ravel(order="F") / h)
+        return [np.column_stack(cols)]
 
 
 class HybridFunction(ExactJacobianCallback):

@@ -1,6 +1,7 @@
 """Exact derivatives of robot metrics by design parameters, through the whole coupled transient."""
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -8,6 +9,7 @@ import pytest
 
 from designopt.config import load_config
 from designopt.problems.design import DesignModel
+from designopt.problems.optimize import DesignProblem
 from designopt.robot_run import simulate
 from designopt.schema import replace_path
 
@@ -165,6 +167,61 @@ def test_a_start_stopped_early_below_the_converged_best_is_saved_and_reported(tm
     saved = load_config(out / lower["config"])[0]
     assert saved.robot.mount.damping_N_s_m == pytest.approx(ms["runs"][1]["final"][0])
     assert "Start 2 stopped (Maximum_Iterations_Exceeded)" in (out / "report.md").read_text()
+
+
+def test_finite_difference_second_derivatives_of_an_exact_jacobian_callback():
+    """ExactJacobianCallback.second_order = 'finite-difference': the Hessian CasADi forms through
+    the callback (what IPOPT's exact-Hessian mode gets) equals the analytic one to the forward
+    differences' truncation (fd_step); with the default 'zero' it is zero."""
+    import casadi as ca
+    from designopt.hybrid import ExactJacobianCallback
+
+    class Toy(ExactJacobianCallback):
+        n_p, n_out = 2, 2
+
+        def __init__(self, mode):
+            ca.Callback.__init__(self)
+            self.second_order = mode
+            self.construct(f"toy_{mode.replace('-', '_')}", {})
+
+        def eval(self, arg):
+            a, b = np.asarray(arg[0], float).ravel()
+            return [np.array([a ** 2 * b, math.sin(a) * b ** 3])]
+
+        def jacobian_at(self, theta):
+            a, b = np.asarray(theta, float).ravel()
+            return np.array([[2 * a * b, a ** 2], [math.cos(a) * b ** 3, 3 * math.sin(a) * b ** 2]])
+
+    x, lam = ca.MX.sym("x", 2), np.array([0.7, -1.3])
+    theta = np.array([0.9, 1.4])
+    a, b = theta
+    exact = (lam[0] * np.array([[2 * b, 2 * a], [2 * a, 0]])
+             + lam[1] * np.array([[-math.sin(a) * b ** 3, 3 * math.cos(a) * b ** 2],
+                                  [3 * math.cos(a) * b ** 2, 6 * math.sin(a) * b]]))
+    fd = Toy("finite-difference")
+    H = np.asarray(ca.Function("H", [x], [ca.hessian(ca.dot(ca.DM(lam), fd(x)), x)[0]])(theta))
+    np.testing.assert_allclose(H, exact, rtol=5e-3, atol=5e-3 * np.abs(exact).max())
+    assert np.abs(H - exact).max() > 1e-9        # forward differences, not exact
+    zero = Toy("zero")
+    H0 = np.asarray(ca.Function("H0", [x], [ca.hessian(ca.dot(ca.DM(lam), zero(x)), x)[0]])(theta))
+    assert np.all(H0 == 0)
+
+
+def test_finite_difference_hessian_reaches_the_limited_memory_optimum(tmp_path):
+    """design.hessian: finite-difference (IPOPT's exact-Hessian mode on differences of the exact
+    Jacobian) converges to the optimum that L-BFGS finds, in no more iterations."""
+    path = tmp_path / "small.yaml"
+    path.write_text(SMALL.format(base=ROOT / "configs" / "paper_single_15deg.yaml") + "  tol: 1.0e-6\n")
+    base = load_config(path)[0]
+    results = {}
+    for mode in ("limited-memory", "finite-difference"):
+        r = DesignProblem(replace_path(base, "design.hessian", mode)).solve(echo=False)
+        assert r.success, (mode, r.status)
+        results[mode] = r
+    lm, fd = results["limited-memory"], results["finite-difference"]
+    assert fd.objective == pytest.approx(lm.objective, rel=1e-4)
+    assert fd.theta[0] == pytest.approx(lm.theta[0], rel=2e-2)
+    assert fd.iterations <= lm.iterations
 
 
 def test_natural_frequencies_and_their_exact_derivatives(design):

@@ -237,6 +237,10 @@ class DesignProblem:
         self.freq = (self.dm.natural_frequency_function()
                      if limits.natural_frequency_min_Hz is not None or limits.natural_frequency_max_Hz is not None
                      else None)
+        if design.hessian == "finite-difference":   # IPOPT's exact-Hessian mode then differentiates the Jacobians
+            for fn in (self.F, self.freq):
+                if fn is not None:
+                    fn.second_order = "finite-difference"
         self.baseline = self.evaluate(self.theta0)
         self.norm = norm if norm is not None else {t: max(term_value(self.baseline, t), 1e-12) for t in OBJECTIVE_TERMS
                                                    if t not in _TERM_KEY or _TERM_KEY[t] in self.baseline}
@@ -407,7 +411,8 @@ class DesignProblem:
         theta_start = self.theta0 if theta_start is None else np.clip(np.asarray(theta_start, float),
                                                                       self.lower, self.upper)
         nlp, lbg, ubg, peak_terms = self._nlp(term_limits)
-        opts = {"hessian_approximation": "limited-memory", "max_iter": design.max_iter, "tol": design.tol,
+        hessian = "exact" if design.hessian == "finite-difference" else "limited-memory"
+        opts = {"hessian_approximation": hessian, "max_iter": design.max_iter, "tol": design.tol,
                 "acceptable_tol": design.acceptable_tol or 10 * design.tol, "acceptable_iter": 3,
                 "acceptable_obj_change_tol": design.acceptable_obj_change_tol,
                 "print_level": 5 if echo else 0, "sb": "yes"}
