@@ -205,7 +205,8 @@ class Design:
     hessian: Literal["limited-memory", "finite-difference"] = param(
         doc="shooting's Hessian of the Lagrangian: limited-memory (IPOPT's L-BFGS; one simulation and one exact "
             "Jacobian per iteration) or finite-difference (forward differences of the exact Jacobian: n more "
-            "Jacobians per iteration for n design variables, which pays where L-BFGS crawls in a flat valley)",
+            "Jacobians per iteration for n design variables; for smooth problems: where the active peak or a "
+            "contact kink changes within a difference step, the differenced Jacobian jumps and is no Hessian)",
         default="limited-memory")
     tol: float = param(unit="-", doc="IPOPT tolerance (the scaled NLP's optimality error)", default=1e-4, gt=0)
     acceptable_tol: Optional[float] = param(
