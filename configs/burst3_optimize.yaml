@@ -11,6 +11,9 @@ robot:
     travel_m: 0.012               # [A] free travel to the stops
 simulation:
   duration_s: 0.3                 # the burst (0.204 s) and the first settling peaks
+integration:
+  compile: true                   # the phases' right-hand sides as C (gcc -O2, cached): ~5x faster Jacobians;
+                                  # the first run builds them (minutes)
 design:
   variables:
     - {path: robot.mount.stiffness_N_m, lower: 5.0e+3, upper: 5.0e+5}
@@ -19,5 +22,6 @@ design:
     - {path: robot.suspension.rear.damping_N_s_m, lower: 50.0, upper: 5000.0}
   weights: {pitch: 1.0, x: 1.0}   # each peak normalized by the baseline's
   wheel_load_margin_N: 20.0
+  peak_grid_s: 5.0e-4              # peak epigraphs at every 0.5 ms: smooth where the largest peak moves between rounds
   max_iter: 40
   tol: 1.0e-3                     # the gradient is as accurate as the integration (rtol 1e-8); see README

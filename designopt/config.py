@@ -201,6 +201,13 @@ class Design:
             "simulation (refreshed at each pass)", default="shooting")
     collocation: CollocationOptions = section_field(doc="direct-collocation settings", default=CollocationOptions())
     multistart: MultiStart = section_field(doc="several starts (space-filling), in parallel", default=MultiStart())
+    peak_grid_s: Optional[float] = param(
+        unit="s", doc="shooting's epigraph of the peak terms (pitch, x, recoil_travel, suspension_travel): one "
+                      "constraint per side at every multiple of this interval over the run, each smooth in the design "
+                      "(its gap to the true peak is about (pi f dt)^2 / 2 of it at frequency f: 0.1 % at 20 Hz and "
+                      "0.5 ms). null: one constraint per side on the largest located extremum, exact but not "
+                      "differentiable where the largest extremum changes (e.g. from one round's to another's), "
+                      "which stalls IPOPT at an optimum where two peaks are equal", default=None, gt=0)
     max_iter: int = param(doc="IPOPT iteration limit", default=40, ge=1)
     hessian: Literal["limited-memory", "finite-difference"] = param(
         doc="shooting's Hessian of the Lagrangian: limited-memory (IPOPT's L-BFGS; one simulation and one exact "

@@ -207,18 +207,24 @@ def test_finite_difference_second_derivatives_of_an_exact_jacobian_callback():
     assert np.all(H0 == 0)
 
 
-def test_finite_difference_hessian_reaches_the_limited_memory_optimum(tmp_path):
-    """design.hessian: finite-difference (IPOPT's exact-Hessian mode on differences of the exact
-    Jacobian) converges to the optimum that L-BFGS finds, in no more iterations."""
-    path = tmp_path / "small.yaml"
+@pytest.fixture(scope="module")
+def small_optimum(tmp_path_factory):
+    """The small problem (one shot, the mount damper) solved to tol 1e-6 by L-BFGS on the located
+    peaks: the reference optimum of the tests below (config, StartResult)."""
+    path = tmp_path_factory.mktemp("small") / "small.yaml"
     path.write_text(SMALL.format(base=ROOT / "configs" / "paper_single_15deg.yaml") + "  tol: 1.0e-6\n")
     base = load_config(path)[0]
-    results = {}
-    for mode in ("limited-memory", "finite-difference"):
-        r = DesignProblem(replace_path(base, "design.hessian", mode)).solve(echo=False)
-        assert r.success, (mode, r.status)
-        results[mode] = r
-    lm, fd = results["limited-memory"], results["finite-difference"]
+    result = DesignProblem(base).solve(echo=False)
+    assert result.success, result.status
+    return base, result
+
+
+def test_finite_difference_hessian_reaches_the_limited_memory_optimum(small_optimum):
+    """design.hessian: finite-difference (IPOPT's exact-Hessian mode on differences of the exact
+    Jacobian) converges to the optimum that L-BFGS finds, in no more iterations."""
+    base, lm = small_optimum
+    fd = DesignProblem(replace_path(base, "design.hessian", "finite-difference")).solve(echo=False)
+    assert fd.success, fd.status
     assert fd.objective == pytest.approx(lm.objective, rel=1e-4)
     assert fd.theta[0] == pytest.approx(lm.theta[0], rel=2e-2)
     assert fd.iterations <= lm.iterations
@@ -304,3 +310,42 @@ def test_extrema_at_the_end_of_the_run_have_the_end_state_derivative():
     for name in ("rear_left_load_min_N", "rear_right_load_min_N", "recoil_below"):
         i = names.index(name)
         assert J[i] == pytest.approx(fd[i], rel=2e-3), (name, J[i], fd[i])
+
+
+def test_peak_grid_bounds_the_located_peaks_and_is_differentiated_exactly(tmp_path):
+    """The peak grid (design.peak_grid_s): each extreme's deviation from rest at every grid time.
+    A sampled deviation never exceeds the located extremum and, at 0.5 ms, the governing peak
+    (pitch below rest, about 20 Hz) is met to within (pi f dt)^2 / 2 ~ 0.1 %; its Jacobian rows
+    (the states at fixed times, through the event-time shifts before them) match central
+    differences of the numeric pass."""
+    path = tmp_path / "grid.yaml"
+    path.write_text(SMALL.format(base=ROOT / "configs" / "paper_single_15deg.yaml") + "  peak_grid_s: 5.0e-4\n")
+    prob = DesignProblem(load_config(path)[0])
+    assert prob.grid.size == 159 and prob.grid[0] == pytest.approx(5e-4) and prob.grid[-1] < 0.08
+    m = prob.baseline
+    for d in ("pitch", "x"):
+        dev = np.array([m[f"{d}_at_{i}"] for i in range(prob.grid.size)])
+        assert dev.max() <= m[f"{d}_above"] + 1e-12 and -dev.min() <= m[f"{d}_below"] + 1e-12
+    dev = np.array([m[f"pitch_at_{i}"] for i in range(prob.grid.size)])
+    assert -dev.min() >= (1 - 1e-3) * m["pitch_below"]
+    theta = prob.theta0
+    J = prob.F.jacobian_at(theta)
+    h = 1e-2 * theta[0]
+    fd = (np.asarray(prob.F(theta + h)).ravel() - np.asarray(prob.F(theta - h)).ravel()) / (2 * h)
+    for d in ("pitch", "x"):
+        rows = [prob.names.index(f"{d}_at_{i}") for i in range(prob.grid.size)]
+        size = max(m[f"{d}_above"], m[f"{d}_below"])
+        e_ad, e_fd = J[rows, 0] * theta[0] / size, fd[rows] * theta[0] / size
+        assert np.max(np.abs(e_ad - e_fd)) <= 1e-2 * np.max(np.abs(e_fd)) + 1e-4, d
+        assert np.max(np.abs(e_fd)) > 1e-2   # the damper moves the trajectory: not zeros compared
+
+
+def test_peak_grid_epigraph_reaches_the_located_peak_optimum(small_optimum):
+    """The same small design problem with the epigraph on the peak grid instead of on the located
+    extrema: IPOPT converges to the same design, and the objective (re-evaluated on the located
+    peaks) agrees to the grid's resolution."""
+    base, located = small_optimum
+    gridded = DesignProblem(replace_path(base, "design.peak_grid_s", 5.0e-4)).solve(echo=False)
+    assert gridded.success, gridded.status
+    assert gridded.objective == pytest.approx(located.objective, rel=2e-3)
+    assert gridded.theta[0] == pytest.approx(located.theta[0], rel=5e-2)

@@ -73,7 +73,9 @@ class DesignModel:
                               compile=integ.compile)
         return cls(cfg, tuple(paths), theta, model, extremes)
 
-    def metric_names(self, rounds: int) -> list[str]:
+    def metric_names(self, rounds: int, samples: int = 0) -> list[str]:
+        """The outputs of ``metric_function(rounds)``; with ``samples`` sample times, then each
+        extreme's deviation from rest at each of them (``{d}_at_{i}``, the peak grid)."""
         names = [f"{d}_{side}" for d in self.extremes for side in ("above", "below")]
         names += [f"{d}_rms" for d in TRACKED]
         names += [f"{w}_min_N" for w in WHEEL_LOADS]
@@ -82,15 +84,25 @@ class DesignModel:
         names += [f"muzzle_azimuth_error_rad_{k}" for k in range(rounds)]
         names += [f"muzzle_haversine_{k}" for k in range(rounds)]   # hav of the pointing error (dispersion)
         names += dispersion_names(rounds)
+        names += [f"{d}_at_{i}" for d in self.extremes for i in range(samples)]
         return names
+
+    @staticmethod
+    def peak_grid(duration_s: float, interval_s: float) -> np.ndarray:
+        """The peak grid's times (s): every multiple of ``interval_s`` inside the run (0, duration)."""
+        n = math.ceil(duration_s / interval_s * (1 - 1e-12)) - 1
+        return interval_s * np.arange(1, max(n, 0) + 1)
 
     def _rest(self, p):
         model, rm = self.model, self.model.robot
         q0 = model.index(rm.coordinates[0])
         return model.x0(p)[q0:q0 + rm.n]
 
-    def metric_function(self, rounds: int) -> HybridFunction:
-        """theta -> metric_names(rounds) as a CasADi Function with an exact Jacobian."""
+    def metric_function(self, rounds: int, sample_times=None) -> HybridFunction:
+        """theta -> metric_names(rounds, len(sample_times)) as a CasADi Function with an exact
+        Jacobian. ``sample_times`` (s, ascending; ``peak_grid``): each extreme's deviation from
+        rest at those times too, the states there reached through the graph (HybridSystem.graph's
+        x_samples), so each is a smooth function of the design between events."""
         model = self.model
         rm = model.robot
         q0 = model.index(rm.coordinates[0])
@@ -113,22 +125,26 @@ class DesignModel:
         def angles(e):
             return ca.asin(e[2]), ca.atan2(e[1], e[0])
 
-        def outputs(x_ends, x_peaks, t_events, p, traj):
+        def outputs(x_ends, x_peaks, t_events, p, traj, x_samples=None):
             rest = self._rest(p)
             e0 = direction(rest)
             el0, az0 = angles(e0)
             rest_signals = sig(ca.vertcat(model.x0(p)), p)
-            out = []
+            out, on_grid = [], []
             for d in self.extremes:
                 if d in rm.coordinates:
-                    value, r = (lambda j, row=model.index(d): x_peaks[row, j]), rest[rm.index(d)]
+                    row, r = model.index(d), rest[rm.index(d)]
+                    at = lambda x, row=row: x[row]   # noqa: E731
                 else:
                     row = model.signal_names.index(d)
-                    value, r = (lambda j, row=row: sig(x_peaks[:, j], p)[row]), rest_signals[row]
-                above = [j for j, pk in enumerate(traj.peaks) if pk.name == f"{d}_max"]
-                below = [j for j, pk in enumerate(traj.peaks) if pk.name == f"{d}_min"]
-                out.append(ca.mmax(ca.vertcat(*[value(j) for j in above])) - r)
-                out.append(r - ca.mmin(ca.vertcat(*[value(j) for j in below])))
+                    r = rest_signals[row]
+                    at = lambda x, row=row: sig(x, p)[row]   # noqa: E731
+                above = [at(x_peaks[:, j]) for j, pk in enumerate(traj.peaks) if pk.name == f"{d}_max"]
+                below = [at(x_peaks[:, j]) for j, pk in enumerate(traj.peaks) if pk.name == f"{d}_min"]
+                out.append(ca.mmax(ca.vertcat(*above)) - r)
+                out.append(r - ca.mmin(ca.vertcat(*below)))
+                if x_samples is not None:
+                    on_grid += [at(x_samples[:, i]) - r for i in range(x_samples.shape[1])]
             end = x_ends[:, -1]
             duration = end[model.index("t")]
             for d in TRACKED:
@@ -146,10 +162,11 @@ class DesignModel:
             el = [angles(direction(x_ends[q0:q0 + rm.n, k]))[0] - el0 for k in exits]
             az = [angles(direction(x_ends[q0:q0 + rm.n, k]))[1] - az0 for k in exits]
             hav = [dispersion.pointing_haversine(direction(x_ends[q0:q0 + rm.n, k]), e0) for k in exits]
-            return ca.vertcat(*out, *el, *az, *hav, *impacts(x_ends, traj, rest))
+            return ca.vertcat(*out, *el, *az, *hav, *impacts(x_ends, traj, rest), *on_grid)
 
+        n = 0 if sample_times is None else len(sample_times)
         return HybridFunction("design_metrics", model.system, model.x0, model.schedule(rounds), outputs,
-                              len(self.metric_names(rounds)))
+                              len(self.metric_names(rounds, n)), sample_times=sample_times)
 
     def natural_frequency_function(self) -> "NaturalFrequencies":
         """theta -> natural frequencies (Hz, ascending) of the robot at its rest state with the

@@ -4,7 +4,8 @@ The NLP, in scaled design variables s = theta / scale (``DesignProblem``):
 
     minimize    sum_k w_k J_k / J_k(baseline)        J over the terms of config.OBJECTIVE_TERMS
     subject to  pitch_above(s), pitch_below(s) <= tau_pitch J_pitch,0       (epigraph of the peak)
-                x_above(s), x_below(s) <= tau_x J_x,0
+                  or, with design.peak_grid_s, +-(pitch(t_i) - rest) <= tau_pitch J_pitch,0 at every t_i
+                x_above(s), x_below(s) <= tau_x J_x,0                          (likewise)
                 theta_k(s) <= tau_muzzle J_muzzle,0      (pointing error, hav form) at every exit
                 |P_i - P_j|^2(s) <= (tau_spread J_spread,0)^2              every pair of impact points
                 wheel_load_min(s) >= margin                                  every wheel, no lift-off
@@ -19,6 +20,10 @@ each design's own rest state; each candidate extremum is located exactly and dif
 the envelope theorem (designopt.problems.design), event times and the rest state by the
 implicit-function theorem: the Jacobian is exact, not finite differences. The epigraph keeps
 the max out of the objective, and makes f and g come from one simulation per iterate (cached).
+pitch_above is the largest located maximum, so its gradient jumps where another extremum (another
+round's) becomes the largest: at an optimum that balances two peaks, IPOPT zig-zags. The peak
+grid (design.peak_grid_s) gives one smooth constraint per grid time instead, the issue's
+"constraints at every grid point", as in the collocation transcription.
 Hessian: limited-memory (the Jacobian is exact; second derivatives through the transient are
 not formed).
 
@@ -225,8 +230,11 @@ class DesignProblem:
             if v.initial is not None:
                 start_cfg = replace_path(start_cfg, v.path, v.initial)
         self.dm = DesignModel.build(start_cfg, self.paths)
-        self.names = self.dm.metric_names(self.rounds)
-        self.F = self.dm.metric_function(self.rounds)
+        # the peak grid of the shooting epigraph (design.peak_grid_s); collocation has its own
+        self.grid = (DesignModel.peak_grid(cfg.simulation.duration_s, design.peak_grid_s)
+                     if design.peak_grid_s is not None and design.transcription == "shooting" else np.zeros(0))
+        self.names = self.dm.metric_names(self.rounds, self.grid.size)
+        self.F = self.dm.metric_function(self.rounds, self.grid if self.grid.size else None)
         self.theta0 = self.dm.theta
         self.scale = np.array([v.scale if v.scale is not None else (abs(t) if t != 0 else 1.0)
                                for v, t in zip(design.variables, self.theta0)])
@@ -366,6 +374,10 @@ class DesignProblem:
             else:
                 signals = COMPRESSIONS if t == "suspension_travel" else ("recoil",) if t == "recoil_travel" else (t,)
                 for sig in signals:
+                    if self.grid.size:   # +-deviation at every grid time: smooth where the largest peak moves
+                        dev = ca.vertcat(*[m[idx[f"{sig}_at_{i}"]] for i in range(self.grid.size)]) / self.norm[t]
+                        add(ca.vertcat(dev, -dev) - tau[k], -np.inf, 0.0)
+                        continue
                     for side in ("above", "below"):
                         add(m[idx[f"{sig}_{side}"]] / self.norm[t] - tau[k], -np.inf, 0.0)
         for t in ("pitch_rms", "x_rms"):
