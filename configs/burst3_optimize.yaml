@@ -11,9 +11,6 @@ robot:
     travel_m: 0.012               # [A] free travel to the stops
 simulation:
   duration_s: 0.3                 # the burst (0.204 s) and the first settling peaks
-integration:
-  compile: true                   # the phases' right-hand sides as C (gcc -O2, cached): ~5x faster Jacobians;
-                                  # the first run builds them (minutes)
 design:
   variables:
     - {path: robot.mount.stiffness_N_m, lower: 5.0e+3, upper: 5.0e+5}

@@ -65,8 +65,11 @@ def run_optimize_command(cfg: Config, plain: dict, rundir: RunDir, args, say) ->
         rundir.write_yaml(name, {key: v for key, v in to_plain(result.config(cfg, np.asarray(run["final"]))).items()
                                  if v is not None})
         lower.append({"start": k + 1, "objective": run["objective"], "status": run["status"], "config": name})
-    transcription = (f"single shooting, {cfg.integration.method}" if result.transcription == "shooting" else
-                     "direct collocation (Radau) of the robot, weapon forcing from the full coupled simulation")
+    grid = cfg.design.peak_grid_s
+    epigraph = (f"peak epigraphs on a {grid * 1e3:g} ms grid" if grid is not None else
+                "peak epigraphs on the largest located extrema")
+    transcription = (f"single shooting, {cfg.integration.method}, {epigraph}" if result.transcription == "shooting"
+                     else "direct collocation (Radau) of the robot, weapon forcing from the full coupled simulation")
     summary = {
         "objective_initial": result.objective_initial, "objective_final": result.objective_final,
         "status": result.status, "success": result.success, "iterations": result.iterations,

@@ -84,6 +84,7 @@ def test_optimize_command_reports_a_non_converged_run_and_keeps_the_last_iterate
     assert "Try more design.max_iter" in r.stderr and "Traceback" not in r.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["success"] is False and summary["status"] == "Maximum_Iterations_Exceeded"
+    assert summary["transcription"].endswith("peak epigraphs on the largest located extrema")
     for key in ("objective_initial", "objective_final", "iterations", "wall_time_s", "design", "metrics_initial",
                 "metrics_final", "active_bounds", "active_constraints", "multistart", "round_trip"):
         assert key in summary
