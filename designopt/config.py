@@ -206,7 +206,7 @@ class Design:
                       "constraint per side at every multiple of this interval over the run, each smooth in the design "
                       "(its gap to the true peak is about (pi f dt)^2 / 2 of it at frequency f: 0.1 % at 20 Hz and "
                       "0.5 ms). null: one constraint per side on the largest located extremum, exact but not "
-                      "differentiable where the largest extremum changes (e.g. from one round's to another's), "
+                      "differentiable where the largest extremum changes (from one round's or swing's to another's), "
                       "which stalls IPOPT at an optimum where two peaks are equal", default=None, gt=0)
     max_iter: int = param(doc="IPOPT iteration limit", default=40, ge=1)
     hessian: Literal["limited-memory", "finite-difference"] = param(

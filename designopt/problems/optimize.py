@@ -21,9 +21,10 @@ the envelope theorem (designopt.problems.design), event times and the rest state
 implicit-function theorem: the Jacobian is exact, not finite differences. The epigraph keeps
 the max out of the objective, and makes f and g come from one simulation per iterate (cached).
 pitch_above is the largest located maximum, so its gradient jumps where another extremum (another
-round's) becomes the largest: at an optimum that balances two peaks, IPOPT zig-zags. The peak
-grid (design.peak_grid_s) gives one smooth constraint per grid time instead, the issue's
-"constraints at every grid point", as in the collocation transcription.
+round's or swing's) becomes the largest: at an optimum that balances two peaks (the flagship's
+x, reached twice to 2e-6), IPOPT zig-zags. The peak
+grid (design.peak_grid_s) gives one smooth constraint per side at every grid time instead, as
+the collocation transcription has at its collocation points.
 Hessian: limited-memory (the Jacobian is exact; second derivatives through the transient are
 not formed).
 
