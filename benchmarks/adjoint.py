@@ -49,6 +49,11 @@ def small_design():
     return DesignModel.build(cfg, ["robot.mount.damping_N_s_m"])
 
 
+def cvodes_options(system):
+    """The graph integrators' CVODES options (HybridSystem._compile), without step bounds."""
+    return {"reltol": system.rtol, "abstol": system.atol, "max_num_steps": 100_000, "second_order_correction": False}
+
+
 def last_output(integrator, name):
     """x0, p -> the state at the integrator's last output time (a Function like a one-output one)."""
     x, p = ca.MX.sym("x0", integrator.size1_in("x0")), ca.MX.sym("p", integrator.size1_in("p"))
@@ -76,8 +81,7 @@ def segment_rows(dm, grid: int):
     for k, seg in enumerate(traj.segments):
         ph = system.phases[seg.phase]
         _, dae = system._scaled_dae(ph)
-        opts = {"reltol": system.rtol, "abstol": system.atol, "max_num_steps": 100_000,
-                "second_order_correction": False}
+        opts = cvodes_options(system)
         x0 = seg.x_start / system.x_scale
         p = np.concatenate([dm.theta, [seg.duration]])
         xs, ps = ca.MX.sym("x", system.n_x), ca.MX.sym("p", system.n_p + 1)
@@ -123,8 +127,7 @@ def graph_row(dm, grid: int):
     system = dm.model.system
     for name, ph in system.phases.items():
         _, dae = system._scaled_dae(ph)
-        opts = {"reltol": system.rtol, "abstol": system.atol, "max_num_steps": 100_000,
-                "second_order_correction": False}
+        opts = cvodes_options(system)
         times = list(np.linspace(0, 1, grid + 1)[1:])
         system._end[name] = last_output(ca.integrator(f"{name}_end", "cvodes", dae, 0.0, times, dict(
             opts, max_step_size=ph.max_step_s / ph.max_duration_s)), f"{name}_end_last")

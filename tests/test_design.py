@@ -316,7 +316,7 @@ def test_extrema_at_the_end_of_the_run_have_the_end_state_derivative():
 def test_peak_grid_bounds_the_located_peaks_and_is_differentiated_exactly(tmp_path):
     """The peak grid (design.peak_grid_s): each extreme's deviation from rest at every grid time.
     A sampled deviation never exceeds the located extremum and, at 0.5 ms, the governing peak
-    (pitch below rest, about 20 Hz) is met to within (pi f dt)^2 / 2 ~ 0.1 %; its Jacobian rows
+    (pitch below rest) is met to within 0.1 %; its Jacobian rows
     (the states at fixed times, through the event-time shifts before them) match central
     differences of the numeric pass."""
     path = tmp_path / "grid.yaml"
