@@ -22,3 +22,5 @@ design:
   peak_grid_s: 5.0e-4              # peak epigraphs at every 0.5 ms: smooth where the largest peak moves between rounds
   max_iter: 40
   tol: 1.0e-3                     # the gradient is as accurate as the integration (rtol 1e-8); see README
+integration:
+  compile: true                   # every iterate integrates the same design DAE: compiled to C once (cached), ~8x faster

@@ -65,8 +65,11 @@ class Integration:
     max_step_scale: float = param(unit="-", doc="multiplier on the per-phase bound of the integrator step", default=1.0,
                                   gt=0, le=100)
     compile: bool = param(doc="cvodes / idas: compile each phase's right-hand side and its derivatives to C "
-                              "(gcc -O2, cached in $DESIGNOPT_CACHE or ~/.cache/designopt); falls back to the "
-                              "interpreted one, with a warning, without a working gcc", default=False)
+                              "(gcc -O2; phases with the same right-hand side share a library; cached in "
+                              "$DESIGNOPT_CACHE or ~/.cache/designopt by a hash of the DAE, which holds the model's "
+                              "values: worth it where one model is integrated many times, as in optimize, pareto "
+                              "and calibrate); falls back to the interpreted one, with a warning, without a working "
+                              "gcc", default=False)
 
 
 @dataclass(frozen=True, kw_only=True)

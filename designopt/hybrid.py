@@ -31,11 +31,11 @@ import hashlib
 import math
 import os
 import platform
-import re
 import shutil
 import subprocess
 import sys
 import tempfile
+import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -54,6 +54,8 @@ _CC = "gcc"
 _CFLAGS = ("-O2", "-fPIC", "-shared")
 #: what ``_dae_source`` generates (part of the cache key: change it when the generated code changes)
 _RECIPE = "dae + blockwise jac + fwd1, v1"
+#: seconds one library of the coupled model takes to build (the estimate the first build announces)
+_BUILD_ESTIMATE_S = 60
 
 
 class SimulationError(RuntimeError):
@@ -210,6 +212,29 @@ def _build_library(exe: str, source: str, lib: Path) -> Optional[str]:
     return None
 
 
+def _build_locked(exe: str, fd: ca.Function, lib: Path) -> Optional[str]:
+    """Generate and compile ``fd``'s library unless another process has, under a lock file beside
+    it (so concurrent runs build each library once); None, or why it failed."""
+    try:
+        import fcntl
+    except ImportError:   # not POSIX: concurrent builds race harmlessly (atomic replace)
+        fcntl = None
+    lock_file = lib.with_suffix(".lock")
+    try:
+        with open(lock_file, "a") as lock:
+            if fcntl is not None:
+                fcntl.flock(lock, fcntl.LOCK_EX)
+            try:
+                if lib.exists() and _load_dae(fd.name(), lib) is not None:
+                    return None
+                return _build_library(exe, _dae_source(fd), lib)
+            finally:
+                # a waiter holding the old file then finds the library (or builds it again)
+                lock_file.unlink(missing_ok=True)
+    except (OSError, RuntimeError) as err:
+        return _last_line(err)
+
+
 def _last_line(err: BaseException) -> str:
     text = str(err).strip()
     return text.splitlines()[-1] if text else type(err).__name__
@@ -235,6 +260,18 @@ def _load_dae(fname: str, lib) -> Optional[ca.Function]:
         return None
     args = fe.mx_in()
     return ca.Function(f"{fname}_compiled", args, fe.call(args), fe.name_in(), fe.name_out(), {"ad_weight": 1})
+
+
+class _Lazy(dict):
+    """phase name -> an integrator, created by ``make(name)`` on first use."""
+
+    def __init__(self, make):
+        super().__init__()
+        self._make = make
+
+    def __missing__(self, key):
+        value = self[key] = self._make(key)
+        return value
 
 
 class HybridSystem:
@@ -263,14 +300,14 @@ class HybridSystem:
         self.state_names = tuple(state_names)
         self.compile = bool(compile)
         self._compiled: Optional[dict[str, Optional[ca.Function]]] = None   # phase -> compiled DAE
-        self._end: dict[str, ca.Function] = {}
-        self._search: dict[str, ca.Function] = {}
-        self._short: dict[str, ca.Function] = {}
-        self._chunk_piece: dict[str, ca.Function] = {}   # phase -> integrator over a piece no longer than a chunk
+        # phase -> integrator, each created on first use (``simulate`` never needs the graph's)
+        self._factory: dict[str, dict] = {}
+        self._end = _Lazy(lambda name: self._factory[name]["end"]())
+        self._search = _Lazy(lambda name: self._factory[name]["search"]())
+        self._short = _Lazy(lambda name: self._factory[name]["short"]())
         self._chunk: dict[str, float] = {}
         self._rate: dict[str, ca.Function] = {}
         self._peak_rate: dict[tuple[str, str], ca.Function] = {}
-        self._piece_factory: dict = {}
         self._pieces: dict[tuple[str, int], ca.Function] = {}
         for ph in phases:
             self._compile(ph)
@@ -297,16 +334,16 @@ class HybridSystem:
                     "rootfinder_options": {"abstol": 1e-10, "max_iter": 30, "error_on_fail": strict}})
             n_end = math.ceil(ph.max_duration_s / ph.max_step_s)
             n_search = math.ceil(chunk / ph.samples / ph.max_step_s)
-            self._end[ph.name] = make(f"{ph.name}_end", [1.0], n_end)
-            self._piece_factory[ph.name] = lambda span, name=ph.name: make(
-                f"{name}_piece", [1.0], math.ceil(span / ph.max_step_s))
-            # the search may cross a split (a kink) inside an element, where Newton can fail: its
-            # samples past the first crossing are discarded and the crossing itself is refined by
-            # the strict short integrator, whose last element then ends on the kink
-            self._search[ph.name] = make(f"{ph.name}_search", grid, n_search, strict=False)
-            # refinements: a finer mesh is tried where Newton fails on the coarse one (contact onsets)
-            self._short[ph.name] = [make(f"{ph.name}_short{i}", [1.0], max(n_search, 2) * 4 ** i) for i in range(3)]
-            self._chunk_piece[ph.name] = make(f"{ph.name}_chunk_piece", [1.0], math.ceil(chunk / ph.max_step_s))
+            self._factory[ph.name] = {
+                "end": lambda: make(f"{ph.name}_end", [1.0], n_end),
+                "piece": lambda span: make(f"{ph.name}_piece", [1.0], math.ceil(span / ph.max_step_s)),
+                # the search may cross a split (a kink) inside an element, where Newton can fail: its
+                # samples past the first crossing are discarded and the crossing itself is refined by
+                # the strict short integrator, whose last element then ends on the kink
+                "search": lambda: make(f"{ph.name}_search", grid, n_search, strict=False),
+                # refinements: a finer mesh is tried where Newton fails on the coarse one (contact onsets)
+                "short": lambda: [make(f"{ph.name}_short{i}", [1.0], max(n_search, 2) * 4 ** i) for i in range(3)],
+            }
         else:
             opts = {"reltol": self.rtol, "abstol": self.atol, "max_num_steps": 100_000,
                     "max_step_size": ph.max_step_s / ph.max_duration_s}
@@ -315,15 +352,16 @@ class HybridSystem:
                 opts["fsens_err_con"] = True
             # the search integrates chunks of max_duration / _CHUNKS: its step bound in tau is larger
             search_opts = dict(opts, max_step_size=ph.max_step_s / chunk)
-            self._end[ph.name] = ca.integrator(f"{ph.name}_end", self.method, dae, 0.0, [1.0], opts)
-            self._piece_factory[ph.name] = lambda span, name=ph.name: ca.integrator(
-                f"{name}_piece", self.method, dae, 0.0, [1.0], dict(opts, max_step_size=ph.max_step_s / span))
-            self._search[ph.name] = ca.integrator(f"{ph.name}_search", self.method, dae, 0.0, grid, search_opts)
-            self._short[ph.name] = [ca.integrator(f"{ph.name}_short", self.method, dae, 0.0, [1.0],
-                                                  {k: v for k, v in opts.items() if k != "max_step_size"})]
-            # pieces of a segment between sample times (``graph``'s x_samples): at most a chunk long,
-            # so the search's step bound in tau keeps the physical step within max_step_s
-            self._chunk_piece[ph.name] = ca.integrator(f"{ph.name}_chunk_piece", self.method, dae, 0.0, [1.0], search_opts)
+
+            def make(kind, out_grid, options):
+                return ca.integrator(f"{ph.name}_{kind}", self.method, dae, 0.0, out_grid, options)
+            self._factory[ph.name] = {
+                "end": lambda: make("end", [1.0], opts),
+                # a graph piece of about ``span`` seconds: its step bound in tau sized for that span
+                "piece": lambda span: make("piece", [1.0], dict(opts, max_step_size=ph.max_step_s / span)),
+                "search": lambda: make("search", grid, search_opts),
+                "short": lambda: [make("short", [1.0], {k: v for k, v in opts.items() if k != "max_step_size"})],
+            }
         self._chunk[ph.name] = chunk
         xp = ca.SX.sym("x", self.n_x)
         for i, guard in [(-1, ph.guard)] + list(enumerate(ph.splits)):
@@ -348,29 +386,32 @@ class HybridSystem:
         return p, {"x": xs, "p": ca.vertcat(p, dur), "ode": dur * f / scale}
 
     def _compile_daes(self) -> dict[str, Optional[ca.Function]]:
-        """Every phase's integrator DAE compiled to C (gcc -O2) and loaded by ``casadi.external``.
+        """Every phase's integrator DAE compiled to C and loaded by ``casadi.external``.
 
-        Libraries are cached in $DESIGNOPT_CACHE (default ~/.cache/designopt) under a hash of
-        what their C source is generated from (the serialized DAE, the code-generation recipe
-        ``_RECIPE``, casadi version, machine, compiler and flags), so a warm cache costs neither
-        differentiation nor code generation. Missing ones are generated and compiled in parallel,
-        each under a temporary name then moved into place (atomic; concurrent runs may race
-        harmlessly). A phase whose library cannot be built (no compiler, compiler error) stays
-        interpreted (None); one line on stderr says so.
+        A library is named by a hash of what its C source is generated from (the serialized DAE,
+        the code-generation recipe ``_RECIPE``, casadi version, machine, compiler and flags), so
+        phases with the same right-hand side (the carrier's return, the lock time and the
+        settling all move the robot with the carrier in battery or returning) share one, and a
+        warm cache costs neither differentiation nor code generation. Libraries live in
+        $DESIGNOPT_CACHE (default ~/.cache/designopt). Missing ones are generated and compiled in
+        parallel, each under a temporary name then moved into place (atomic), and each under a
+        lock file, so that concurrent processes (Pareto workers, test workers) build it once. A
+        phase whose library cannot be built (no compiler, compiler error) stays interpreted
+        (None); one line on stderr says so.
         """
         cc = os.environ.get("DESIGNOPT_CC", _CC)
         cache = Path(os.environ.get("DESIGNOPT_CACHE") or Path.home() / ".cache" / "designopt")
         out: dict[str, Optional[ca.Function]] = {}
-        todo = []
+        todo: dict[str, tuple] = {}   # fname -> (DAE Function, library, phases)
         for ph in self.phases.values():
-            fname = "dae_" + re.sub(r"\W", "_", ph.name)   # a C identifier
-            fd = _dae_function(fname, self._scaled_dae(ph)[1])
+            dae = self._scaled_dae(ph)[1]
             key = hashlib.sha256("\0".join([_RECIPE, ca.__version__, platform.machine(), cc, *_CFLAGS,
-                                             fd.serialize()]).encode()).hexdigest()[:24]
-            lib = cache / f"{fname}_{key}.so"
+                                             _dae_function("dae", dae).serialize()]).encode()).hexdigest()[:20]
+            fname = f"dae_{key}"   # a C identifier
+            lib = cache / f"{fname}.so"
             out[ph.name] = _load_dae(fname, lib) if lib.exists() else None
             if out[ph.name] is None:   # missing, or unreadable (e.g. truncated by a crash)
-                todo.append((ph.name, fname, fd, lib))
+                todo.setdefault(fname, (_dae_function(fname, dae), lib, []))[2].append(ph.name)
         if not todo:
             return out
         failures = []
@@ -380,19 +421,29 @@ class HybridSystem:
         else:
             try:
                 cache.mkdir(parents=True, exist_ok=True)
-                sources = [(name, fname, _dae_source(fd), lib) for name, fname, fd, lib in todo]
-            except (OSError, RuntimeError) as err:
+            except OSError as err:
                 failures.append(_last_line(err))
-                sources = []
-            with ThreadPoolExecutor(max_workers=max(1, min(len(sources), os.cpu_count() or 1))) as pool:
-                jobs = {name: pool.submit(_build_library, exe, source, lib) for name, _, source, lib in sources}
-            for name, fname, _, lib in sources:
-                error = jobs[name].result()
-                if error is None:
-                    out[name] = _load_dae(fname, lib)
-                    error = None if out[name] is not None else f"cannot load {lib}"
-                if error is not None:
-                    failures.append(error)
+            else:
+                workers = max(1, min(len(todo), os.cpu_count() or 1))
+                started = time.perf_counter()
+                # one line: what is built and for how long, completed by the time it took
+                print(f"designopt: compiling {len(todo)} right-hand side librar{'y' if len(todo) == 1 else 'ies'} "
+                      f"of this model to C ({Path(exe).name} {_CFLAGS[0]}, {workers} at a time, about "
+                      f"{_BUILD_ESTIMATE_S * math.ceil(len(todo) / workers):.0f} s on an idle 2-core machine, "
+                      f"once: cached in {cache}) ...", end="", file=sys.stderr, flush=True)
+                with ThreadPoolExecutor(max_workers=workers) as pool:
+                    jobs = {fname: pool.submit(_build_locked, exe, fd, lib) for fname, (fd, lib, _) in todo.items()}
+                for fname, (_, lib, names) in todo.items():
+                    error = jobs[fname].result()
+                    loaded = _load_dae(fname, lib) if error is None else None
+                    if error is None and loaded is None:
+                        error = f"cannot load {lib}"
+                    if error is not None:
+                        failures.append(error)
+                    for name in names:
+                        out[name] = loaded
+                print(f" {'failed' if failures else 'done'} in {time.perf_counter() - started:.0f} s",
+                      file=sys.stderr, flush=True)
         if failures:
             n = sum(v is None for v in out.values())
             print(f"designopt: warning: {n} of {len(out)} phase(s) not compiled, using the interpreted "
@@ -610,9 +661,11 @@ class HybridSystem:
         return np.minimum(np.searchsorted(ends, times, side="left"), len(ends) - 1)
 
     def sample_plan(self, traj: Trajectory, times) -> tuple:
-        """How ``graph`` reaches the sample ``times`` (ascending): per segment, the number of equal
-        pieces from its start to its first sample, between consecutive samples and from the last
-        one to its end (each piece at most a search chunk long); () for a segment without samples."""
+        """How ``graph`` reaches the sample ``times`` (ascending): per segment, one (pieces, bin)
+        pair for the stretch from its start to its first sample, between consecutive samples and
+        from the last one to its end: the stretch in that many equal pieces (each at most a search
+        chunk long), each integrated by the piece integrator of step-bound bin ``bin``
+        (``_bin``: the bound sized by the piece it bounds); () for a segment without samples."""
         times = np.asarray(times, dtype=float).ravel()
         if np.any(np.diff(times) < 0):
             raise ValueError("sample times must be ascending")
@@ -625,49 +678,89 @@ class HybridSystem:
                 continue
             marks = np.concatenate([[seg.t_start], mine, [seg.t_start + seg.duration]])
             chunk = self._chunk[seg.phase]
-            plan.append(tuple(max(1, math.ceil(length / chunk * (1 - 1e-9))) for length in np.diff(marks)))
+            stretch = []
+            for length in np.diff(marks):
+                n = max(1, math.ceil(length / chunk * (1 - 1e-9)))
+                stretch.append((n, self._bin(seg.phase, length / n)))
+            plan.append(tuple(stretch))
         return tuple(plan)
 
     def states_at(self, traj: Trajectory, p, times) -> np.ndarray:
-        """States (n_x, m) at the given times, from the dense sample before each one (within its
-        segment) integrated to it; the numeric values of ``graph``'s x_samples."""
+        """States (n_x, m) at the given times: the numeric values of ``graph``'s x_samples.
+
+        Cubic Hermite interpolation between the dense samples that bracket each time within its
+        segment (states and their rates f(x, p) at both ends), instead of one restarted
+        integration per time (the flagship's 600 grid times cost 44 % of a design evaluation
+        that way). The samples are at most max_duration / (samples * 10) apart (0.15 ms on the
+        carrier's return), so the interpolation error of the robot's motion (modes below 40 Hz)
+        is ~(omega h)^4 / 384 < 1e-11 relative; only the weapon's fast internal states (carrier
+        impacts) are interpolated less accurately, and no design output reads them at a sample.
+        """
         times = np.asarray(times, dtype=float).ravel()
         out = np.zeros((self.n_x, times.size))
-        for i, (t, k) in enumerate(zip(times, self.sample_segments(traj, times))):
+        seg_of = self.sample_segments(traj, times)
+        for k in np.unique(seg_of):
             seg = traj.segments[k]
-            cols = np.nonzero((traj.phase_index == k) & (traj.t <= t))[0]
-            t_from, x_from = (traj.t[cols[-1]], traj.x[:, cols[-1]]) if cols.size else (seg.t_start, seg.x_start)
-            out[:, i] = (self._integrate(seg.phase, x_from, p, t - t_from, short=True)[:, -1] if t > t_from
-                         else x_from)
+            cols = np.nonzero(traj.phase_index == k)[0]
+            cols = cols[traj.t[cols] > seg.t_start]
+            t_nodes = np.concatenate([[seg.t_start], traj.t[cols]])
+            x_nodes = np.hstack([seg.x_start[:, None], traj.x[:, cols]])
+            keep = np.concatenate([[True], np.diff(t_nodes) > 0])
+            t_nodes, x_nodes = t_nodes[keep], x_nodes[:, keep]
+            rhs = self.phases[seg.phase].rhs.map(t_nodes.size)
+            f_nodes = np.asarray(rhs(x_nodes, p))
+            mine = np.nonzero(seg_of == k)[0]
+            for i in mine:
+                t = times[i]
+                j = int(np.clip(np.searchsorted(t_nodes, t, side="right") - 1, 0, max(t_nodes.size - 2, 0)))
+                if t_nodes.size == 1 or t <= t_nodes[j]:
+                    out[:, i] = x_nodes[:, j]
+                    continue
+                h = t_nodes[j + 1] - t_nodes[j]
+                s = (t - t_nodes[j]) / h
+                h00, h10 = 2 * s ** 3 - 3 * s ** 2 + 1, s ** 3 - 2 * s ** 2 + s
+                h01, h11 = -2 * s ** 3 + 3 * s ** 2, s ** 3 - s ** 2
+                out[:, i] = (h00 * x_nodes[:, j] + h10 * h * f_nodes[:, j]
+                             + h01 * x_nodes[:, j + 1] + h11 * h * f_nodes[:, j + 1])
         return out
 
-    def _advance(self, phase: str, x, p, length, pieces: int):
-        """x after ``length`` seconds of ``phase`` (MX), in ``pieces`` equal integrator calls."""
+    def _advance(self, phase: str, x, p, length, pieces: int, bin_: int):
+        """x after ``length`` seconds of ``phase`` (MX), in ``pieces`` equal integrator calls of
+        step-bound bin ``bin_``."""
         scale = ca.DM(self.x_scale)
+        F = self._piece_integrator(phase, bin_)
         for _ in range(pieces):
-            x = self._chunk_piece[phase](x0=x / scale, p=ca.vertcat(p, length / pieces))["xf"] * scale
+            x = F(x0=x / scale, p=ca.vertcat(p, length / pieces))["xf"] * scale
         return x
 
     # -- differentiable pass -------------------------------------------------------------------
-    def _piece(self, name: str, duration_s: Optional[float]):
-        """The integrator of one graph piece of phase ``name`` about ``duration_s`` long.
-
-        Its step bound (in the time-scaled tau) is set for a span of max_duration / 2^i, the
-        shortest at least 1.5x the piece (None: the phase's maximum duration): the step in time
-        stays <= max_step_s for durations up to 1.5x the numeric pass's, and a short piece takes
-        no more steps than its length needs. (With the phase's own bound every piece, however
-        short, took max_duration / max_step steps: 1500 for the carrier's return, with
-        sensitivities.)"""
+    def _bin(self, name: str, duration_s: Optional[float]) -> int:
+        """The step-bound bin of a graph piece of phase ``name`` about ``duration_s`` long: its
+        integrator's step bound (in the time-scaled tau) is set for a span of max_duration / 2^i,
+        the shortest at least 1.5x the piece (None: the phase's maximum duration, i = 0). The
+        step in time then stays <= max_step_s for durations up to 1.5x the numeric pass's and
+        >= max_step_s / 3 for the piece itself, so a short piece takes no more steps than its
+        length needs. (With the phase's own bound every piece, however short, took max_duration /
+        max_step steps: 1500 for the carrier's return, with sensitivities; with a search chunk's
+        bound, a 0.5 ms peak-grid piece of the return was held to 3.3 us steps, not 100 us.)"""
         ph = self.phases[name]
         i = 0
         if duration_s is not None:
             while i < 16 and ph.max_duration_s / 2 ** (i + 1) >= 1.5 * duration_s:
                 i += 1
+        return i
+
+    def _piece_integrator(self, name: str, i: int) -> ca.Function:
         if i == 0:
-            return self._end[name], 0
+            return self._end[name]
         if (name, i) not in self._pieces:
-            self._pieces[(name, i)] = self._piece_factory[name](ph.max_duration_s / 2 ** i)
-        return self._pieces[(name, i)], i
+            self._pieces[(name, i)] = self._factory[name]["piece"](self.phases[name].max_duration_s / 2 ** i)
+        return self._pieces[(name, i)]
+
+    def _piece(self, name: str, duration_s: Optional[float]):
+        """(integrator, bin) of one graph piece of phase ``name`` about ``duration_s`` long (``_bin``)."""
+        i = self._bin(name, duration_s)
+        return self._piece_integrator(name, i), i
 
     def graph(self, structure: Sequence[tuple[str, int]], peak_names: Sequence[tuple[str, int]],
               fractions: Optional[Sequence[float]] = None, durations: Optional[Sequence[float]] = None,
@@ -736,11 +829,11 @@ class HybridSystem:
             pieces = sample_plan[k] if k < len(sample_plan) else ()
             if pieces:   # the segment's end along its sample times
                 x_at, t_at = x, x[0]
-                for n in pieces[:-1]:
+                for n, bin_ in pieces[:-1]:
                     t_i = t_samples[len(samples_x)]
-                    x_at, t_at = self._advance(name, x_at, p, t_i - t_at, n), t_i
+                    x_at, t_at = self._advance(name, x_at, p, t_i - t_at, n, bin_), t_i
                     samples_x.append(x_at)
-                xe = self._advance(name, x_at, p, x[0] + dur0[k] - t_at, pieces[-1])
+                xe = self._advance(name, x_at, p, x[0] + dur0[k] - t_at, *pieces[-1])
             else:        # on from its last peak
                 rest = 1 - reached
                 xe = piece(k, m)[0](x0=x_piece / scale, p=ca.vertcat(p, rest * dur0[k]))["xf"] * scale

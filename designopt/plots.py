@@ -1,14 +1,23 @@
 """PNG plots of run outputs (matplotlib, headless)."""
 from __future__ import annotations
 
-import matplotlib
+import functools
 
-matplotlib.use("Agg")  # headless: run directories are written on machines without a screen
-import matplotlib.pyplot as plt  # noqa: E402
+
+@functools.cache
+def _pyplot():
+    """matplotlib.pyplot, imported on the first plot (about 1 s that a run which plots nothing,
+    or plots at its end, should not pay first), headless: run directories are written on
+    machines without a screen."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
 
 
 def _figure(rows=1, cols=1, height=3.2):
-    fig, axes = plt.subplots(rows, cols, figsize=(7.0 * cols if cols > 1 else 7.0, height * rows), squeeze=False)
+    fig, axes = _pyplot().subplots(rows, cols, figsize=(7.0 * cols if cols > 1 else 7.0, height * rows), squeeze=False)
     return fig, axes.ravel()
 
 
@@ -61,7 +70,7 @@ def weapon_plots(t, columns: dict, rounds_cycle_end: float):
 
 def close(figs: dict) -> None:
     for fig in figs.values():
-        plt.close(fig)
+        _pyplot().close(fig)
 
 
 
@@ -206,7 +215,7 @@ def trace_fit_plots(panels: list):
     """Measured vs fitted traces, one row per column (measured dots, the model at the start dashed,
     at the fit solid) with its residual beside it. Each panel: label, unit, factor (SI -> unit),
     t_s, measured, t_model_s, initial, fitted, residual."""
-    fig, axes = plt.subplots(len(panels), 2, figsize=(11.0, 2.6 * len(panels)), squeeze=False,
+    fig, axes = _pyplot().subplots(len(panels), 2, figsize=(11.0, 2.6 * len(panels)), squeeze=False,
                              gridspec_kw={"width_ratios": [2, 1]})
     for (ax, ax_r), pn in zip(axes, panels):
         k = pn["factor"]

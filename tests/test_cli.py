@@ -265,6 +265,7 @@ def run_bad(mode, tmp_path, *args):
     return result
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode, mutate, needles", case_params(FILE_CASES))
 def test_bad_config_file_is_rejected(mode, tmp_path, mutate, needles):
     data = load_yaml(WEAPON_CFG)  # resolved: an `extends:` chain in the shipped file is merged in
@@ -273,6 +274,7 @@ def test_bad_config_file_is_rejected(mode, tmp_path, mutate, needles):
     check_rejected(run_bad(mode, tmp_path, "weapon", "bad.yaml"), "bad.yaml: ", needles)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode, args, needles", case_params(SET_CASES))
 def test_bad_override_is_rejected(mode, tmp_path, args, needles):
     copy_with_bases(WEAPON_CFG, tmp_path)
@@ -336,6 +338,7 @@ def test_cross_field_error_names_the_offending_key_and_value(tmp_path, override,
      ["burn_coeficient", "did you mean 'burn_coefficient'"]),
     (WEAPON_CFG, [], ["calibration", "missing"]),
 ], ids=["unknown-target-metric", "start-outside-bounds", "misspelt-parameter-path", "no-calibration-section"])
+@pytest.mark.slow
 def test_calibrate_specific_bad_input_writes_nothing(tmp_path, config, args, needles):
     out = tmp_path / "run"
     result = run_cli("calibrate", config, *args, "--out", out)
@@ -357,6 +360,7 @@ def test_bad_option_value_exits_2_without_traceback(tmp_path):
     assert not (tmp_path / "run").exists()
 
 
+@pytest.mark.slow
 def test_non_empty_out_is_refused_unless_force(tmp_path):
     out = tmp_path / "existing"
     out.mkdir()
@@ -379,6 +383,7 @@ def test_out_that_is_a_file_is_refused(tmp_path):
     assert out.read_text() == "x"
 
 
+@pytest.mark.slow
 def test_without_out_the_run_goes_to_results_in_the_working_directory(tmp_path):
     copy_with_bases(WEAPON_CFG, tmp_path)
     result = ok(run_cli("weapon", WEAPON_CFG.name, cwd=tmp_path))
@@ -399,6 +404,7 @@ def weapon_run(tmp_path_factory):
     return SimpleNamespace(result=result, out=out, summary=json.loads(result.stdout))
 
 
+@pytest.mark.slow
 def test_json_stdout_is_exactly_summary_json(weapon_run):
     stdout = weapon_run.result.stdout
     assert json.loads(stdout) == json.loads((weapon_run.out / "summary.json").read_text())  # no other text on stdout
@@ -453,6 +459,7 @@ def test_plots_are_png_files(weapon_run):
         assert data[:8] == PNG_MAGIC and len(data) > 1000, name
 
 
+@pytest.mark.slow
 def test_run_reproduces_from_its_config_yaml(weapon_run, tmp_path):
     again = ok(run_cli("weapon", weapon_run.out / "config.yaml", "--json", "--out", tmp_path / "again"))
     assert_summaries_match(weapon_run.summary, json.loads(again.stdout))
@@ -461,6 +468,7 @@ def test_run_reproduces_from_its_config_yaml(weapon_run, tmp_path):
 
 @pytest.mark.parametrize("args, rounds", [(["--rounds", "3"], 3), (["--set", "firing.rounds=2"], 2)],
                          ids=["rounds-option", "set-firing-rounds"])
+@pytest.mark.slow
 def test_multi_round_summary(tmp_path, args, rounds):
     out = tmp_path / "run"
     s = json.loads(ok(run_cli("weapon", WEAPON_CFG, *args, "--json", "--out", out)).stdout)
@@ -489,6 +497,7 @@ def calibration_targets():
     return dict(load_config(CALIB_CFG)[0].calibration.targets)
 
 
+@pytest.mark.slow
 def test_twin_calibration_converges_to_the_targets(twin, calibration_targets):
     s = twin.summary
     assert json.loads((twin.out / "summary.json").read_text()) == s
@@ -499,6 +508,7 @@ def test_twin_calibration_converges_to_the_targets(twin, calibration_targets):
         assert not rel_close(s["achieved_initial"][name], target, 1e-4), f"{name}: the start was not perturbed"
 
 
+@pytest.mark.slow
 def test_twin_calibration_recovers_the_shipped_parameters(twin):
     shipped, _ = load_config(WEAPON_CFG)
     calibrated, _ = load_config(twin.out / "calibrated.yaml")
@@ -510,6 +520,7 @@ def test_twin_calibration_recovers_the_shipped_parameters(twin):
         assert float(get_path(calibrated, path)) == p["final"], path
 
 
+@pytest.mark.slow
 def test_calibrated_yaml_simulates_to_the_targets(twin, calibration_targets, tmp_path):
     calibrated, _ = load_config(twin.out / "calibrated.yaml")  # a valid config
     assert calibrated.calibration is not None
@@ -526,6 +537,7 @@ def unconverged(tmp_path_factory):
     return SimpleNamespace(result=result, out=out)
 
 
+@pytest.mark.slow
 def test_unconverged_calibration_exits_4_and_says_what_to_try(unconverged):
     r = unconverged.result
     assert r.returncode == 4, r.stderr

@@ -45,13 +45,24 @@ def compiled(cfg, cache_dir):
     return model, model.numeric_metrics(model.simulate(1), 1)[0]
 
 
+@pytest.mark.slow
 def test_every_phase_is_compiled(compiled):
     system = compiled[0].mount.system
     assert system.compile and set(system._compiled) == set(system.phases)
     assert all(f is not None for f in system._compiled.values()), system._compiled
     for name in system.phases:   # the integrators run on it
         for F in (system._end[name], system._search[name], *system._short[name]):
-            assert F.get_function("dae").name() == f"dae_{name}_compiled"
+            assert F.get_function("dae").name() == system._compiled[name].name()
+            assert F.get_function("dae").name().endswith("_compiled")
+
+
+@pytest.mark.slow
+def test_phases_with_one_right_hand_side_share_one_library(compiled):
+    """The carrier's return and the lock time move the weapon alike: one library (named by the
+    hash of the DAE it was generated from), not one per phase."""
+    compiled_daes = compiled[0].mount.system._compiled
+    assert compiled_daes["lock"].name() == compiled_daes["return"].name()
+    assert len({f.name() for f in compiled_daes.values()}) < len(compiled_daes)
 
 
 def test_compiled_cycle_metrics_match_the_interpreted_ones(interpreted, compiled):
@@ -70,6 +81,7 @@ def test_compiled_metric_jacobian_matches_the_interpreted_one(interpreted, compi
     np.testing.assert_allclose(J1, J0, rtol=1e-5, atol=0)
 
 
+@pytest.mark.slow
 def test_a_warm_cache_does_not_compile(cfg, cache_dir, compiled, monkeypatch, tmp_path, capsys):
     """The second build finds every library in the cache: no compiler needed, no warning."""
     monkeypatch.setenv("DESIGNOPT_CACHE", str(cache_dir))
@@ -93,8 +105,11 @@ def test_without_a_working_compiler_the_run_falls_back_with_a_warning(cfg, inter
         monkeypatch.setenv("PATH", f"{fake.parent}:/usr/bin:/bin")
     model = WeaponModel.build(replace_path(cfg, "integration.compile", True))
     metrics = model.numeric_metrics(model.simulate(1), 1)[0]
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "warning" in err and "interpreted" in err, err
+    lines = capsys.readouterr().err.splitlines()
+    if how == "compiler fails":   # the build's one line (what, how long: failed) first
+        assert "compiling" in lines[0] and "failed" in lines[0], lines
+        lines = lines[1:]
+    assert len(lines) == 1 and "warning" in lines[0] and "interpreted" in lines[0], lines
     assert all(f is None for f in model.mount.system._compiled.values())
     assert metrics["v_muzzle_m_s"] == pytest.approx(interpreted[1]["v_muzzle_m_s"], rel=1e-6)
     cache = tmp_path / "cache"
@@ -114,6 +129,7 @@ def test_idas_runs_on_the_compiled_dae_too(cfg, cache_dir, monkeypatch):
         assert runs[1][name] == pytest.approx(value, rel=1e-6, abs=1e-300), name
 
 
+@pytest.mark.slow
 def test_a_design_point_is_simulated_without_compiling(monkeypatch):
     """simulate(at_design_point=True) (the re-simulations of optimize, collocation, robust and
     Sobol' runs) stays interpreted under integration.compile: a compiled library has every robot

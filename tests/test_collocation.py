@@ -60,6 +60,7 @@ def _reduced_run(cfg, red, ref, theta, weights=ALL_TERMS):
     return q, q_rest, col.point_metrics(red, ref, q, qdot, q_rest, th, DURATION)
 
 
+@pytest.mark.slow
 def test_the_carrier_force_is_internal_and_the_reduced_model_reproduces_the_full_one(baseline):
     """F_carrier does no work on the free rows. At the reference design the collocated reduced
     model (forcing re-integrated from the full simulation) follows the full trajectory: pitch and
@@ -80,6 +81,7 @@ def test_the_carrier_force_is_internal_and_the_reduced_model_reproduces_the_full
         assert reduced[name] == pytest.approx(value, rel=2e-3), name
 
 
+@pytest.mark.slow
 def test_reduction_error_when_the_design_moves(baseline):
     """With the baseline's forcing, the reduced model predicts the full model at a moved design.
     Doubling the front dampers moves the carrier by micrometres: the error stays at the
@@ -113,6 +115,7 @@ def test_reduction_error_when_the_design_moves(baseline):
     assert max(errors[MOUNT].values()) > max(errors[DAMPER].values())
 
 
+@pytest.mark.slow
 def test_jacobian_and_hessian_are_the_exact_ones(baseline):
     """The block-assembled derivatives that IPOPT receives equal CasADi's AD of the NLP's
     constraints, with every kind of block present (coarse mesh, two design variables)."""
@@ -152,6 +155,7 @@ def test_natural_frequency_bounds_are_refused():
                               weights={"pitch": 1.0, "x": 1.0})
 
 
+@pytest.mark.slow
 def test_collocation_optimum_is_the_shooting_optimum():
     """Both transcriptions end on the recoil limit at the same mount spring: the objectives (each
     design simulated by the full model) within 1 %, the designs within 1 % (a vertex optimum: the

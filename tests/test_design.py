@@ -25,6 +25,7 @@ def design():
     return cfg, DesignModel.build(cfg, PATHS)
 
 
+@pytest.mark.slow
 def test_design_metrics_equal_the_simulation(design):
     """The differentiable metric function reproduces what `simulate` reports."""
     cfg, dm = design
@@ -36,6 +37,7 @@ def test_design_metrics_equal_the_simulation(design):
                                                                    rel=1e-4)
 
 
+@pytest.mark.slow
 def test_design_jacobian_matches_central_differences(design):
     """Event times (implicit function), peaks (envelope) and the rest state (rootfinder) are
     differentiated exactly: AD against central FD at h = 1 % (FD noise below, see test_weapon)."""
@@ -73,6 +75,7 @@ def _optimize_cli(tmp_path, design_extra: str, name="run"):
     return r, out
 
 
+@pytest.mark.slow
 def test_optimize_command_reports_a_non_converged_run_and_keeps_the_last_iterate(tmp_path):
     """max_iter = 1: exit 4, the status in summary.json, the last iterate saved as a valid config,
     and a message that says what to try; the saved config re-simulated reproduces the optimizer's
@@ -102,6 +105,7 @@ def test_optimize_command_reports_a_non_converged_run_and_keeps_the_last_iterate
     assert summary["round_trip_max_relative"] <= 1e-3
 
 
+@pytest.mark.slow
 def test_optimize_command_fails_clearly_on_an_impossible_constraint(tmp_path):
     """A static sinkage below what the ground allows (the mount damping cannot change it): the
     run exits 4, names the unmet constraint, and still writes the last iterate."""
@@ -115,6 +119,7 @@ def test_optimize_command_fails_clearly_on_an_impossible_constraint(tmp_path):
     assert load_config(out / "optimized.yaml")[0].design is not None
 
 
+@pytest.mark.slow
 def test_multistart_runs_every_start_in_parallel_and_reports_them(tmp_path):
     """Three starts (the configured one and two of a Latin hypercube) in two worker processes:
     each is run and reported; the best is the lowest objective; the count of starts reaching it."""
@@ -133,6 +138,7 @@ def test_multistart_runs_every_start_in_parallel_and_reports_them(tmp_path):
     assert "start 3/3" in r.stderr or "start 2/3" in r.stderr
 
 
+@pytest.mark.slow
 def test_a_start_stopped_early_below_the_converged_best_is_saved_and_reported(tmp_path, monkeypatch):
     """Multi-start where the lowest feasible objective belongs to a start that hit its iteration
     limit: the converged start still wins (it has IPOPT's certificate), `reached_best` counts only
@@ -220,6 +226,7 @@ def small_optimum(tmp_path_factory):
     return base, result
 
 
+@pytest.mark.slow
 def test_finite_difference_hessian_reaches_the_limited_memory_optimum(small_optimum):
     """design.hessian: finite-difference (IPOPT's exact-Hessian mode on differences of the exact
     Jacobian) converges to the optimum that L-BFGS finds, in no more iterations."""
@@ -231,6 +238,7 @@ def test_finite_difference_hessian_reaches_the_limited_memory_optimum(small_opti
     assert fd.iterations <= lm.iterations
 
 
+@pytest.mark.slow
 def test_natural_frequencies_and_their_exact_derivatives(design):
     """The natural-frequency constraint: the frequencies equal `check`'s linearization with the
     carrier held, and their eigenvalue derivatives (through the rest state's rootfinder) match
@@ -261,6 +269,7 @@ def test_natural_frequencies_and_their_exact_derivatives(design):
     assert np.max(J[:, 1]) > 0
 
 
+@pytest.mark.slow
 def test_rms_and_sinkage_metrics_equal_the_simulation(design):
     """RMS deviations (quadrature states) and static sinkages (rest state) against `simulate`'s."""
     cfg, dm = design
@@ -289,6 +298,7 @@ def test_latin_hypercube_strata_and_log_scaling():
     assert not np.array_equal(pts, latin_hypercube(lower, upper, 20, seed=4))
 
 
+@pytest.mark.slow
 def test_extrema_at_the_end_of_the_run_have_the_end_state_derivative():
     """A minimum still falling when the run ends (the rear wheels' load, the recoil's lowest
     point in this one-shot, 0.07 s run) is a boundary extremum: its derivative is the state's at
@@ -313,6 +323,7 @@ def test_extrema_at_the_end_of_the_run_have_the_end_state_derivative():
         assert J[i] == pytest.approx(fd[i], rel=2e-3), (name, J[i], fd[i])
 
 
+@pytest.mark.slow
 def test_peak_grid_bounds_the_located_peaks_and_is_differentiated_exactly(tmp_path):
     """The peak grid (design.peak_grid_s): each extreme's deviation from rest at every grid time.
     A sampled deviation never exceeds the located extremum and, at 0.5 ms, the governing peak
@@ -341,6 +352,7 @@ def test_peak_grid_bounds_the_located_peaks_and_is_differentiated_exactly(tmp_pa
         assert np.max(np.abs(e_fd)) > 1e-2   # the damper moves the trajectory: not zeros compared
 
 
+@pytest.mark.slow
 def test_peak_grid_epigraph_reaches_the_located_peak_optimum(small_optimum):
     """The same small design problem with the epigraph on the peak grid instead of on the located
     extrema: IPOPT converges to the same design, and the objective (re-evaluated on the located

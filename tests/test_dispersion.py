@@ -177,6 +177,7 @@ def burst2(tmp_path_factory):
     return cfg, simulate(cfg)
 
 
+@pytest.mark.slow
 def test_a_motionless_robot_gives_zero_spread(burst2):
     """The robot's own kinematics, every round leaving from the rest state (rigid and motionless):
     every impact on the aim point, zero spread. Rounds of unequal v0 then spread only vertically,
@@ -202,6 +203,7 @@ def test_a_motionless_robot_gives_zero_spread(burst2):
     assert points[0][1] - points[1][1] == pytest.approx(-drop, rel=1e-9)
 
 
+@pytest.mark.slow
 def test_simulate_reports_the_group_from_the_exit_states(burst2):
     """`simulate`'s impact points are the flat-fire ones of its muzzle errors: to first order the
     angle R del + the displacement + the jump; the group's spread is the distance of the 2 rounds."""
@@ -242,6 +244,7 @@ def design2(burst2):
     return dm, F, values
 
 
+@pytest.mark.slow
 def test_design_model_dispersion_equals_simulate(burst2, design2):
     """The design model's impact points and group metrics equal `simulate`'s at the same design
     (the round trip of an optimized config)."""
@@ -270,6 +273,7 @@ def test_simulate_muzzle_error_is_the_haversine_of_its_angle_errors(burst2):
         assert err == pytest.approx(2 * math.asin(math.sqrt(hav)), rel=1e-9)
 
 
+@pytest.mark.slow
 def test_dispersion_jacobian_matches_central_differences_of_simulate(burst2, design2):
     """d(impact points, mean radius, spread) / d k_front through the exact hybrid Jacobian against
     central differences of `simulate` at h = 1 %."""
@@ -304,6 +308,7 @@ def test_dispersion_jacobian_matches_central_differences_of_simulate(burst2, des
     assert abs(elasticity) > 5e-3, elasticity
 
 
+@pytest.mark.slow
 def test_design_problem_terms_epigraph_and_gradient(burst2):
     """The design NLP with the dispersion terms: the objective `simulate` gives equals the
     optimizer's at the baseline; the spread's epigraph constraint (squared pair distance) is active
@@ -336,6 +341,7 @@ def test_design_problem_terms_epigraph_and_gradient(burst2):
 # --------------------------------------------------------------------------- config checks
 
 
+@pytest.mark.slow
 def test_target_range_and_dispersion_terms_are_checked(tmp_path):
     base = ROOT / "configs" / "paper_single_15deg.yaml"
     bad = tmp_path / "bad.yaml"

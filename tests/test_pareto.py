@@ -139,6 +139,7 @@ def serial_study(tmp_path_factory):
     return tmp, tmp / "serial", json.loads(r.stdout)
 
 
+@pytest.mark.slow
 def test_serial_study_writes_a_consistent_front(serial_study):
     """No non-dominated point is dominated; the objectives trade off; every point's config
     re-simulated reproduces its objectives to 0.1 %; the outputs are all there."""
@@ -163,6 +164,7 @@ def test_serial_study_writes_a_consistent_front(serial_study):
     assert sorted(int(x) for x in (out / "computed.log").read_text().split()) == [0, 1, 2]
 
 
+@pytest.mark.slow
 def test_the_pitch_anchor_is_the_single_objective_optimum(serial_study):
     """Anchor 0 equals `optimize` with the pitch objective alone (same problem, same start)."""
     from designopt.problems.optimize import optimize
@@ -173,6 +175,7 @@ def test_the_pitch_anchor_is_the_single_objective_optimum(serial_study):
     assert _front(out)[0][0] == pytest.approx(result.metrics_final["pitch_peak"], rel=1e-3)
 
 
+@pytest.mark.slow
 def test_dask_executor_gives_the_same_front(serial_study):
     """A real Dask LocalCluster (2 worker processes) computes the serial front (the process
     executor is compared in the kill-and-resume test)."""
@@ -186,6 +189,7 @@ def test_dask_executor_gives_the_same_front(serial_study):
         assert np.allclose(front[k], reference[k], rtol=1e-6), (k, front[k], reference[k])
 
 
+@pytest.mark.slow
 def test_a_killed_study_resumes_without_recomputing_finished_points(serial_study):
     """SIGKILL the whole study (client and its worker processes) once its anchors are on disk;
     --resume finishes it; every point is computed exactly once overall, and the front (process

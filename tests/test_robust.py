@@ -132,6 +132,7 @@ def problem(tmp_path_factory):
     return RobustDesignProblem(cfg)
 
 
+@pytest.mark.slow
 def test_each_scenario_is_normalized_by_the_baseline_in_that_scenario(problem):
     """At the baseline design every scenario's objective is the sum of the weights (each term
     is 1 there), though the stiff ground's peak pitch is 28 % below the soft one's."""
@@ -177,6 +178,7 @@ def _close(ad, fd, scale):
     return np.abs(ad - fd) <= 3e-2 * np.abs(fd) + 1e-3 * scale
 
 
+@pytest.mark.slow
 def test_robust_nlp_derivatives_match_central_differences(problem, nlp_differences):
     """The robust NLP's f and g (every scenario's peak epigraphs and the worst-case rows
     J_s - t) differentiated exactly in the shared design variable, against central differences."""
@@ -193,6 +195,7 @@ def test_robust_nlp_derivatives_match_central_differences(problem, nlp_differenc
     assert np.max(np.abs(J[rows])) > 1e-2
 
 
+@pytest.mark.slow
 def test_wheel_load_minimum_derivatives_match_differences(nlp_differences):
     """The rear wheels' minimum load falls until the run's end: a boundary extremum, whose
     derivative is the state's at the (fixed) end time. (It once was the state's a fixed time after
@@ -216,6 +219,7 @@ def solved(problem):
     return robust, multipliers, t_final, nominal
 
 
+@pytest.mark.slow
 def test_worst_case_epigraph_is_active_at_the_worst_scenario(problem, solved):
     """At the robust optimum t equals the worst scenario's objective, the multipliers of the
     rows J_s <= t sum to 1 (stationarity in t) and vanish for a scenario below the worst."""
@@ -233,6 +237,7 @@ def test_worst_case_epigraph_is_active_at_the_worst_scenario(problem, solved):
     assert problem.worst_scenarios(metrics)[0] in objectives
 
 
+@pytest.mark.slow
 def test_robust_optimum_worst_case_is_no_worse_than_the_nominal_optimum_by_simulate(problem, solved):
     """Both optima re-simulated by `simulate` in every scenario: the robust design's worst case is
     no worse than the nominal-optimal design's, nor than the baseline's (a feasible point of the
@@ -270,6 +275,7 @@ def test_mean_mode_averages_the_scenario_objectives(problem):
 # --------------------------------------------------------------------------- the command
 
 
+@pytest.mark.slow
 def test_optimize_command_writes_the_scenario_table(tmp_path):
     """`designopt optimize` with scenarios (robust: mean, 2 iterations): summary.json's scenarios
     block holds every scenario's objective for the three designs (the baseline's is the sum of

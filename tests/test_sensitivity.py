@@ -34,6 +34,7 @@ def tiny(tmp_path_factory):
     return path, load_config(path)[0]
 
 
+@pytest.mark.slow
 def test_exact_sensitivities_match_central_differences_of_the_simulation(tiny):
     """d ln J / d ln p of every summary metric (peaks with their active candidate, the muzzle
     error by the chain rule, the tied carrier mass as the sum of its two partials) against central
@@ -112,6 +113,7 @@ def _ishigami(a=7.0, b=0.1):
     return f, np.array([V1, V2, 0.0]) / V, np.array([V1 + V13, V2, V13]) / V
 
 
+@pytest.mark.slow
 def test_sobol_indices_of_the_ishigami_function_are_within_their_confidence_intervals():
     pytest.importorskip("SALib")
     f, S1, ST = _ishigami()
@@ -141,6 +143,7 @@ def _cli(*args):
                           capture_output=True, text=True, timeout=1800, cwd=ROOT)
 
 
+@pytest.mark.slow
 def test_sensitivity_command_writes_the_run_directory(tmp_path):
     """Two parameters locally, two Sobol' ranges (N = 4: 16 `simulate` runs): the run directory
     holds the config, the version, the tables, the tornado plot and the report."""
@@ -184,6 +187,7 @@ def test_sensitivity_command_writes_the_run_directory(tmp_path):
      "power of 2"),
     ("sensitivity: {sobol: {ranges: [{path: ground.k_z_N_m1_5, lower: 2.0, upper: 1.0}]}}\n", "upper"),
 ])
+@pytest.mark.slow
 def test_sensitivity_command_refuses_bad_input(tmp_path, section, message):
     cfg = tmp_path / "bad.yaml"
     cfg.write_text(f"extends: {ROOT / 'configs' / 'paper_single_15deg.yaml'}\n" + section)

@@ -89,6 +89,7 @@ def tiny():
     return cfg, DesignModel.build(cfg, PATHS, metrics=False)
 
 
+@pytest.mark.slow
 def test_states_at_times_two_integrations_agree_and_the_jacobian_matches_central_differences(tiny):
     """x(t_i) from the numeric pass (dense sample + short integration) equals the differentiable
     graph's (segment start + pieces, another integration path) to the tolerance; the graph's Jacobian
@@ -169,6 +170,7 @@ def twin(tmp_path_factory):
     return status, out, json.loads((out / "summary.json").read_text())
 
 
+@pytest.mark.slow
 def test_twin_experiment_recovers_the_ground_constants_within_their_standard_errors(twin):
     status, out, s = twin
     assert status == 0 and s["success"], s["status"]
@@ -194,6 +196,7 @@ def test_twin_experiment_recovers_the_ground_constants_within_their_standard_err
     assert np.allclose(np.diag(corr), 1.0) and np.all(np.abs(corr) <= 1 + 1e-12)
 
 
+@pytest.mark.slow
 def test_calibrate_with_traces_writes_its_run_directory(twin):
     status, out, s = twin
     for name in ("config.yaml", "config_original.yaml", "manifest.json", "summary.json", "report.md", "fit.csv",

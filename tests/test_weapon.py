@@ -196,6 +196,7 @@ def test_reduced_mass_slows_the_carrier(cfg):
     assert mh["bolt_stroke_m"] == pytest.approx(mb["bolt_stroke_m"], rel=0.01)
 
 
+@pytest.mark.slow
 def test_collocation_agrees_with_cvodes_and_converges_with_the_mesh(cfg, run):
     """The second transcription (Radau IIA collocation on a fixed mesh) gives the same cycle, and
     doubling the mesh (halving every element) changes the summary by less than 0.5 %."""
