@@ -307,6 +307,12 @@ def _rz(a):
 
 # ============================================================================ the coupled model
 
+#: the override under which designopt's model is the one transcribed here (the driven parts'
+#: energy relative to the gun only; the inertial cross term of designopt.model.mechanism.
+#: driven_momentum_ratio is not transcribed)
+RELATIVE_PARTS = "weapon.mechanism.driven_parts_momentum=relative"
+
+
 class CoupledNumpy:
     """dx/dt, guards, armed conditions and transitions of designopt's coupled model, in NumPy.
 
@@ -323,6 +329,10 @@ class CoupledNumpy:
         if front.hub_mass_kg is None or rear.hub_mass_kg is None:
             raise NotImplementedError("benchmarks/numpy_model.py transcribes the hub-mass suspension form only "
                                       "(hub_mass_kg given for the front and rear units)")
+        if weapon.mechanism.driven_parts_momentum != "relative":
+            raise NotImplementedError("benchmarks/numpy_model.py transcribes the driven parts' reduced mass relative "
+                                      "to the gun only: run both models with "
+                                      "weapon.mechanism.driven_parts_momentum=relative (RELATIVE_PARTS)")
         # -- free coordinates (designopt.model.robot.coordinates)
         locked = set(robot.dofs.locked)
         if not robot.dofs.lateral:
@@ -363,8 +373,17 @@ class CoupledNumpy:
 
         # points: (name, mass, a0 (R1 part), {slide: direction}, b (Rb part))
         cg = lambda body: np.array(body.cg_m, float)  # noqa: E731
+        # Table 2's platform includes its wheels: the hubs' mass, first and second moments come out of it
+        hubs_at = [(hub_mass["front_left"], np.array([xf, half, r_w])), (hub_mass["front_right"], np.array([xf, -half, r_w])),
+                   (hub_mass["rear"], np.array([xr, 0.0, r_w]))]
+        steiner = lambda r: r @ r * np.eye(3) - np.outer(r, r)  # noqa: E731
+        m_plat = b.platform.mass_kg - sum(m for m, _ in hubs_at)
+        cg_plat = (b.platform.mass_kg * cg(b.platform) - sum(m * r for m, r in hubs_at)) / m_plat
+        I_plat = (np.diag([b.platform.Jx_kg_m2, b.platform.Jy_kg_m2, b.platform.Jz_kg_m2])
+                  + b.platform.mass_kg * steiner(cg(b.platform)) - sum(m * steiner(r) for m, r in hubs_at)
+                  - m_plat * steiner(cg_plat))
         pts = [
-            ("platform", b.platform.mass_kg - sum(hub_mass.values()), cg(b.platform), {}, None),
+            ("platform", m_plat, cg_plat, {}, None),
             ("yaw_mechanism", b.yaw_mechanism.mass_kg, A2 @ cg(b.yaw_mechanism), {}, None),
             ("pitch_mechanism", b.pitch_mechanism.mass_kg, trun + A3 @ cg(b.pitch_mechanism), {}, None),
             ("gun_body", b.gun_body.mass_kg, trun + A3 @ cg(b.gun_body), {"recoil": -ex3}, None),
@@ -393,7 +412,7 @@ class CoupledNumpy:
         self.slide_index = np.array([ALL_COORDINATES.index(s) for s in SLIDES])
         # rotational inertia of bodies 1-5 lumped in platform axes (they all turn with it)
         I = lambda body: np.diag([body.Jx_kg_m2, body.Jy_kg_m2, body.Jz_kg_m2])  # noqa: E731
-        self.I_tot = (I(b.platform) + A2 @ I(b.yaw_mechanism) @ A2.T
+        self.I_tot = (I_plat + A2 @ I(b.yaw_mechanism) @ A2.T
                       + A3 @ (I(b.pitch_mechanism) + I(b.gun_body) + I(b.bolt_carrier)) @ A3.T)
         self.ex3 = ex3
         self.A3 = A3

@@ -45,7 +45,7 @@ weapon:
     carrier_mass_kg: 0.395              # [P] Section 2.4 / Table 2 body 5
     driven_parts:                       # [A] reduced masses m' = m K^2 / eta (paper Section 2.1)
       - {name: piston, mass_kg: 0.040, transmission_ratio: 1.0, efficiency: 0.95, engaged_from_m: 0.0, engaged_to_m: 0.008}
-      - {name: bolt unlocking (rotation), mass_kg: 0.070, transmission_ratio: 0.6, efficiency: 0.7, engaged_from_m: 0.004, engaged_to_m: 0.010}
+      - {name: bolt unlocking (rotation), mass_kg: 0.070, transmission_ratio: 0.6, efficiency: 0.7, engaged_from_m: 0.004, engaged_to_m: 0.010, motion: rotation}
       - {name: bolt (translation), mass_kg: 0.070, transmission_ratio: 1.0, efficiency: 0.95, engaged_from_m: 0.010, engaged_to_m: 0.200}
       - {name: hammer (cocking), mass_kg: 0.030, transmission_ratio: 0.5, efficiency: 0.8, engaged_from_m: 0.020, engaged_to_m: 0.060, resisting_force_N: 20.0, resists: rearward}
       - {name: "cartridge (stripping, chambering)", mass_kg: 0.012, transmission_ratio: 1.0, efficiency: 0.8, engaged_from_m: 0.0, engaged_to_m: 0.090, resisting_force_N: 10.0, resists: forward}

@@ -61,6 +61,7 @@ def _momentum_change_and_impulse(cfg):
     return dp, end[model.index("impulse_gas_x")] + end[model.index("impulse_ground_x")]
 
 
+@pytest.mark.slow
 def test_momentum_balance_over_a_shot_without_horizontal_ground():
     """k_x = c_x = 0: the change of the total x momentum equals the x impulse of the gas force.
 
@@ -73,6 +74,7 @@ def test_momentum_balance_over_a_shot_without_horizontal_ground():
     assert dp == pytest.approx(impulse, rel=5e-3)
 
 
+@pytest.mark.slow
 def test_firing_forces_are_internal_except_the_gas_force():
     """A weaker return spring changes the carrier's motion but not the momentum balance:
     internal forces cannot move the system's momentum."""
@@ -82,6 +84,35 @@ def test_firing_forces_are_internal_except_the_gas_force():
     assert dp == pytest.approx(impulse, rel=5e-3)
 
 
+@pytest.mark.slow
+def test_momentum_balance_holds_during_the_stroke_with_the_driven_parts():
+    """k_x = c_x = 0: at every instant of a shot, bodies' x momentum plus the driven parts'
+    (m_i K_i times the carrier's velocity relative to the gun, while engaged) changes by the gas
+    force's x impulse. The parts move with the robot in the inertial frame: a model that gave
+    them only their relative energy (M(X) - m_5) V^2 / 2 (``relative``) misses ~0.4 N s of ~4 in
+    mid-stroke."""
+    from designopt.model import mechanism as mech_model
+    cfg = _cfg(SINGLE, ground__k_x_N_m=0.0, ground__c_x_N_s_m=0.0, simulation__duration_s=0.08,
+               weapon__mechanism__driven_parts_momentum="inertial")
+    model = build_coupled(cfg)
+    rm = model.robot
+    x0 = np.asarray(model.x0([])).ravel()
+    traj = model.system.simulate(x0, [], model.schedule(1))
+    X = rm.q[rm.index("bolt")]
+    v_gun = rm.gun_point_jacobian_at_carrier @ rm.qdot
+    v_rel = ca.jacobian(rm.carrier_point, rm.q) @ rm.qdot - v_gun
+    parts = mech_model.driven_momentum_ratio(X, cfg.weapon.mechanism) * v_rel[0]
+    momentum = ca.Function("p", [rm.q, rm.qdot], [rm.linear_momentum[0], parts])
+    q_rows = [model.index(c) for c in rm.coordinates]
+    v_rows = [model.index(f"{c}_dot") for c in rm.coordinates]
+    bodies, driven = (np.asarray(v).ravel() for v in momentum.map(traj.t.size)(traj.x[q_rows], traj.x[v_rows]))
+    total = bodies + driven
+    impulse = traj.x[model.index("impulse_gas_x")]
+    assert np.max(np.abs(driven)) > 0.05 * np.max(np.abs(impulse))   # the parts carry real momentum
+    np.testing.assert_allclose(total - total[0], impulse, atol=1e-3 * np.max(np.abs(impulse)))
+
+
+@pytest.mark.slow
 def test_idas_and_collocation_agree_with_cvodes_on_the_burst(burst_cvodes):
     """Acceptance: IDAS and collocation give the same peaks within 1 % for the paper burst."""
     for method in ("idas", "collocation"):
@@ -92,12 +123,14 @@ def test_idas_and_collocation_agree_with_cvodes_on_the_burst(burst_cvodes):
                                    burst_cvodes.metrics["muzzle_elevation_error_rad"], rtol=1e-2, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_halving_tolerances_changes_peaks_by_less_than_half_a_percent(burst_cvodes):
     tight = simulate(_cfg(BURST, simulation__duration_s=0.3, integration__rtol=5e-9, integration__atol=5e-10))
     for name in PEAKS + ("wheel_load_min_N",):
         assert tight.metrics[name] == pytest.approx(burst_cvodes.metrics[name], rel=5e-3), name
 
 
+@pytest.mark.slow
 def test_burst_rounds_fire_at_return_to_battery(burst_cvodes):
     m = burst_cvodes.metrics
     assert m["rounds"] == 3 and len(m["muzzle_elevation_error_rad"]) == 3
@@ -119,6 +152,7 @@ def run_cli(*args):
                           cwd=ROOT, timeout=600)
 
 
+@pytest.mark.slow
 def test_simulate_cli_writes_its_run_dir(tmp_path):
     out = tmp_path / "run"
     r = run_cli("simulate", SINGLE, "--json", "--out", out, "--set", "simulation.duration_s=0.2")
@@ -143,6 +177,7 @@ def test_simulate_rejects_a_weapon_only_config(tmp_path):
     assert not (tmp_path / "run").exists()
 
 
+@pytest.mark.slow
 def test_a_run_shorter_than_its_burst_says_so(tmp_path):
     """duration_s ends before the 3-round burst (about 0.2 s): the settle phase would start with
     its time guard already passed; the error says which setting to change, at once, no traceback."""
@@ -152,6 +187,7 @@ def test_a_run_shorter_than_its_burst_says_so(tmp_path):
     assert "Traceback" not in r.stderr
 
 
+@pytest.mark.slow
 def test_check_prints_rest_state_and_sane_paper_baseline():
     """Acceptance: static sinkage < 20 mm, bounce and pitch modes in 1-40 Hz, every wheel loaded."""
     r = run_cli("check", ROOT / "configs" / "paper_experiment_0deg.yaml", "--json")
@@ -167,11 +203,14 @@ def test_check_prints_rest_state_and_sane_paper_baseline():
 
 
 def test_check_rejects_a_robot_that_cannot_stand():
-    # a front unit far too soft: compressed beyond its travel at rest
+    # a front unit far too soft: beyond its travel at rest, or (with the hubs carved out of the
+    # platform) no equilibrium the solver finds from its first guess
     r = run_cli("check", SINGLE, "--set", "robot.suspension.front.stiffness_N_m=7000")
-    assert r.returncode == 2 and "travel" in r.stderr and "Traceback" not in r.stderr
+    assert r.returncode == 2 and "cannot stand" in r.stderr and "Traceback" not in r.stderr
+    assert "travel" in r.stderr or "no static equilibrium" in r.stderr, r.stderr
 
 
+@pytest.mark.slow
 def test_lateral_and_yaw_dofs_are_a_config_change():
     """NOTES 9: y and yaw are locked in the paper; freeing them is a config switch, no rewrite.
     At 15 deg azimuth the firing force has a sideways component, so both move."""

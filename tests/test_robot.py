@@ -148,6 +148,7 @@ def test_mass_matrix_symmetric_positive_definite(paper, hubs):
     assert np.array(M(np.zeros(model.n)))[0, 0] == pytest.approx(robot.bodies.total_mass())
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("hubs", ["hub masses", "massless hubs"])
 def test_energy_is_conserved_without_dampers(paper, hubs):
     robot, ground = undamped(*paper)
@@ -254,6 +255,24 @@ def test_paper_baseline_stands_and_rings_in_range(paper, angles_deg):
         assert 1.0 < modes.frequencies_hz[modes.mode(label)] < 40.0
     assert 5.0 < modes.frequencies_hz[modes.mode("z")] < 9.0  # NOTES 7: bounce near 7 Hz
     assert all(0 < z < 2 for z in modes.damping_ratios[1:])  # damped, not absurdly
+
+
+def test_hub_masses_are_carved_out_of_the_platform(paper):
+    """With its hubs held at their free length the hub-mass robot is Table 2's robot: its mass
+    matrix in the shared coordinates equals the massless-hub model's, so platform plus hubs has
+    body 1's mass, first and second moments (counting the hubs' moments twice put the centre of
+    mass 15 mm low and raised the platform's inertia by 60-80 %)."""
+    robot, ground = paper
+    aim = dict(azimuth_rad=15 * DEG, elevation_rad=15 * DEG)
+    with_hubs, bare = build_robot(robot, ground, **aim), build_robot(massless_hubs(robot), ground, **aim)
+    shared = [c for c in bare.coordinates if c in with_hubs.coordinates]
+    assert set(HUBS) <= set(with_hubs.coordinates) and not set(HUBS) & set(bare.coordinates)
+    mass = {}
+    for name, model in (("hubs", with_hubs), ("bare", bare)):
+        M = ca.Function("M", [model.q], [ca.hessian(model.T, model.qdot)[0]])(np.zeros(model.n))
+        keep = [model.index(c) for c in shared]
+        mass[name] = np.asarray(M)[np.ix_(keep, keep)]
+    np.testing.assert_allclose(mass["hubs"], mass["bare"], rtol=1e-12, atol=1e-12)
 
 
 def test_massless_and_massive_hubs_agree_in_stiffness(paper):

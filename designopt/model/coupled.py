@@ -12,8 +12,9 @@ rate. Per phase the weapon gives
 
 so the force on the robot, F_sum of eq. 23, emerges from the coupled equations rather than being
 imposed. The driven parts' reduced masses enter as the kinetic energy (M(X) - m_5) V^2 / 2 on
-``bolt`` (Blagonravov's reduced mass, relative to the gun); the carrier itself is body 5 of the
-robot. Lagrange's equations (eq. 1) of T, Pi, D and Q are formed symbolically by
+``bolt`` (Blagonravov's reduced mass, relative to the gun) plus their momentum's cross term with
+the gun's motion, v_G . v_rel sum m_i K_i (designopt.model.mechanism.driven_momentum_ratio), so
+that they move with the robot in the inertial frame; the carrier itself is body 5 of the robot. Lagrange's equations (eq. 1) of T, Pi, D and Q are formed symbolically by
 designopt.model.lagrange; qddot = M^-1 (Q - bias) (eq. 11).
 
 State x = [t, w (weapon), q, qdot, impulse of the external gas force along X0 (N s),
@@ -93,7 +94,7 @@ def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duratio
     mech = weapon.mechanism
     b = rm.index("bolt")
     X, V = rm.q[b], rm.qdot[b]
-    T_parts = 0.5 * (mech_model.reduced_mass(X, mech) - mech.carrier_mass_kg) * V ** 2
+    T_parts = driven_parts_energy(rm, mech)
     Fb, Fc = ca.SX.sym("F_barrel"), ca.SX.sym("F_carrier")
     eom = rm.eom(rm.generalized_force(Fb, Fc), T_extra=T_parts)
     qddot = ca.solve(eom.M, eom.Q - eom.bias)
@@ -181,6 +182,25 @@ def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duratio
                           compile=compile)
 
     return CoupledModel(rm, weapon, system, states, x0, q_rest, rest, signal_fns, sig_names, order, duration_s, p)
+
+
+def driven_parts_energy(robot: robot_model.RobotModel, mech) -> ca.SX:
+    """Kinetic energy of the carrier's driven parts beyond the gun body's (their mass is in body 4).
+
+    Blagonravov's reduced mass relative to the gun, (M(X) - m_5) V^2 / 2 (Section 2.1), and, with
+    ``driven_parts_momentum: inertial``, the cross term of their momentum with the gun's motion,
+    v_G . v_rel sum m_i K_i (designopt.model.mechanism.driven_momentum_ratio; v_G the velocity of
+    the gun-body point at the carrier, v_rel the carrier's relative to it, world axes), so the
+    parts carry the robot's motion and pass on theirs: without it a moving robot saw them as
+    massless (issue 17).
+    """
+    X, V = robot.q[robot.index("bolt")], robot.qdot[robot.index("bolt")]
+    T = 0.5 * (mech_model.reduced_mass(X, mech) - mech.carrier_mass_kg) * V ** 2
+    if mech.driven_parts_momentum == "inertial":
+        v_gun = robot.gun_point_jacobian_at_carrier @ robot.qdot
+        v_rel = ca.jacobian(robot.carrier_point, robot.q) @ robot.qdot - v_gun
+        T += mech_model.driven_momentum_ratio(X, mech) * ca.dot(v_gun, v_rel)
+    return T
 
 
 def signals_along(model: CoupledModel, traj, p) -> np.ndarray:

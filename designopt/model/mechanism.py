@@ -37,6 +37,9 @@ class DrivenPart:
     engaged_to_m: float = param(unit="m", doc="carrier travel at which it stops being driven", gt=0)
     resisting_force_N: float = param(unit="N", doc="force the part opposes to the motion (e.g. hammer spring), reduced by K_i / eta_i",
                                      default=0.0, ge=0)
+    motion: Literal["translation", "rotation"] = param(
+        doc="translation: the part slides along the bore with K_i times the carrier's velocity (it carries linear "
+            "momentum); rotation: it turns (mass_kg = J_i / r_i^2), energy but no linear momentum", default="translation")
     resists: Literal["rearward", "forward", "both"] = param(
         doc="stroke on which the force acts: rearward (hammer cocking), forward (feeding a round), both",
         default="both")
@@ -66,6 +69,11 @@ class Mechanism:
     friction_N: float = param(unit="N", doc="guide (Coulomb) friction force on the carrier", default=0.0, ge=0)
     friction_speed_m_s: float = param(unit="m/s", doc="speed over which friction is smoothed", default=0.05, gt=0)
     smoothing_m: float = param(unit="m", doc="travel over which a driven part engages", default=5e-4, gt=0)
+    driven_parts_momentum: Literal["inertial", "relative"] = param(
+        doc="relative: only the driven parts' kinetic energy relative to the gun (Blagonravov's reduced mass "
+            "alone, the paper's Section 2.1 form: the parts neither feel nor pass on the robot's motion); "
+            "inertial: they move with the robot in the inertial frame (their momentum's cross term with the gun's "
+            "motion, driven_momentum_ratio; shooting transcription only)", default="relative")
     lock_time_s: float = param(unit="s", doc="automatic fire: from the carrier in battery to the next ignition "
                                              "(locking, hammer fall, primer)", gt=0, le=0.05)
 
@@ -82,6 +90,22 @@ def reduced_mass(travel, mech: Mechanism):
     for part in mech.driven_parts:
         m = m + part.mass_kg * part.transmission_ratio ** 2 / part.efficiency * engagement(travel, part, mech)
     return m
+
+
+def driven_momentum_ratio(travel, mech: Mechanism):
+    """sum m_i K_i over the engaged parts (kg): the driven parts' momentum relative to the gun per
+    unit carrier velocity relative to the gun. Their kinetic energy in the inertial frame,
+    1/2 sum m_i |v_G + K_i v_rel|^2 with v_G the gun's velocity and v_rel the carrier's relative
+    to it, holds besides the reduced mass's 1/2 (M(X) - m_5) V^2 and the gun body's own share
+    (the parts' mass is in body 4 of Table 2) the cross term v_G . v_rel sum m_i K_i, by which
+    the parts carry the robot's motion and pass on theirs (designopt.model.coupled). The
+    efficiency eta_i is a loss of the transmission, not a mass: momentum takes m_i K_i. A rotating
+    part (``motion: rotation``) has energy but no linear momentum."""
+    ratio = 0
+    for part in mech.driven_parts:
+        if part.motion == "translation":
+            ratio = ratio + part.mass_kg * part.transmission_ratio * engagement(travel, part, mech)
+    return ratio
 
 
 def return_spring_force(travel, mech: Mechanism):

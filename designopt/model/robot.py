@@ -514,6 +514,29 @@ class RobotModel:
         return ca.Function(name, [self.q, self.qdot], list(exprs.values()), ["q", "qdot"], list(exprs))
 
 
+def _steiner(r) -> ca.SX:
+    """Inertia of a unit point mass at r about the origin: |r|^2 E - r r^T (kg m^2 per kg)."""
+    return ca.dot(r, r) * ca.SX.eye(3) - r @ r.T
+
+
+def carve_out_point_masses(mass, cg, inertia, points):
+    """(mass, centre of mass, inertia about it) of a rigid body with point masses taken out.
+
+    ``mass`` (kg), ``cg`` (3x1, m) and ``inertia`` (3x3 about cg, kg m^2) describe the body with
+    the points included; ``points`` lists (m_i, r_i) in the same axes. Mass, first moment
+    m c - sum m_i r_i and second moment about the origin (parallel-axis theorem, I_O = I_c +
+    m (|c|^2 E - c c^T)) are each reduced by the points', so that the remainder plus the points
+    is exactly the given body (eq. 2's T of the pair equals the body's for a common motion).
+    """
+    if not points:
+        return mass, cg, inertia
+    rest_mass = mass - sum(m for m, _ in points)
+    first = mass * cg - sum((m * r for m, r in points), ca.SX.zeros(3))
+    rest_cg = first / rest_mass
+    about_origin = inertia + mass * _steiner(cg) - sum((m * _steiner(r) for m, r in points), ca.SX.zeros(3, 3))
+    return rest_mass, rest_cg, about_origin - rest_mass * _steiner(rest_cg)
+
+
 def build_robot(robot: RobotParams, ground: GroundParams, *, azimuth_rad: float, elevation_rad: float,
                 sym=ca.SX) -> RobotModel:
     """The robot-weapon model at a constant azimuth and elevation (rad), as SX expressions."""
@@ -547,13 +570,21 @@ def build_robot(robot: RobotParams, ground: GroundParams, *, azimuth_rad: float,
     front, rear = robot.suspension.front, robot.suspension.rear
     units = {"front_left": front, "front_right": front, "rear": rear}
     hub_mass = {u: units[u].hub_mass_kg for u in UNITS if units[u].hub_mass_kg is not None}
-    # Table 2's platform includes its wheels: unsprung hub masses are moved out of it (its centre
-    # of mass and inertia kept, an approximation of order m_hub / m_platform)
-    platform_mass = b.platform.mass_kg - sum(hub_mass.values())
+    half, r_w = geo.track_m / 2, geo.wheel_radius_m
+    # where each hub sits in platform axes at the unit's free length (s = 0)
+    hub_at = {"front_left": ca.vertcat(geo.front_axle_x_m, half, r_w),
+              "front_right": ca.vertcat(geo.front_axle_x_m, -half, r_w),
+              "rear": ca.vertcat(geo.rear_axle_x_m, 0, r_w)}
+    # Table 2's platform includes its wheels: the unsprung hub masses are carved out of its mass,
+    # first and second moments, so that platform plus hubs is Table 2's body 1 (issue 17)
+    platform_mass, platform_cg, platform_inertia = carve_out_point_masses(
+        b.platform.mass_kg, ca.vertcat(*b.platform.cg_m),
+        ca.diag(ca.vertcat(b.platform.Jx_kg_m2, b.platform.Jy_kg_m2, b.platform.Jz_kg_m2)),
+        [(hub_mass[u], hub_at[u]) for u in hub_mass])
 
     recoil, bolt = c["recoil"], c["bolt"]
     bodies = [
-        RigidBody("platform", platform_mass, b.platform.inertia, r1 + R1 @ ca.vertcat(*b.platform.cg_m), R1),
+        RigidBody("platform", platform_mass, platform_inertia, r1 + R1 @ platform_cg, R1),
         RigidBody("yaw_mechanism", b.yaw_mechanism.mass_kg, b.yaw_mechanism.inertia,
                   r1 + R2 @ ca.vertcat(*b.yaw_mechanism.cg_m), R2),
         RigidBody("pitch_mechanism", b.pitch_mechanism.mass_kg, b.pitch_mechanism.inertia,
@@ -573,13 +604,11 @@ def build_robot(robot: RobotParams, ground: GroundParams, *, azimuth_rad: float,
     # --- supports ------------------------------------------------------------------------
     # Each unit's hub: with a hub mass, its travel s along the platform's z axis is a coordinate;
     # massless, s = 0 here and the split below finds it. Contact points at the unit's free length.
-    half, r_w = geo.track_m / 2, geo.wheel_radius_m
     guide = R1[:, 2]
     travel = {u: c[f"{u}_hub"] for u in UNITS}
     R_beam = kin.rot_z(c["yaw"]) @ kin.rot_y(c["pitch"])  # the rear beam stays level in roll
-    front_hub = {side: r1 + R1 @ ca.vertcat(geo.front_axle_x_m, y, r_w) + travel[f"front_{side}"] * guide
-                 for side, y in (("left", half), ("right", -half))}
-    rear_hub = r1 + R1 @ ca.vertcat(geo.rear_axle_x_m, 0, r_w) + travel["rear"] * guide  # the beam's pivot
+    front_hub = {side: r1 + R1 @ hub_at[f"front_{side}"] + travel[f"front_{side}"] * guide for side in ("left", "right")}
+    rear_hub = r1 + R1 @ hub_at["rear"] + travel["rear"] * guide  # the beam's pivot
     rear_mid = rear_hub - R_beam @ ca.vertcat(0, 0, r_w)
     contacts = {
         "front_left": front_hub["left"] - R1 @ ca.vertcat(0, 0, r_w),

@@ -106,7 +106,7 @@ import casadi as ca
 import numpy as np
 
 from designopt.config import Config
-from designopt.model import dispersion
+from designopt.model import coupled, dispersion
 from designopt.robot_run import build_robot_model, simulate
 from designopt.schema import replace_path
 from designopt.symbolic import symbolic_config
@@ -167,7 +167,10 @@ class ReducedRobot:
         self.free = [i for i in range(rm.n) if i != self.bolt]
         self.names = [rm.coordinates[i] for i in self.free]
         F_barrel, F_carrier = ca.SX.sym("F_barrel"), ca.SX.sym("F_carrier")
-        eom = rm.eom(rm.generalized_force(F_barrel, F_carrier))
+        # the driven parts' energy, with their momentum's cross term on the free rows (the
+        # carrier's travel prescribed, their relative energy alone would touch only its row)
+        eom = rm.eom(rm.generalized_force(F_barrel, F_carrier),
+                     T_extra=coupled.driven_parts_energy(rm, cfg_sym.weapon.mechanism))
         momentum = (eom.M @ rm.qdot)[self.free]
         rate = (ca.gradient(eom.T, rm.q) - eom.K - eom.damping + eom.Q)[self.free]
         self._carrier_work = ca.Function("carrier_on_free_rows", [rm.q, rm.qdot, p],

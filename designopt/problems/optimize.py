@@ -100,6 +100,10 @@ def check_design(cfg: Config, file: str) -> None:
                                                      or limits.natural_frequency_max_Hz is not None):
         raise ConfigError(file, "design.transcription", "collocation", "shooting with natural-frequency bounds",
                           reason="natural-frequency bounds are implemented in the shooting transcription only")
+    if cfg.design.transcription == "collocation" and cfg.weapon.mechanism.driven_parts_momentum == "inertial":
+        raise ConfigError(file, "weapon.mechanism.driven_parts_momentum", "inertial", "relative with collocation",
+                          reason="the collocation's reduced model prescribes the carrier's travel and does not "
+                                 "transcribe the driven parts' momentum yet; use design.transcription: shooting")
     if cfg.design.scenarios:
         from designopt.problems.robust import check_scenarios
         check_scenarios(cfg, file)
