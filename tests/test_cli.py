@@ -412,6 +412,7 @@ def test_json_stdout_is_exactly_summary_json(weapon_run):
     assert "run directory" in weapon_run.result.stderr  # the human report moved to stderr
 
 
+@pytest.mark.slow
 def test_summary_has_the_metrics_and_provenance(weapon_run):
     s = weapon_run.summary
     assert set(SUMMARY_KEYS) <= s.keys()

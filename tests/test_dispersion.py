@@ -258,6 +258,7 @@ def test_design_model_dispersion_equals_simulate(burst2, design2):
     assert summary["muzzle_error_rad_by_round"] == pytest.approx(run.metrics["muzzle_error_rad"], rel=1e-5)
 
 
+@pytest.mark.slow
 def test_simulate_muzzle_error_is_the_haversine_of_its_angle_errors(burst2):
     """At 15 deg elevation `simulate`'s muzzle error is the angle between the bore lines, the
     haversine of its own elevation and azimuth errors from rest (the rest elevation is 15 deg plus

@@ -235,6 +235,7 @@ def test_pareto_rejects_bad_input_without_writing(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.slow
 def test_three_objective_study(tmp_path):
     """Pitch, muzzle error and recoil travel by the mount damper: the anchors minimize their own
     objective over every point; each grid point meets its bounds or is reported infeasible; the

@@ -260,6 +260,7 @@ def test_robust_optimum_worst_case_is_no_worse_than_the_nominal_optimum_by_simul
     assert not cmp["robust"]["violated"]
 
 
+@pytest.mark.slow
 def test_mean_mode_averages_the_scenario_objectives(problem):
     """robust: mean: the NLP's f is the average of the scenarios' objectives (no epigraph t)."""
     mean = copy.copy(problem)
