@@ -1,0 +1,73 @@
+"""Cost of one exact design gradient on the flagship design problem, in simulations.
+
+Run: python benchmarks/design_gradient.py [--rounds 1] [--duration 0.1] [--repeats 3]
+
+The flagship's design model (configs/burst3_optimize.yaml: 4 design variables, the peak grid at
+0.5 ms) at a reduced scale by default (1 round, 0.1 s: "1/3 scale"); --rounds 3 --duration 0.3
+is the flagship itself. Measured, each a median over --repeats new design points (1 % steps, so
+that every evaluation runs the numeric pass again): the value (one numeric pass: the hybrid
+simulation, the located peaks, the grid states) and the exact Jacobian (forward sensitivities
+through the graph), and their ratio, the gradient's cost in simulations. The first evaluation
+(graph and integrator construction) is reported apart. No assertion is made on any time.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from designopt.config import load_config  # noqa: E402
+from designopt.problems.design import DesignModel  # noqa: E402
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--config", default=str(ROOT / "configs" / "burst3_optimize.yaml"))
+    ap.add_argument("--rounds", type=int, default=1)
+    ap.add_argument("--duration", type=float, default=0.1)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--compiled", action="store_true",
+                    help="keep the config's integration.compile (default: interpreted, so that the measurement "
+                         "includes no C build and compares with an interpreted reference)")
+    args = ap.parse_args()
+    print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f} at start")
+    overrides = [f"firing.rounds={args.rounds}", f"simulation.duration_s={args.duration}"]
+    cfg, _ = load_config(args.config, overrides + ([] if args.compiled else ["integration.compile=false"]))
+    paths = [v.path for v in cfg.design.variables]
+    t = time.perf_counter()
+    dm = DesignModel.build(cfg, paths)
+    grid = DesignModel.peak_grid(args.duration, cfg.design.peak_grid_s)
+    F = dm.metric_function(args.rounds, grid)
+    build = time.perf_counter() - t
+    t = time.perf_counter()
+    F(dm.theta)
+    F.jacobian_at(dm.theta)
+    first = time.perf_counter() - t
+    values, jacobians = [], []
+    for k in range(1, args.repeats + 1):
+        theta = dm.theta * (1 + 0.01 * k)
+        t = time.perf_counter()
+        F(theta)
+        values.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        J = F.jacobian_at(theta)
+        jacobians.append(time.perf_counter() - t)
+    v, j = statistics.median(values), statistics.median(jacobians)
+    print(f"design model: {len(paths)} variables, {args.rounds} round(s), {args.duration} s, {len(grid)} grid times, "
+          f"{F.n_out} outputs; compile {cfg.integration.compile}")
+    print(f"build {build:.1f} s; first value + Jacobian (graph construction) {first:.1f} s")
+    print(f"value (one simulation) median {v:.2f} s; exact Jacobian median {j:.2f} s = {j / v:.2f} simulations "
+          f"(gradient with its value: {(v + j) / v:.2f}); load average {os.getloadavg()[0]:.2f} at the end")
+    print(f"Jacobian finite: {bool(np.all(np.isfinite(J)))}")
+
+
+if __name__ == "__main__":
+    main()
