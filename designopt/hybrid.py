@@ -54,7 +54,9 @@ _CC = "gcc"
 _CFLAGS = ("-O2", "-fPIC", "-shared")
 #: what ``_dae_source`` generates (part of the cache key: change it when the generated code changes)
 _RECIPE = "dae + blockwise jac + fwd1, v1"
-#: seconds one library of the coupled model takes to build (the estimate the first build announces)
+#: seconds one library of the coupled model takes to build on an idle 2-core machine (the estimate
+#: the first build announces: the six phases' libraries took 155 s cold at -O2 in an earlier
+#: measurement; beside the test suite, three took 809 s)
 _BUILD_ESTIMATE_S = 60
 
 
@@ -386,7 +388,7 @@ class HybridSystem:
         return p, {"x": xs, "p": ca.vertcat(p, dur), "ode": dur * f / scale}
 
     def _compile_daes(self) -> dict[str, Optional[ca.Function]]:
-        """Every phase's integrator DAE compiled to C and loaded by ``casadi.external``.
+        """Every phase's integrator DAE compiled to C (``_CFLAGS``) and loaded by ``casadi.external``.
 
         A library is named by a hash of what its C source is generated from (the serialized DAE,
         the code-generation recipe ``_RECIPE``, casadi version, machine, compiler and flags), so
@@ -428,9 +430,10 @@ class HybridSystem:
                 started = time.perf_counter()
                 # one line: what is built and for how long, completed by the time it took
                 print(f"designopt: compiling {len(todo)} right-hand side librar{'y' if len(todo) == 1 else 'ies'} "
-                      f"of this model to C ({Path(exe).name} {_CFLAGS[0]}, {workers} at a time, about "
-                      f"{_BUILD_ESTIMATE_S * math.ceil(len(todo) / workers):.0f} s on an idle 2-core machine, "
-                      f"once: cached in {cache}) ...", end="", file=sys.stderr, flush=True)
+                      f"of this model to C ({Path(exe).name} {_CFLAGS[0]}, {workers} at a time, roughly "
+                      f"{_BUILD_ESTIMATE_S * math.ceil(len(todo) / workers):.0f} s on an idle 2-core machine and "
+                      f"several times that under load; once: cached in {cache}) ...", end="", file=sys.stderr,
+                      flush=True)
                 with ThreadPoolExecutor(max_workers=workers) as pool:
                     jobs = {fname: pool.submit(_build_locked, exe, fd, lib) for fname, (fd, lib, _) in todo.items()}
                 for fname, (_, lib, names) in todo.items():
