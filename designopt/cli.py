@@ -1,7 +1,8 @@
 """designopt command line: a thin table of subcommands over the library.
 
 Exit status: 0 success, 2 bad input (config, arguments, run directory), 3 a failed computation
-(integrator, event search), 4 an optimizer that did not converge; 130 on Ctrl-C.
+(integrator, event search), 4 an optimizer that did not converge; 130 on Ctrl-C (SIGINT), 143 on
+SIGTERM.
 """
 from __future__ import annotations
 
@@ -10,10 +11,11 @@ import json
 import sys
 from pathlib import Path
 
-from designopt import __version__
+from designopt import __version__, interrupts
 from designopt.config import load_config
 from designopt.export_cmd import FORMATS
 from designopt.hybrid import SimulationError
+from designopt.model.robot import CannotStand
 from designopt.rundir import RunDir, RunDirError, prepare_run_dir
 from designopt.schema import ConfigError
 
@@ -91,9 +93,9 @@ def cmd_calibrate(args) -> int:
 
 
 def cmd_simulate(args) -> int:
-    from designopt.robot_run import require_robot
+    from designopt.robot_run import require_standing
     from designopt.simulate_cmd import run_simulate_command
-    _run_command(args, run_simulate_command, require_robot)
+    _run_command(args, run_simulate_command, require_standing)
     return 0
 
 
@@ -140,21 +142,25 @@ def cmd_export(args) -> int:
 
 
 def cmd_check(args) -> int:
-    from designopt.robot_run import check_report, require_robot
+    from designopt.robot_run import check_report, require_standing
     overrides = list(args.overrides)
     cfg, _ = load_config(args.config, overrides)
-    require_robot(cfg, str(args.config))
-    try:
-        report = check_report(cfg)
-    except ValueError as err:  # the robot cannot stand
-        raise CommandFailed(f"check: {err}", status=2) from None
+    require_standing(cfg, str(args.config))
+    report = check_report(cfg)
     if args.json:
         print(json.dumps({k: v for k, v in report.items() if k != "text"}, indent=2))
     else:
         print(report["text"])
         print("sanity: " + ", ".join(f"{k} = {v}" for k, v in report["sanity"].items()))
+    failed = [k for k, v in report["sanity"].items() if v is False]
+    if failed:   # a robot outside the paper's envelope is bad input, not a result
+        raise CommandFailed(f"{args.config}: sanity check failed: {', '.join(failed)} (see the report above; "
+                            "a length in mm or a stiffness in N/mm?)", status=2)
     return 0
 
+
+#: exceptions `main` turns into one line and an exit status (everything else is a bug)
+_ANTICIPATED = (ConfigError, RunDirError, SimulationError, CommandFailed, CannotStand, OSError)
 
 COMMANDS = {
     "weapon": (cmd_weapon, "the weapon's firing cycle on a rigid mount"),
@@ -202,13 +208,29 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _report_bugs(command, args) -> int:
+    """Run a command; an exception no branch of `main` anticipates is a bug in designopt: its
+    traceback, then a line asking for a report (exit 1)."""
+    try:
+        return command(args)
+    except _ANTICIPATED:
+        raise
+    except Exception:
+        import traceback
+        traceback.print_exc()
+        print(f"designopt {__version__}: this is a bug in designopt, not in your input; please report it with the "
+              f"command line ({' '.join(args.argv)}) and the config", file=sys.stderr)
+        return 1
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     parser = build_parser()
     args = parser.parse_args(argv)
     args.argv = ["designopt", *argv]
     try:
-        return COMMANDS[args.command][0](args)
+        # SIGINT and SIGTERM stop the command wherever it is (designopt.interrupts)
+        return _report_bugs(interrupts.guarded(COMMANDS[args.command][0]), args)
     except (ConfigError, RunDirError) as err:
         print(f"designopt: {err}", file=sys.stderr)
         return 2
@@ -218,9 +240,15 @@ def main(argv=None) -> int:
     except CommandFailed as err:
         print(f"designopt: {err}", file=sys.stderr)
         return err.status
-    except KeyboardInterrupt:
-        print("designopt: interrupted; files already written are complete (atomic writes)", file=sys.stderr)
-        return 130
+    except CannotStand as err:   # a rest state lost after the up-front check (e.g. a robust scenario's ground)
+        print(f"designopt: {args.config}: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:   # the file system, not the model: one line
+        print(f"designopt: file system error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt as err:   # 130 for SIGINT, 143 for SIGTERM; the line says what was saved
+        print(f"designopt: {interrupts.message(err)}", file=sys.stderr)
+        return interrupts.exit_status(err)
 
 
 if __name__ == "__main__":

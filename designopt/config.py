@@ -102,7 +102,7 @@ class Calibration:
                                                       "weapon parameters) instead of targets", default=())
     weights: dict[str, float] = param(doc="metric name -> weight of its squared relative error", default={}, ge=0)
     max_iter: int = param(doc="IPOPT iteration limit", default=100, ge=1)
-    tol: float = param(unit="-", doc="IPOPT tolerance (dual infeasibility of the scaled least-squares problem)", default=1e-6, gt=0)
+    tol: float = param(unit="-", doc="IPOPT tolerance (dual infeasibility of the scaled least-squares problem)", default=1e-6, gt=0, le=1)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -131,16 +131,16 @@ OBJECTIVE_TERMS += DISPERSION_TERMS
 class DesignConstraints:
     recoil_travel_max_m: Optional[float] = param(
         unit="m", doc="largest recoil travel of the gun on its mount from rest, through the run (elastic mount)",
-        default=None, gt=0)
+        default=None, gt=0, le=0.2)
     suspension_travel_max_m: Optional[float] = param(
         unit="m", doc="largest travel of every suspension unit from its static compression, through the run",
-        default=None, gt=0)
+        default=None, gt=0, le=0.5)
     static_sinkage_max_m: Optional[float] = param(
-        unit="m", doc="largest static ground sinkage under any wheel ((load / k_z)^(2/3), eq. 19)", default=None, gt=0)
+        unit="m", doc="largest static ground sinkage under any wheel ((load / k_z)^(2/3), eq. 19)", default=None, gt=0, le=0.5)
     natural_frequency_min_Hz: Optional[float] = param(
-        unit="Hz", doc="every natural frequency of the robot at rest (bolt held) at least this", default=None, gt=0)
+        unit="Hz", doc="every natural frequency of the robot at rest (bolt held) at least this", default=None, gt=0, le=1000)
     natural_frequency_max_Hz: Optional[float] = param(
-        unit="Hz", doc="every natural frequency of the robot at rest (bolt held) at most this", default=None, gt=0)
+        unit="Hz", doc="every natural frequency of the robot at rest (bolt held) at most this", default=None, gt=0, le=1000)
 
     def check(self) -> None:
         lo, hi = self.natural_frequency_min_Hz, self.natural_frequency_max_Hz
@@ -161,8 +161,8 @@ class MultiStart:
 class CollocationOptions:
     degree: int = param(doc="Radau collocation points per element", default=3, ge=1, le=9)
     shot_element_s: float = param(unit="s", doc="element length around each shot (ignition to the end of the gas "
-                                                "after-effect) and at the carrier's impacts", default=2.5e-4, gt=0)
-    element_s: float = param(unit="s", doc="element length elsewhere", default=2e-3, gt=0)
+                                                "after-effect) and at the carrier's impacts", default=2.5e-4, gt=0, le=0.01)
+    element_s: float = param(unit="s", doc="element length elsewhere", default=2e-3, gt=0, le=0.1)
     refresh_max: int = param(doc="outer passes: re-simulate the full coupled model at the collocation optimum and "
                                  "re-solve with its weapon forces. Each pass moves a positive variable by at most a factor "
                                  "1 + r (r from 0.25, doubled while the reduced model predicts well): a move of 10x "
@@ -196,7 +196,7 @@ class Design:
                                           "extreme spread and mean radius on the target, mm; 2 rounds or more)",
                                      default={"pitch": 1.0, "x": 1.0}, ge=0)
     wheel_load_margin_N: float = param(unit="N", doc="every wheel keeps at least this load through the burst (no lift-off)",
-                                       default=20.0, ge=0)
+                                       default=20.0, ge=0, le=1e4)
     constraints: DesignConstraints = section_field(doc="further limits on the design", default=DesignConstraints())
     transcription: Literal["shooting", "collocation"] = param(
         doc="shooting: the full coupled model through CVODES/IDAS with exact sensitivities; collocation: direct "
@@ -210,7 +210,7 @@ class Design:
                       "(its gap to the true peak is about (pi f dt)^2 / 2 of it at frequency f: 0.1 % at 20 Hz and "
                       "0.5 ms). null: one constraint per side on the largest located extremum, exact but not "
                       "differentiable where the largest extremum changes (from one round's or swing's to another's), "
-                      "which stalls IPOPT at an optimum where two peaks are equal", default=None, gt=0)
+                      "which stalls IPOPT at an optimum where two peaks are equal", default=None, gt=0, le=0.1)
     max_iter: int = param(doc="IPOPT iteration limit", default=40, ge=1)
     hessian: Literal["limited-memory", "finite-difference"] = param(
         doc="shooting's Hessian of the Lagrangian: limited-memory (IPOPT's L-BFGS; one simulation and one exact "
@@ -218,14 +218,14 @@ class Design:
             "Jacobians per iteration for n design variables; for smooth problems: where the active peak or a "
             "contact kink changes within a difference step, the differenced Jacobian jumps and is no Hessian)",
         default="limited-memory")
-    tol: float = param(unit="-", doc="IPOPT tolerance (the scaled NLP's optimality error)", default=1e-4, gt=0)
+    tol: float = param(unit="-", doc="IPOPT tolerance (the scaled NLP's optimality error)", default=1e-4, gt=0, le=1)
     acceptable_tol: Optional[float] = param(
         unit="-", doc="IPOPT stops at an 'acceptable' point (status Solved_To_Acceptable_Level, reported as such) when "
                       "this tolerance holds for 3 iterations and the objective changes by less than "
                       "acceptable_obj_change_tol (null: 10 tol). Gradients through an adaptive integrator are accurate "
                       "to about its tolerance, which bounds what tol can reach", default=None, gt=0)
     acceptable_obj_change_tol: float = param(unit="-", doc="relative objective change per iteration below which an "
-                                                           "acceptable point is taken", default=1e-5, gt=0)
+                                                           "acceptable point is taken", default=1e-5, gt=0, le=1)
     scenarios: tuple[Scenario, ...] = section_field(
         doc="robust design: ground / aim / firing cases (config overrides by key path); every constraint holds in "
             "each, and the objective is `robust` over them (each scenario's objective normalized by the baseline "

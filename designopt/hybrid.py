@@ -44,10 +44,13 @@ from typing import Optional, Sequence
 import casadi as ca
 import numpy as np
 
+from designopt import interrupts
+
 
 #: the event search integrates a phase in this many chunks of its maximum duration, stopping at the
 #: first chunk with a crossing (so it never integrates far past the event)
 _CHUNKS = 10
+NOISE = 10
 
 #: C compiler and flags for ``compile=True`` (the compiler may be overridden by $DESIGNOPT_CC)
 _CC = "gcc"
@@ -146,6 +149,41 @@ class Trajectory:
 
     def x_peaks(self) -> np.ndarray:
         return np.column_stack([pk.x for pk in self.peaks]) if self.peaks else np.zeros((self.x.shape[0], 0))
+
+
+#: what a row of ``OutputRows`` is (history.csv's ``row_kind`` column): a sample of the flow, the
+#: state at an event before its transition (the end of a segment, evaluated with the ending phase's
+#: equations), the state after it (the start of the next segment, with the next phase's), a
+#: located extremum
+ROW_SAMPLE, ROW_BEFORE, ROW_AFTER, ROW_EXTREMUM = 0, 1, 2, 3
+
+
+@dataclass
+class OutputEvent:
+    """An event (a segment's end) or a located extremum, with its rows in ``OutputRows``."""
+
+    kind: str          # "event" (a phase's guard), "split" (a split guard, the phase goes on), "extremum"
+    name: str          # the phase it ends, or the extremum's name
+    t: float
+    segment: int       # the segment it ends, or the extremum's segment
+    row_before: int
+    row_after: int     # the row after the transition (row_before for extrema and the run's end)
+    value: float = math.nan   # an extremum's located value
+
+
+@dataclass
+class OutputRows:
+    """A trajectory as the rows of an output table (``HybridSystem.output_rows``): ascending times,
+    every event as two rows at the same time (before and after its transition), every located
+    extremum as a row, and samples dense enough that the trapezoid over the rows reproduces the
+    increments of the chosen states (the impulses)."""
+
+    t: np.ndarray           # (n,)
+    x: np.ndarray           # (n_x, n)
+    segment: np.ndarray     # (n,) the segment whose phase's equations hold at the row (for signals)
+    kind: np.ndarray        # (n,) ROW_SAMPLE, ROW_BEFORE, ROW_AFTER or ROW_EXTREMUM
+    events: list            # OutputEvent, in time order
+    refined: int = 0        # samples added to the numeric pass's
 
 
 def _blockwise_jacobian(g: ca.Function, ins, outs) -> ca.Function:
@@ -307,6 +345,7 @@ class HybridSystem:
         self._end = _Lazy(lambda name: self._factory[name]["end"]())
         self._search = _Lazy(lambda name: self._factory[name]["search"]())
         self._short = _Lazy(lambda name: self._factory[name]["short"]())
+        self._refine: dict[tuple[str, int], ca.Function] = {}   # (phase, parts) -> output refinement
         self._chunk: dict[str, float] = {}
         self._rate: dict[str, ca.Function] = {}
         self._peak_rate: dict[tuple[str, str], ca.Function] = {}
@@ -345,6 +384,10 @@ class HybridSystem:
                 "search": lambda: make(f"{ph.name}_search", grid, n_search, strict=False),
                 # refinements: a finer mesh is tried where Newton fails on the coarse one (contact onsets)
                 "short": lambda: [make(f"{ph.name}_short{i}", [1.0], max(n_search, 2) * 4 ** i) for i in range(3)],
+                # output refinement (``output_rows``): one sample interval in m equal parts, on a mesh
+                # as fine as the short integrators' finest per part
+                "refine": lambda m: make(f"{ph.name}_refine{m}", list(np.linspace(0, 1, m + 1)[1:]),
+                                         m * max(n_search, 2) * 16),
             }
         else:
             opts = {"reltol": self.rtol, "abstol": self.atol, "max_num_steps": 100_000,
@@ -363,6 +406,9 @@ class HybridSystem:
                 "piece": lambda span: make("piece", [1.0], dict(opts, max_step_size=ph.max_step_s / span)),
                 "search": lambda: make("search", grid, search_opts),
                 "short": lambda: [make("short", [1.0], {k: v for k, v in opts.items() if k != "max_step_size"})],
+                # output refinement (``output_rows``): one sample interval, states at m equal parts of it
+                "refine": lambda m: make(f"refine{m}", list(np.linspace(0, 1, m + 1)[1:]),
+                                         {k: v for k, v in opts.items() if k != "max_step_size"}),
             }
         self._chunk[ph.name] = chunk
         xp = ca.SX.sym("x", self.n_x)
@@ -462,11 +508,13 @@ class HybridSystem:
         candidates = self._short[name] if short else [self._search[name] if search else self._end[name]]
         args = dict(x0=np.asarray(x0) / self.x_scale, p=np.concatenate([np.asarray(p).ravel(), [duration]]))
         failure = None
+        interrupts.check()   # a signal CasADi turned into a failed evaluation stops the simulation here
         for F in candidates:   # collocation: coarse mesh first, finer where Newton fails
             try:
                 res = F(**args)
                 break
             except RuntimeError as err:
+                interrupts.check()   # a signal aborted the integration: not a failure of the model
                 failure = err
         else:
             raise SimulationError(
@@ -727,6 +775,121 @@ class HybridSystem:
                              + h01 * x_nodes[:, j + 1] + h11 * h * f_nodes[:, j + 1])
         return out
 
+    # -- output rows ---------------------------------------------------------------------------
+    def output_rows(self, traj: Trajectory, p, resolve: Sequence[int] = (), *, rtol: float = 1e-5,
+                    parts: int = 4, max_levels: int = 10) -> OutputRows:
+        """The rows of an output table of ``traj`` (history.csv; the graph never reads them).
+
+        * Each segment runs from its start, the state after the previous event's transition
+          (ROW_AFTER), to the state at its event before the transition (ROW_BEFORE): every event is
+          two rows at the same time, and signals evaluated row by row with their segment's phase
+          show the jump that a transition or a change of equations makes there.
+        * Each located extremum (``traj.peaks``) is a row of its segment (ROW_EXTREMUM).
+        * Samples are added where the numeric pass's grid does not resolve the flow. For each state
+          i in ``resolve`` (impulse quadratures, whose rates are forces; velocities, whose rates are
+          accelerations) the trapezoid over the rows must reproduce its increment over every
+          segment: sum_j |dx_ij - h_j (f_ij + f_ij+1) / 2| <= rtol x (its total variation over the
+          segment), counting per interval only what exceeds the integration's own noise, 10
+          (rtol_int |x_i| + atol_int scale_i). The intervals with the largest defects are cut into
+          ``parts`` equal pieces, integrated from their left state, until that holds (at most
+          ``max_levels`` rounds). A contact pulse (the carrier's front-stop impact lasts ~0.1 ms
+          against 0.125 ms samples in the lock phase) gets hundreds of rows, smooth stretches none;
+          the trapezoid error of a sampled pulse falls as h^2, and so does the error of its sampled
+          peak.
+        """
+        p = np.asarray(p, dtype=float).ravel()
+        resolve = np.asarray(list(resolve), dtype=int)
+        peaks_of: dict[int, list[PeakHit]] = {}
+        for pk in traj.peaks:
+            peaks_of.setdefault(pk.segment, []).append(pk)
+        ts, xs, segs, kinds, events = [], [], [], [], []
+        rows, added, last = 0, 0, len(traj.segments) - 1
+        for k, seg in enumerate(traj.segments):
+            cols = np.nonzero(traj.phase_index == k)[0]
+            if k == 0:
+                cols = cols[1:]   # column 0 is the initial state, the first segment's start
+            t_k = np.concatenate([[seg.t_start], traj.t[cols]])
+            x_k = np.hstack([seg.x_start[:, None], traj.x[:, cols]])
+            n_0 = t_k.size
+            if resolve.size:
+                t_k, x_k = self._resolve_segment(seg.phase, t_k, x_k, p, resolve, rtol, parts, max_levels)
+            added += t_k.size - n_0
+            kind_k = np.full(t_k.size, ROW_SAMPLE)
+            kind_k[0] = ROW_AFTER if k > 0 else ROW_SAMPLE
+            kind_k[-1] = ROW_BEFORE
+            hits = sorted(peaks_of.get(k, []), key=lambda pk: pk.t)
+            if hits:
+                t_hit = np.clip([pk.t for pk in hits], t_k[0], t_k[-1])
+                at = np.clip(np.searchsorted(t_k, t_hit, side="right"), 1, t_k.size - 1)
+                t_k = np.insert(t_k, at, t_hit)
+                x_k = np.insert(x_k, at, np.column_stack([pk.x for pk in hits]), axis=1)
+                kind_k = np.insert(kind_k, at, ROW_EXTREMUM)
+                for j, pk in enumerate(hits):
+                    row = rows + int(at[j]) + j
+                    events.append(OutputEvent("extremum", pk.name, float(t_hit[j]), k, row, row, float(pk.value)))
+            end = rows + t_k.size - 1
+            events.append(OutputEvent("event" if seg.ended_by == -1 else "split", seg.phase, float(t_k[-1]), k,
+                                      end, end + 1 if k < last else end))
+            ts.append(t_k); xs.append(x_k); segs.append(np.full(t_k.size, k)); kinds.append(kind_k)
+            rows += t_k.size
+        return OutputRows(np.concatenate(ts), np.hstack(xs), np.concatenate(segs), np.concatenate(kinds), events,
+                          added)
+
+    def _resolve_segment(self, phase: str, t, x, p, resolve, rtol: float, parts: int, max_levels: int):
+        """(t, x) of one segment with samples added until the trapezoid over them reproduces the
+        increments of the ``resolve`` states (``output_rows``)."""
+        rhs = self.phases[phase].rhs
+        scale = self.x_scale[resolve][:, None]
+        span = t[-1] - t[0]
+        for _ in range(max_levels):
+            h = np.diff(t)
+            if not h.size:
+                break
+            xr = x[resolve]
+            f = np.asarray(rhs.map(t.size)(x, p))[resolve]
+            dx = np.diff(xr, axis=1)
+            noise = NOISE * (self.rtol * np.maximum(np.abs(xr[:, :-1]), np.abs(xr[:, 1:])) + self.atol * scale)
+            excess = np.maximum(np.abs(dx - 0.5 * h * (f[:, :-1] + f[:, 1:])) - noise, 0.0)
+            excess[:, h <= 1e-12 * span] = 0.0   # nothing left to cut
+            target = rtol * np.abs(dx).sum(axis=1)
+            cut = np.zeros(h.size, dtype=bool)
+            for i in np.nonzero(excess.sum(axis=1) > target)[0]:
+                # the fewest worst intervals whose cutting leaves at most half the budget
+                order = np.argsort(excess[i])[::-1]
+                left = excess[i].sum() - np.cumsum(excess[i, order])
+                cut[order[:int(np.argmax(left <= 0.5 * target[i])) + 1]] = True
+            if not cut.any():
+                break
+            j = np.nonzero(cut)[0]
+            inner = self._integrate_parts(phase, x[:, j], p, h[j], parts)   # (n_x, len(j), parts - 1)
+            t_new = t[j][:, None] + h[j][:, None] * (np.arange(1, parts) / parts)[None, :]
+            at = np.repeat(j + 1, parts - 1)
+            t = np.insert(t, at, t_new.ravel())
+            x = np.insert(x, at, inner.reshape(self.n_x, -1), axis=1)
+        return t, x
+
+    def _integrate_parts(self, name: str, x0s, p, durations, parts: int) -> np.ndarray:
+        """States (n_x, J, parts - 1) at the inner fractions 1/parts .. (parts-1)/parts of J intervals
+        of phase ``name``, each from its start state x0s[:, j] over durations[j] (s)."""
+        key = (name, parts)
+        if key not in self._refine:
+            self._refine[key] = self._factory[name]["refine"](parts)
+        n = durations.size
+        interrupts.check()
+        try:
+            res = self._refine[key].map(n)(x0=x0s / self.x_scale[:, None],
+                                           p=np.vstack([np.repeat(p[:, None], n, axis=1), durations[None, :]]))
+            out = (np.asarray(res["xf"]) * self.x_scale[:, None]).reshape(self.n_x, n, parts)
+        except RuntimeError:
+            interrupts.check()
+            # e.g. a collocation mesh across a kink: one part at a time, finer meshes where Newton fails
+            out = np.zeros((self.n_x, n, parts))
+            for j in range(n):
+                xj = x0s[:, j]
+                for m in range(parts - 1):
+                    xj = out[:, j, m] = self._integrate(name, xj, p, durations[j] / parts, short=True)[:, -1]
+        return out[:, :, :-1]
+
     def _advance(self, phase: str, x, p, length, pieces: int, bin_: int):
         """x after ``length`` seconds of ``phase`` (MX), in ``pieces`` equal integrator calls of
         step-bound bin ``bin_``."""
@@ -978,6 +1141,7 @@ class HybridFunction(ExactJacobianCallback):
         return self._evaluate(theta)[0]
 
     def _evaluate(self, theta):
+        interrupts.check()   # inside IPOPT: leaves the callback as a KeyboardInterrupt, on which IPOPT stops
         theta = np.asarray(theta, dtype=float).ravel()
         key = theta.tobytes()
         if key not in self._cache:

@@ -3,14 +3,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from designopt import __version__, plots
+from designopt import __version__, interrupts, plots
 from designopt.config import Config
 from designopt.export_cmd import design_table_md, unit_of
 from designopt.problems.optimize import optimize
 from designopt.problems.robust import compare_designs, scenario_norms, without_scenarios
 from designopt.robot_run import simulate
 from designopt.rundir import RunDir
-from designopt.schema import to_plain
+from designopt.schema import get_path, replace_path, to_plain
 
 
 #: design metric (designopt.problems.optimize.summarize) -> the `simulate` metric it must reproduce
@@ -42,9 +42,51 @@ def _jsonable(metrics: dict) -> dict:
     return {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in metrics.items()}
 
 
+@interrupts.recorded
 def run_optimize_command(cfg: Config, plain: dict, rundir: RunDir, args, say) -> dict:
     sha = rundir.write_provenance(plain, args.config.read_text(), args.argv)
-    result = optimize(cfg, log_file=rundir.log_path("ipopt.log"), echo=not args.json, say=say)
+    result = None
+    try:
+        result = optimize(cfg, log_file=rundir.log_path("ipopt.log"), echo=not args.json, say=say)
+        return _write_results(cfg, rundir, args, say, sha, result)
+    except (Exception, KeyboardInterrupt) as err:
+        interrupt = interrupts.as_interrupt(err)
+        if interrupt is None:
+            raise
+        raise save_last_iterate(cfg, rundir, interrupt, result) from None
+
+
+def save_last_iterate(cfg: Config, rundir: RunDir, err: interrupts.Interrupted, result=None) -> interrupts.Interrupted:
+    """An interrupted optimization's last iterate as the config to continue from, last_iterate.yaml
+    (each design variable's ``initial`` set to it): the optimum if only the report was left, else
+    the iterate IPOPT had reached, else (stopped before IPOPT began) the start. Returns ``err``
+    with the line's detail and the summary's fields."""
+    start = [v.initial if v.initial is not None else get_path(cfg, v.path) for v in cfg.design.variables]
+    if result is not None:
+        theta, iterations = result.final, result.iterations
+        what = f"the optimization had finished ({result.status}), its report had not; its design"
+    elif isinstance(err, interrupts.RunInterrupted):
+        theta, iterations = err.last_iterate, err.iterations
+        what = f"IPOPT stopped after {iterations} iteration{'s' if iterations != 1 else ''}; the last iterate"
+    else:
+        theta, iterations, what = start, 0, "stopped before IPOPT had an iterate; the start"
+    resumed = cfg
+    for i, value in enumerate(theta):
+        resumed = replace_path(resumed, f"design.variables[{i}].initial", float(value))
+    rundir.write_yaml("last_iterate.yaml", {k: v for k, v in to_plain(resumed).items() if v is not None})
+    path = rundir.path / "last_iterate.yaml"
+    err.detail = (f"{what} is saved in {path} (the design variables' initial values): "
+                  f"continue with `designopt optimize {path}`")
+    err.summary.update({
+        "stage": "report" if result is not None else "optimization", "iterations": iterations,
+        "design": {v.path: {"initial": float(start[i]), "final": float(theta[i]), "lower": v.lower, "upper": v.upper,
+                            "unit": unit_of(v.path)} for i, v in enumerate(cfg.design.variables)},
+        "last_iterate": "last_iterate.yaml", "continue": f"designopt optimize {path}"})
+    return err
+
+
+def _write_results(cfg: Config, rundir: RunDir, args, say, sha: str, result) -> dict:
+    """The run directory of a finished optimization: optimized config, re-simulation, summary, report, plots."""
     optimized = result.config(cfg)
     optimized_plain = to_plain(optimized)
     rundir.write_yaml("optimized.yaml", {k: v for k, v in optimized_plain.items() if v is not None})

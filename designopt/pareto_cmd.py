@@ -10,13 +10,13 @@ import time
 import yaml
 
 from designopt import __version__, plots
-from designopt.config import Config
+from designopt.config import Config, load_config
 from designopt.export_cmd import unit_of
 from designopt.problems.optimize import DesignProblem, check_design, term_value
 from designopt.problems.pareto import (Progress, Study, analyse, default_workers, make_executor, run_study,
                                        seed_problem)
 from designopt.rundir import RunDir, RunDirError
-from designopt.schema import ConfigError, replace_path, to_plain
+from designopt.schema import ConfigError, get_path, replace_path, to_plain
 
 #: the SI unit of each objective term
 TERM_UNITS = {"pitch": "rad", "x": "m", "pitch_rms": "rad", "x_rms": "m", "muzzle": "rad", "recoil_travel": "m",
@@ -43,23 +43,90 @@ def check_pareto(cfg: Config, file: str) -> None:
                                  "`designopt optimize` solves the robust design")
 
 
-def _read_records(rundir: RunDir) -> dict:
+#: the keys of a point's record (points/NNN.json) and of its task, as designopt.problems.pareto writes them
+RECORD_KEYS = ("task", "theta", "status", "success", "feasible", "iterations", "wall_time_s", "objectives", "metrics")
+TASK_KEYS = ("index", "kind", "objective", "limits", "theta_start")
+
+
+def _read_records(rundir: RunDir, n_design: int | None = None, notes: list | None = None) -> dict:
+    """The finished points of a study directory, index -> record. A record that is unreadable or
+    incomplete (not JSON, a key missing, another point's, no design of ``n_design`` numbers) is left
+    out, so computed again, and said in ``notes``; an exception's or a dead worker's is retried
+    silently; IPOPT's verdicts are kept."""
     out = {}
     folder = rundir.path / "points"
     if folder.is_dir():
         for f in sorted(folder.glob("[0-9][0-9][0-9].json")):
+            index = int(f.stem)
             try:
-                rec = json.loads(f.read_text())
-                index = int(rec["task"]["index"])
-            except (ValueError, KeyError, TypeError):
-                continue  # an unreadable record is computed again
-            if rec.get("status") != "Error":  # an exception or a dead worker is retried; IPOPT's verdicts are kept
+                rec = json.loads(f.read_text(encoding="utf-8"))
+                why = _record_problem(rec, index, n_design)
+            except (OSError, UnicodeDecodeError, ValueError) as err:  # json's errors are ValueErrors
+                why = f"unreadable ({type(err).__name__})"
+            if why is not None:
+                if notes is not None:
+                    notes.append(f"points/{f.name} {why}: point {index} is computed again")
+                continue
+            if rec["status"] != "Error":
                 out[index] = rec
     return out
 
 
+def _record_problem(rec, index: int, n_design: int | None) -> str | None:
+    """What makes ``rec`` no usable record of point ``index`` (None: nothing)."""
+    if not isinstance(rec, dict) or not isinstance(rec.get("task"), dict):
+        return "is not a point's record"
+    missing = [k for k in RECORD_KEYS if k not in rec] + [f"task.{k}" for k in TASK_KEYS if k not in rec["task"]]
+    if missing:
+        return "lacks " + ", ".join(missing)
+    if rec["task"]["index"] != index:
+        return f"holds point {rec['task']['index']!r}"
+    theta = rec["theta"]
+    if (not isinstance(theta, list) or (n_design is not None and len(theta) != n_design)
+            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in theta)):
+        return f"has no design of {n_design or 'the'} values"
+    if not all(isinstance(obj, dict) for obj in (rec["objectives"], rec["metrics"], rec["task"]["limits"])):
+        return "has malformed objectives, metrics or limits"
+    return None
+
+
+def point_plain(cfg: Config, paths, theta) -> dict:
+    """A point's complete config (points/NNN.yaml): the study's config with the point's design."""
+    for path, value in zip(paths, theta):
+        cfg = replace_path(cfg, path, float(value))
+    return {key: v for key, v in to_plain(cfg).items() if v is not None}
+
+
+def _point_yaml_problem(file, paths, theta) -> str | None:
+    """What makes ``file`` not the config of the design ``theta`` (None: nothing)."""
+    if not file.is_file():
+        return "missing"
+    try:
+        _, plain = load_config(file)
+        values = [get_path(plain, path) for path in paths]
+    except ConfigError as err:
+        return f"unloadable ({str(err)[:60]})"
+    if not all(isinstance(v, (int, float)) and math.isclose(v, t, rel_tol=1e-12, abs_tol=1e-300)
+               for v, t in zip(values, theta)):
+        return "holds another design"
+    return None
+
+
+def repair_points(rundir: RunDir, cfg: Config, paths, records: dict) -> list[str]:
+    """Rebuild points/NNN.yaml from points/NNN.json wherever it is missing, unloadable or of another
+    design (a study killed between the two writes); the notes of what was rebuilt."""
+    notes = []
+    for k in sorted(records):
+        why = _point_yaml_problem(rundir.path / "points" / f"{k:03d}.yaml", paths, records[k]["theta"])
+        if why is not None:
+            rundir.write_yaml(f"points/{k:03d}.yaml", point_plain(cfg, paths, records[k]["theta"]))
+            notes.append(f"points/{k:03d}.yaml {why}: rebuilt from points/{k:03d}.json")
+    return notes
+
+
 def run_pareto_command(cfg: Config, plain: dict, rundir: RunDir, args, say) -> dict:
-    existing = _read_records(rundir) if args.resume else {}
+    damaged: list = []  # what --resume found half-written, and what it does about it
+    existing = _read_records(rundir, len(cfg.design.variables), damaged) if args.resume else {}
     if args.resume:
         old = rundir.path / "config.yaml"
         if not old.exists():
@@ -73,6 +140,10 @@ def run_pareto_command(cfg: Config, plain: dict, rundir: RunDir, args, say) -> d
     baseline_problem = DesignProblem(cfg)
     if cfg.pareto.executor.kind == "serial":  # the points are solved in this process: on this very model
         seed_problem(cfg, baseline_problem)
+    if args.resume:
+        damaged += repair_points(rundir, cfg, baseline_problem.paths, existing)
+        if damaged:
+            say("designopt pareto: --resume: " + "; ".join(damaged))
     study = Study(cfg, baseline_problem.norm, baseline_problem.theta0, baseline_problem.lower,
                   baseline_problem.upper, cfg.pareto.points, log_dir=str(rundir.log_path("points/ipopt").parent))
     ex = cfg.pareto.executor
@@ -82,12 +153,11 @@ def run_pareto_command(cfg: Config, plain: dict, rundir: RunDir, args, say) -> d
     computed = []
 
     def on_record(rec, was_computed):
+        # the config first, the record last: the record commits the point (a study killed between
+        # the two computes the point again; --resume rebuilds a config that is missing or stale)
         k = rec["task"]["index"]
+        rundir.write_yaml(f"points/{k:03d}.yaml", point_plain(cfg, baseline_problem.paths, rec["theta"]))
         rundir.write_json(f"points/{k:03d}.json", rec)
-        point_cfg = cfg
-        for path, value in zip(baseline_problem.paths, rec["theta"]):
-            point_cfg = replace_path(point_cfg, path, float(value))
-        rundir.write_yaml(f"points/{k:03d}.yaml", {key: v for key, v in to_plain(point_cfg).items() if v is not None})
         if was_computed:
             computed.append(k)
             with rundir.log_path("computed.log").open("a") as log:

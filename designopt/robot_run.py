@@ -29,6 +29,16 @@ def require_robot(cfg: Config, file: str) -> None:
                                  "(e.g. extends: [bren2_ss109.yaml, robot_paper.yaml])")
 
 
+def require_standing(cfg: Config, file: str) -> None:
+    """The config's robot has a rest state (the one every transient starts from), else a ConfigError
+    (exit 2) saying why: every command checks this before it writes anything."""
+    require_robot(cfg, file)
+    try:
+        coupled.rest_state(build_robot_model(cfg), cfg.weapon.mechanism)
+    except robot_model.CannotStand as err:
+        raise ConfigError(file, "robot", None, reason=str(err)) from None
+
+
 def build_robot_model(cfg: Config) -> robot_model.RobotModel:
     """The robot's Lagrangian expressions at the config's aim; ValueError if it cannot stand."""
     return robot_model.build_robot(cfg.robot, cfg.ground, azimuth_rad=math.radians(cfg.aim.azimuth_deg),
@@ -176,14 +186,10 @@ def history(run: RobotRun):
 
 def check_report(cfg: Config) -> dict:
     """Static equilibrium and linear modes of a config's robot (with the weapon at rest)."""
-    model = build_coupled(cfg)
-    rm = model.robot
-    from designopt.model import mechanism as mech_model
-    b = rm.index("bolt")
-    F_static = ca.substitute(mech_model.carrier_force(rm.q[b], 0, 0, cfg.weapon.mechanism), rm.qdot,
-                             ca.DM.zeros(rm.n))
-    modes = robot_model.linear_modes(rm, model.q_rest, Q_extra=rm.generalized_force(0, F_static))
-    rest = model.rest
+    # the robot's own model only: nothing is integrated, so no coupled model (nor its C build)
+    rm = build_robot_model(cfg)
+    rest = coupled.rest_state(rm, cfg.weapon.mechanism)
+    modes = robot_model.linear_modes(rm, rest["q_rest"], Q_extra=coupled.static_carrier_load(rm, cfg.weapon.mechanism))
     robot_modes = [i for i, lab in enumerate(modes.labels) if lab in ("x", "y", "z", "roll", "pitch", "yaw")]
     freqs = [float(modes.frequencies_hz[i]) for i in robot_modes]
     return {

@@ -53,13 +53,30 @@ def prepare_run_dir(out, config_path, *, force: bool) -> Path:
     Creates nothing (see `RunDir`). Refuses a non-empty `out` unless `force`.
     """
     if out is None:
-        return default_run_dir(config_path)
+        out = default_run_dir(config_path)
+        _require_writable(out)
+        return out
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise RunDirError(f"{out} exists and is not a directory; choose another --out")
     if out.is_dir() and any(out.iterdir()) and not force:
         raise RunDirError(f"refusing to write into non-empty {out}; pass --force to overwrite or choose another --out")
+    _require_writable(out)
     return out
+
+
+def _require_writable(out: Path) -> None:
+    """The run directory can be created and written: its nearest existing ancestor is a writable
+    directory (checked before the run, so a long computation never ends on an unwritable path)."""
+    node = out
+    while not node.exists():
+        if node.parent == node:
+            break
+        node = node.parent
+    if not node.is_dir():
+        raise RunDirError(f"cannot create {out}: {node} is a file, not a directory; choose another --out")
+    if not os.access(node, os.W_OK | os.X_OK):
+        raise RunDirError(f"cannot write {out}: {node} is not writable (permission denied); choose another --out")
 
 
 class RunDir:
@@ -148,7 +165,13 @@ class RunDir:
         return target
 
     def _write_bytes(self, name: str, data: bytes) -> Path:
-        target = self._target(name)
+        try:
+            return self._write_atomically(self._target(name), data)
+        except OSError as err:   # disk full, permissions changed mid-run: one line, exit 2
+            raise RunDirError(f"cannot write {self.path / name}: {err.strerror or err}") from None
+
+    @staticmethod
+    def _write_atomically(target: Path, data: bytes) -> Path:
         # A unique hidden sibling keeps os.replace on one filesystem, hence atomic. os.open with
         # 0o666 lets the umask set the permissions (tempfile.mkstemp would leave them 0600).
         temporary = target.with_name(f".{target.name}.{uuid.uuid4().hex}.tmp")

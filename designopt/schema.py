@@ -24,6 +24,7 @@ import difflib
 import functools
 import math
 import re
+import reprlib
 import types
 from collections.abc import Mapping
 from pathlib import Path
@@ -236,8 +237,24 @@ def _bind_scalar(t: _Type, meta: _Meta, value, file, key: str):
     else:
         result = value if type(value) is _BUILTIN[t.kind] else None
     if result is None or not _in_bounds(result, meta) or (meta.choices is not None and result not in meta.choices):
-        raise ConfigError(file, key, value, expected)
+        slip = _unit_slip(result, meta) if result is not None and meta.choices is None else ""
+        raise ConfigError(file, key, value, expected + slip)
     return result
+
+
+def _unit_slip(x: float, meta: _Meta) -> str:
+    """A hint when ``x`` is far (over 10x) beyond a bound and 1000 times smaller or larger would be
+    accepted: the usual unit slip (mm typed for m, g for kg, N/mm for N/m)."""
+    unit = f" {meta.unit}" if meta.unit not in (None, "", "-") else ""
+    hi = meta.lt if meta.lt is not None else meta.le
+    lo = meta.gt if meta.gt is not None else meta.ge
+    far_above = hi is not None and hi > 0 and x > 10 * hi
+    far_below = lo is not None and lo > 0 and 0 < x < lo / 10
+    for factor, how, far in ((1e-3, "1000 times too large", far_above), (1e3, "1000 times too small", far_below)):
+        if far and _in_bounds(x * factor, meta):
+            return (f" ({how}: did you mean {x * factor:.6g}{unit}? values are SI; a unit slip such as mm for m, "
+                    "g for kg or N/mm for N/m)")
+    return ""
 
 
 def _as_number(value) -> float | None:
@@ -326,8 +343,14 @@ def _num(x) -> str:
     return repr(x)
 
 
+_REPR = reprlib.Repr()   # attributes, not keywords: Python 3.11's Repr takes none
+_REPR.maxlevel, _REPR.maxdict, _REPR.maxlist, _REPR.maxtuple, _REPR.maxstring, _REPR.maxother = 3, 6, 6, 6, 60, 60
+
+
 def _short_repr(value, limit: int = 80) -> str:
-    text = repr(value)
+    """At most ``limit`` characters, computed without rendering the whole value (an aliased YAML
+    value can be huge once expanded)."""
+    text = _REPR.repr(value)
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
@@ -447,6 +470,21 @@ def get_path(obj, path: str, *, file: str = "<key path>"):
     return node
 
 
+def out_of_range(obj, path: str, value: float, *, file: str = "<key path>") -> str | None:
+    """What the number field at ``path`` of a bound section accepts, if ``value`` is outside its
+    declared range (None when inside): e.g. a design variable's bound checked against the key's."""
+    node, section, name = obj, None, None
+    for token in _tokens(path, file):
+        if isinstance(token, str) and dataclasses.is_dataclass(node):
+            section, name = type(node), token
+        node = _child(node, token, "", file)
+    field = next((f for f in _fields_of(section) if f.name == name), None) if section else None
+    if field is None or _in_bounds(value, field.meta):
+        return None
+    t = field.type.item if field.type.kind == "tuple" else field.type
+    return _expected(dataclasses.replace(t, optional=False), field.meta)
+
+
 def replace_path(obj, path: str, value, *, file: str = "<key path>"):
     """A copy of `obj` with the value at `path` replaced; `obj` is left unchanged.
 
@@ -532,14 +570,50 @@ class _UniqueKeyLoader(yaml.SafeLoader):
         return super().construct_mapping(node, deep)
 
 
+#: a config is small: refuse a file above this size, or YAML whose aliases expand it beyond
+#: this many nodes (a few hundred bytes of nested aliases can expand to billions: a "YAML bomb")
+MAX_YAML_BYTES = 1_000_000
+MAX_YAML_NODES = 100_000
+
+
+def _expanded_nodes(root) -> int:
+    """Nodes of the document with every alias expanded, counted without expanding (memoized on
+    the shared nodes); a recursive alias counts as unbounded."""
+    memo: dict[int, float] = {}
+
+    def count(node) -> float:
+        key = id(node)
+        if key in memo:
+            return memo[key]
+        memo[key] = math.inf   # seen again before finished: the node contains itself
+        if isinstance(node, yaml.SequenceNode):
+            total = 1 + sum(count(child) for child in node.value)
+        elif isinstance(node, yaml.MappingNode):
+            total = 1 + sum(count(k) + count(v) for k, v in node.value)
+        else:
+            total = 1
+        memo[key] = total
+        return total
+
+    return count(root)
+
+
 def _parse_yaml(text: str, file, key: str = ""):
+    loader = _UniqueKeyLoader(text)
     try:
-        return yaml.load(text, Loader=_UniqueKeyLoader)
+        node = loader.get_single_node()
+        if node is not None and _expanded_nodes(node) > MAX_YAML_NODES:
+            raise ConfigError(file, key, None, "a config of plain YAML",
+                              reason=f"YAML aliases expand this document beyond {MAX_YAML_NODES} nodes (or refer to "
+                                     "themselves); refused")
+        return None if node is None else loader.construct_document(node)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
         problem = getattr(exc, "problem", None) or str(exc)
         raise ConfigError(file, key, None, "valid YAML", reason=f"invalid YAML{where}: {problem}") from exc
+    finally:
+        loader.dispose()
 
 
 def load_yaml(path) -> dict:
@@ -555,6 +629,9 @@ def load_yaml(path) -> dict:
 def _load(path: Path, chain: tuple[Path, ...]) -> dict:
     file = str(path)
     try:
+        if path.stat().st_size > MAX_YAML_BYTES:
+            raise ConfigError(file, "", None, "a config file", reason=f"the file is {path.stat().st_size} bytes, "
+                                                                    f"above the {MAX_YAML_BYTES} a config may have")
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(file, "", None, "a readable YAML file", reason=f"cannot read file: {_why(exc)}") from exc

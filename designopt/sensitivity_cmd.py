@@ -6,7 +6,7 @@ import io
 
 import numpy as np
 
-from designopt import __version__, plots
+from designopt import __version__, interrupts, plots
 from designopt.config import Config
 from designopt.export_cmd import unit_of
 from designopt.problems import sensitivity as sens
@@ -114,6 +114,7 @@ def _report(cfg: Config, local: sens.LocalSensitivity, sobol_block) -> list[str]
     return lines
 
 
+@interrupts.recorded
 def run_sensitivity_command(cfg: Config, plain: dict, rundir: RunDir, args, say) -> dict:
     settings = cfg.sensitivity
     paths = list(settings.parameters) if settings is not None and settings.parameters else None

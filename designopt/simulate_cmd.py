@@ -1,19 +1,16 @@
 """The `simulate` command: run the transient, then write the run directory."""
 from __future__ import annotations
 
-from designopt import __version__, plots
+from designopt import __version__, interrupts, plots
 from designopt.config import Config
 from designopt.model import robot as robot_model
 from designopt.robot_run import history, simulate
 from designopt.rundir import RunDir
 
 
+@interrupts.recorded
 def run_simulate_command(cfg: Config, plain: dict, rundir: RunDir, args, say) -> dict:
-    try:
-        run = simulate(cfg)
-    except ValueError as err:  # the robot cannot stand (static equilibrium)
-        from designopt.cli import CommandFailed
-        raise CommandFailed(f"simulate: {err}", status=2) from None
+    run = simulate(cfg)   # the robot stands: cli checked it (robot_run.require_standing)
     sha = rundir.write_provenance(plain, args.config.read_text(), args.argv)
     summary = dict(run.metrics)
     summary.update({"wall_time_s": run.wall_time_s, "config_sha256": sha, "designopt_version": __version__})

@@ -5,11 +5,11 @@ import time
 
 import numpy as np
 
-from designopt import __version__, plots
+from designopt import __version__, interrupts, plots
 from designopt.config import Config
 from designopt.model import rigid_mount as rm
 from designopt.rundir import RunDir
-from designopt.schema import to_plain
+from designopt.schema import replace_path, to_plain
 from designopt.weapon_run import PAPER_VALUES, WeaponModel, energy_balance, time_history
 
 
@@ -22,6 +22,7 @@ def comparison_table(metrics: dict, reference: dict, title=("quantity", "compute
     return lines
 
 
+@interrupts.recorded
 def run_weapon_command(cfg: Config, plain: dict, rundir: RunDir, args, say) -> dict:
     rounds = cfg.firing.rounds
     t0 = time.perf_counter()
@@ -58,6 +59,7 @@ def run_weapon_command(cfg: Config, plain: dict, rundir: RunDir, args, say) -> d
     return summary
 
 
+@interrupts.recorded
 def run_calibrate_command(cfg: Config, plain: dict, rundir: RunDir, args, say) -> dict:
     if cfg.calibration.traces:   # the robot transient fitted to measured traces
         from designopt.trace_cmd import run_trace_fit_command
@@ -65,7 +67,10 @@ def run_calibrate_command(cfg: Config, plain: dict, rundir: RunDir, args, say) -
     from designopt.problems.calibration import calibrate
     sha = rundir.write_provenance(plain, args.config.read_text(), args.argv)
     # IPOPT writes its iteration log to the run directory itself, and to the terminal unless --json
-    result = calibrate(cfg, log_file=rundir.log_path("ipopt.log"), echo=not args.json)
+    try:
+        result = calibrate(cfg, log_file=rundir.log_path("ipopt.log"), echo=not args.json)
+    except interrupts.RunInterrupted as err:
+        raise save_calibration_iterate(cfg, plain, rundir, err) from None
     calibrated = result.calibrated_config(cfg)
     calibrated_plain = to_plain(calibrated)
     calibrated_plain["calibration"] = plain.get("calibration")
@@ -95,3 +100,23 @@ def run_calibrate_command(cfg: Config, plain: dict, rundir: RunDir, args, say) -
     rundir.write_json("summary.json", summary)
     say(*rows, *prows, f"calibrated config: {rundir.path / 'calibrated.yaml'}")
     return summary
+
+
+def save_calibration_iterate(cfg: Config, plain: dict, rundir: RunDir, err: interrupts.RunInterrupted):
+    """An interrupted calibration's last iterate as the config to continue from, last_iterate.yaml
+    (the calibrated parameters at it, the calibration section as given); returns ``err`` with the
+    line's detail and the summary's fields."""
+    paths = [fp.path for fp in cfg.calibration.parameters]
+    resumed = cfg
+    for path, value in zip(paths, err.last_iterate):
+        resumed = replace_path(resumed, path, float(value))
+    resumed_plain = to_plain(resumed)
+    resumed_plain["calibration"] = plain.get("calibration")
+    rundir.write_yaml("last_iterate.yaml", {k: v for k, v in resumed_plain.items() if v is not None})
+    path = rundir.path / "last_iterate.yaml"
+    err.detail = (f"IPOPT stopped after {err.iterations} iteration{'s' if err.iterations != 1 else ''}; the last "
+                  f"iterate is saved in {path}: continue with `designopt calibrate {path}`")
+    err.summary.update({"stage": "calibration", "iterations": err.iterations,
+                        "parameters": dict(zip(paths, map(float, err.last_iterate))),
+                        "last_iterate": "last_iterate.yaml", "continue": f"designopt calibrate {path}"})
+    return err

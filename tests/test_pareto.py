@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -219,6 +220,26 @@ def test_a_killed_study_resumes_without_recomputing_finished_points(serial_study
     front = _front(tmp / "killed")
     for k in reference:
         assert np.allclose(front[k], reference[k], rtol=1e-6), (k, front[k], reference[k])
+
+
+@pytest.mark.slow
+def test_resume_rebuilds_a_half_saved_point(serial_study, tmp_path):
+    """A study killed between a point's record and its config (points/001.yaml never written):
+    --resume rebuilds the config from the record (saying so, computing nothing) and the point
+    exports."""
+    from designopt.cli import main
+    _, out, _ = serial_study
+    shutil.copytree(out, tmp_path / "half")
+    (tmp_path / "half" / "points" / "001.yaml").unlink()
+    r = _run(tmp_path, "half", ["--set", "pareto.executor.kind=serial", "--resume"])
+    assert r.returncode == 0, r.stderr
+    summary = json.loads(r.stdout)
+    assert summary["computed_points"] == [] and summary["reused_points"] == [0, 1, 2]
+    assert summary["status"] == "complete"
+    assert "points/001.yaml missing: rebuilt from points/001.json" in r.stderr
+    assert (tmp_path / "half" / "points" / "001.yaml").read_text() == (out / "points" / "001.yaml").read_text()
+    assert main(["export", str(tmp_path / "half"), "--point", "1", "--out", str(tmp_path / "p1.yaml")]) == 0
+    assert load_config(tmp_path / "p1.yaml")[0].robot.mount.damping_N_s_m == pytest.approx(_front(out)[1][2])
 
 
 def test_pareto_rejects_bad_input_without_writing(tmp_path):

@@ -58,7 +58,7 @@ def _config(tmp_path, text=TINY, name="tiny.yaml"):
 @pytest.mark.parametrize("scenarios, key, words", [
     ("[{name: a, set: {ground.k_zz_N_m1_5: 1.0e+5}}]", "design.scenarios[0].set.ground.k_zz_N_m1_5",
      "did you mean 'k_z_N_m1_5'"),
-    ("[{name: a, set: {ground.k_z_N_m1_5: soft}}]", "design.scenarios[0].set", "a number > 0"),
+    ("[{name: a, set: {ground.k_z_N_m1_5: soft}}]", "design.scenarios[0].set", "a number in (0, "),
     ("[{name: a, set: {ground.k_z_N_m1_5: -1.0}}]", "design.scenarios[0].set", "ground.k_z_N_m1_5"),
     ("[{name: a, set: {}}, {name: a, set: {}}]", "design.scenarios", "distinct names"),
     ("[{name: a, set: {robot.mount.damping_N_s_m: 900.0}}]", "design.scenarios[0].set.robot.mount.damping_N_s_m",

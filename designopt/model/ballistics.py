@@ -35,11 +35,11 @@ from designopt.schema import param
 class InteriorBallistics:
     """Charge, projectile, barrel and propellant data (SI). Sources are in the shipped config."""
 
-    projectile_mass_kg: float = param(unit="kg", doc="projectile mass q", gt=0, le=1.0)
-    charge_mass_kg: float = param(unit="kg", doc="propellant charge mass omega", gt=0, le=1.0)
-    bore_area_m2: float = param(unit="m^2", doc="bore cross-section S", gt=0, le=0.1)
-    chamber_volume_m3: float = param(unit="m^3", doc="chamber volume W_0 behind the seated projectile", gt=0, le=0.1)
-    travel_to_muzzle_m: float = param(unit="m", doc="projectile travel l_d from its seated base to the muzzle", gt=0, le=20)
+    projectile_mass_kg: float = param(unit="kg", doc="projectile mass q", ge=5e-4, le=1.0)
+    charge_mass_kg: float = param(unit="kg", doc="propellant charge mass omega", ge=1e-4, le=1.0)
+    bore_area_m2: float = param(unit="m^2", doc="bore cross-section S", ge=1e-6, le=0.01)
+    chamber_volume_m3: float = param(unit="m^3", doc="chamber volume W_0 behind the seated projectile", ge=1e-8, le=0.01)
+    travel_to_muzzle_m: float = param(unit="m", doc="projectile travel l_d from its seated base to the muzzle", ge=0.01, le=20)
     propellant_force_J_kg: float = param(unit="J/kg", doc="propellant force f = R T_1", gt=1e5, le=2e6)
     adiabatic_index: float = param(unit="-", doc="ratio of specific heats k of the powder gas", gt=1.0, le=1.7)
     covolume_m3_kg: float = param(unit="m^3/kg", doc="Noble-Abel covolume b", ge=0, le=3e-3)
@@ -213,7 +213,7 @@ class AfterEffect:
 
     gas_velocity_coefficient: float = param(
         unit="-", doc="beta: total gas momentum = beta omega v_0 (SAAMI rifle factor 1.75)", gt=0.5, le=3.0)
-    end_pressure_Pa: float = param(unit="Pa", doc="p_0tau: breech pressure that ends the after-effect (eq. 28)", gt=0)
+    end_pressure_Pa: float = param(unit="Pa", doc="p_0tau: breech pressure that ends the after-effect (eq. 28)", gt=0, le=1e8)
 
 
 def bravin_coefficient(p00, v_muzzle, ib: InteriorBallistics, ae: AfterEffect):

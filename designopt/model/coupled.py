@@ -65,6 +65,20 @@ class CoupledModel:
         return self.states.index(name)
 
 
+def static_carrier_load(rm: robot_model.RobotModel, mech) -> ca.SX:
+    """Generalized force of the return spring holding the carrier against its front stop at rest
+    (qdot = 0): with gravity and the supports, what the rest state balances."""
+    F_static = ca.substitute(mech_model.carrier_force(rm.q[rm.index("bolt")], 0, 0, mech), rm.qdot,
+                             ca.DM.zeros(rm.n))
+    return rm.generalized_force(0, F_static)
+
+
+def rest_state(rm: robot_model.RobotModel, mech) -> dict:
+    """The robot's static equilibrium with the weapon ready (robot.static_equilibrium; raises
+    robot.CannotStand when there is none): the initial state of every transient."""
+    return robot_model.static_equilibrium(rm, Q_extra=static_carrier_load(rm, mech))
+
+
 def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duration_s: float,
           method="cvodes", rtol=1e-8, atol=1e-9, step_scale=1.0, interval_s=None,
           settle_max_step_s=2e-4, rest_guess=None, extra_peaks=(), quadratures=(), compile=False) -> CoupledModel:
@@ -107,11 +121,9 @@ def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duratio
     def to_x(expr):
         return ca.substitute(expr, ca.vertcat(rm.q, rm.qdot), ca.vertcat(q, qdot))
 
-    # rest state: gravity, supports, the return spring holding the carrier against its front stop
-    F_static = ca.substitute(mech_model.carrier_force(X, 0, 0, mech), rm.qdot, ca.DM.zeros(n))
-    Q_static = rm.generalized_force(0, F_static)
+    Q_static = static_carrier_load(rm, mech)
     if rest_guess is None:
-        rest = robot_model.static_equilibrium(rm, Q_extra=Q_static)
+        rest = rest_state(rm, mech)
         q_rest = np.asarray(rest["q_rest"], dtype=float)
         x0 = ca.Function("x0", [p], [ca.vertcat(0, wm.initial_weapon_state(weapon), q_rest, np.zeros(n), 0, 0,
                                                 np.zeros(2 * len(quadratures)))])

@@ -29,7 +29,7 @@ from designopt.schema import param
 
 @dataclass(frozen=True, kw_only=True)
 class GasSystem:
-    port_travel_m: float = param(unit="m", doc="gas-port position: projectile travel at which the port opens", gt=0)
+    port_travel_m: float = param(unit="m", doc="gas-port position: projectile travel at which the port opens", gt=0, le=20)
     port_diameter_m: float = param(unit="m", doc="gas-port bore diameter", gt=0, le=0.02)
     discharge_coefficient: float = param(unit="-", doc="port discharge coefficient C_d", gt=0, le=1.0)
     piston_area_m2: float = param(unit="m^2", doc="piston (gas chamber) cross-section S_b", gt=0, le=0.01)

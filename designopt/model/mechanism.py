@@ -33,10 +33,10 @@ class DrivenPart:
     mass_kg: float = param(unit="kg", doc="mass m_i of the part (or inertia J_i / r_i^2 for a rotating part)", gt=0, le=10)
     transmission_ratio: float = param(unit="-", doc="K_i = (part velocity) / (carrier velocity)", gt=0, le=10)
     efficiency: float = param(unit="-", doc="transmission efficiency eta_i", gt=0, le=1)
-    engaged_from_m: float = param(unit="m", doc="carrier travel at which the part starts being driven", ge=0)
-    engaged_to_m: float = param(unit="m", doc="carrier travel at which it stops being driven", gt=0)
+    engaged_from_m: float = param(unit="m", doc="carrier travel at which the part starts being driven", ge=0, le=1)
+    engaged_to_m: float = param(unit="m", doc="carrier travel at which it stops being driven", gt=0, le=1)
     resisting_force_N: float = param(unit="N", doc="force the part opposes to the motion (e.g. hammer spring), reduced by K_i / eta_i",
-                                     default=0.0, ge=0)
+                                     default=0.0, ge=0, le=1e4)
     motion: Literal["translation", "rotation"] = param(
         doc="translation: the part slides along the bore with K_i times the carrier's velocity (it carries linear "
             "momentum); rotation: it turns (mass_kg = J_i / r_i^2), energy but no linear momentum", default="translation")
@@ -54,21 +54,21 @@ class Contact:
     stiffness: float = param(unit="N/m^n", doc="contact stiffness k in F = k d^n", gt=0)
     exponent: float = param(unit="-", doc="contact exponent n (1.5 Hertz, 1 linear)", default=1.5, ge=1, le=3)
     restitution: float = param(unit="-", doc="coefficient of restitution e at the reference speed", gt=0, le=1)
-    reference_speed_m_s: float = param(unit="m/s", doc="impact speed v_ref at which e holds", gt=0)
+    reference_speed_m_s: float = param(unit="m/s", doc="impact speed v_ref at which e holds", gt=0, le=100)
 
 
 @dataclass(frozen=True, kw_only=True)
 class Mechanism:
     carrier_mass_kg: float = param(unit="kg", doc="bolt-carrier mass m_5 (paper: 0.395 kg)", gt=0, le=20)
     driven_parts: tuple[DrivenPart, ...] = section_field(doc="parts driven by the carrier (reduced masses)", default=())
-    spring_preload_N: float = param(unit="N", doc="return-spring force in battery P0 (eq. 31)", ge=0)
-    spring_rate_N_m: float = param(unit="N/m", doc="return-spring rate k0 (eq. 31)", ge=0)
+    spring_preload_N: float = param(unit="N", doc="return-spring force in battery P0 (eq. 31)", ge=0, le=1e4)
+    spring_rate_N_m: float = param(unit="N/m", doc="return-spring rate k0 (eq. 31)", ge=0, le=1e5)
     buffer_travel_m: float = param(unit="m", doc="carrier travel at which it meets the rear buffer", gt=0, le=1)
     rear_buffer: Contact = section_field(doc="rear buffer contact (F_RZP)")
     front_stop: Contact = section_field(doc="front stop / battery contact (F_RPP)")
-    friction_N: float = param(unit="N", doc="guide (Coulomb) friction force on the carrier", default=0.0, ge=0)
-    friction_speed_m_s: float = param(unit="m/s", doc="speed over which friction is smoothed", default=0.05, gt=0)
-    smoothing_m: float = param(unit="m", doc="travel over which a driven part engages", default=5e-4, gt=0)
+    friction_N: float = param(unit="N", doc="guide (Coulomb) friction force on the carrier", default=0.0, ge=0, le=1e3)
+    friction_speed_m_s: float = param(unit="m/s", doc="speed over which friction is smoothed", default=0.05, gt=0, le=10)
+    smoothing_m: float = param(unit="m", doc="travel over which a driven part engages", default=5e-4, gt=0, le=0.01)
     driven_parts_momentum: Literal["inertial", "relative"] = param(
         doc="relative: only the driven parts' kinetic energy relative to the gun (Blagonravov's reduced mass "
             "alone, the paper's Section 2.1 form: the parts neither feel nor pass on the robot's motion); "

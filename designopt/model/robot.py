@@ -157,15 +157,20 @@ UNITS = ("front_left", "front_right", "rear")
 # =========================================================================== parameters
 
 
+# Ranges (ge/le) on the numbers below are plausibility envelopes, not design limits: a wheeled
+# robot of tens to hundreds of kilograms (the paper's: 130 kg, wheelbase 0.72 m, track 0.62 m,
+# wheel radius 0.125 m, Tables 1-2), every length within 3 m, every rate within 1e8 N/m and every
+# damper within 1e5 N s/m (100x and 300x the paper's suspension), so that a value typed in mm,
+# g or N/mm for m, kg or N/m is refused with the unit slip named (schema._unit_slip).
 @dataclass(frozen=True, kw_only=True)
 class Body:
     """Mass, principal inertia about the centre of mass (body axes) and centre of mass of a body."""
 
-    mass_kg: float = param(unit="kg", doc="mass m_k (Table 2)", gt=0)
-    Jx_kg_m2: float = param(unit="kg m^2", doc="moment of inertia about the body's x axis (Table 2)", ge=0)
-    Jy_kg_m2: float = param(unit="kg m^2", doc="moment of inertia about the body's y axis (Table 2)", ge=0)
-    Jz_kg_m2: float = param(unit="kg m^2", doc="moment of inertia about the body's z axis (Table 2)", ge=0)
-    cg_m: tuple[float, ...] = param(unit="m", doc="centre of mass (x, y, z) in the body's reference frame (see Bodies)")
+    mass_kg: float = param(unit="kg", doc="mass m_k (Table 2)", gt=0, le=2000)
+    Jx_kg_m2: float = param(unit="kg m^2", doc="moment of inertia about the body's x axis (Table 2)", ge=0, le=2000)
+    Jy_kg_m2: float = param(unit="kg m^2", doc="moment of inertia about the body's y axis (Table 2)", ge=0, le=2000)
+    Jz_kg_m2: float = param(unit="kg m^2", doc="moment of inertia about the body's z axis (Table 2)", ge=0, le=2000)
+    cg_m: tuple[float, ...] = param(unit="m", doc="centre of mass (x, y, z) in the body's reference frame (see Bodies)", ge=-3, le=3)
 
     def check(self) -> None:
         if len(self.cg_m) != 3:
@@ -221,15 +226,15 @@ class Bodies:
 class Geometry:
     """Geometry the paper does not give (every value in the config is an assumption)."""
 
-    front_axle_x_m: float = param(unit="m", doc="front wheel stations ahead of the turret axis", gt=0)
-    rear_axle_x_m: float = param(unit="m", doc="rear wheel stations' x (negative: behind the turret axis)", lt=0)
-    track_m: float = param(unit="m", doc="lateral distance between left and right contact points", gt=0)
+    front_axle_x_m: float = param(unit="m", doc="front wheel stations ahead of the turret axis", gt=0, le=3)
+    rear_axle_x_m: float = param(unit="m", doc="rear wheel stations' x (negative: behind the turret axis)", ge=-3, lt=0)
+    track_m: float = param(unit="m", doc="lateral distance between left and right contact points", gt=0, le=3)
     wheel_radius_m: float = param(unit="m", doc="wheel axle above its contact point (the rear beam pivots at this height)",
-                                  gt=0)
-    trunnion_m: tuple[float, ...] = param(unit="m", doc="trunnion point (x, y, z) from O1 in yaw-mechanism axes")
-    bore_height_m: float = param(unit="m", doc="barrel axis above the trunnion axis (body-3 z)")
-    breech_x_m: float = param(unit="m", doc="breech face on the barrel axis, ahead of the trunnion (body-3 x, recoil 0)")
-    muzzle_x_m: float = param(unit="m", doc="muzzle on the barrel axis, ahead of the trunnion (body-3 x, recoil 0)")
+                                  ge=0.02, le=1)
+    trunnion_m: tuple[float, ...] = param(unit="m", doc="trunnion point (x, y, z) from O1 in yaw-mechanism axes", ge=-3, le=3)
+    bore_height_m: float = param(unit="m", doc="barrel axis above the trunnion axis (body-3 z)", ge=-1, le=1)
+    breech_x_m: float = param(unit="m", doc="breech face on the barrel axis, ahead of the trunnion (body-3 x, recoil 0)", ge=-2, le=2)
+    muzzle_x_m: float = param(unit="m", doc="muzzle on the barrel axis, ahead of the trunnion (body-3 x, recoil 0)", ge=-3, le=3)
 
     def check(self) -> None:
         if len(self.trunnion_m) != 3:
@@ -242,14 +247,14 @@ class Geometry:
 class SuspensionUnit:
     """A spring-damper unit of eq. (21), rates along its own axis."""
 
-    stiffness_N_m: float = param(unit="N/m", doc="spring rate k along the unit's axis (k_t front, k_s rear)", gt=0)
-    damping_N_s_m: float = param(unit="N s/m", doc="damper c along the unit's axis (c_t front, c_s rear)", ge=0)
+    stiffness_N_m: float = param(unit="N/m", doc="spring rate k along the unit's axis (k_t front, k_s rear)", gt=0, le=1e8)
+    damping_N_s_m: float = param(unit="N s/m", doc="damper c along the unit's axis (c_t front, c_s rear)", ge=0, le=1e5)
     inclination_deg: float = param(unit="deg", doc="inclination from the vertical (phi_1 front, phi_2 rear)", ge=0, lt=80)
-    travel_m: float = param(unit="m", doc="compression travel of the unit from its free length", gt=0)
+    travel_m: float = param(unit="m", doc="compression travel of the unit from its free length", gt=0, le=0.5)
     hub_mass_kg: Optional[float] = param(unit="kg", doc="unsprung mass on the unit (front: one wheel; rear: beam and both "
-                                         "wheels); null: massless hub, no hub coordinate", default=None, gt=0)
+                                         "wheels); null: massless hub, no hub coordinate", default=None, gt=0, le=200)
     droop_stop_stiffness_N_m1_5: float = param(unit="N/m^1.5", doc="stop at full extension (with a hub mass)",
-                                               default=1e8, gt=0)
+                                               default=1e8, gt=0, le=1e12)
 
     @property
     def inclination_rad(self) -> float:
@@ -270,11 +275,11 @@ class Suspension:
 class Tires:
     """Tire (rubber band) Hertz coefficient k_b: given directly, or from eq. (20)."""
 
-    hertz_coefficient_N_m1_5: Optional[float] = param(unit="N/m^1.5", doc="k_b given directly", default=None, gt=0)
-    rubber_modulus_Pa: Optional[float] = param(unit="Pa", doc="eq. 20: rubber Young's modulus E", default=None, gt=0)
-    band_width_m: Optional[float] = param(unit="m", doc="eq. 20: band width b", default=None, gt=0)
-    radius_m: Optional[float] = param(unit="m", doc="eq. 20: wheel radius at the band r_l", default=None, gt=0)
-    band_height_m: Optional[float] = param(unit="m", doc="eq. 20: band height h", default=None, gt=0)
+    hertz_coefficient_N_m1_5: Optional[float] = param(unit="N/m^1.5", doc="k_b given directly", default=None, gt=0, le=1e10)
+    rubber_modulus_Pa: Optional[float] = param(unit="Pa", doc="eq. 20: rubber Young's modulus E", default=None, ge=1e5, le=1e10)
+    band_width_m: Optional[float] = param(unit="m", doc="eq. 20: band width b", default=None, gt=0, le=1)
+    radius_m: Optional[float] = param(unit="m", doc="eq. 20: wheel radius at the band r_l", default=None, ge=0.02, le=1)
+    band_height_m: Optional[float] = param(unit="m", doc="eq. 20: band height h", default=None, gt=0, le=0.5)
 
     def check(self) -> None:
         eq20 = (self.rubber_modulus_Pa, self.band_width_m, self.radius_m, self.band_height_m)
@@ -298,10 +303,10 @@ class Mount:
 
     mode: Literal["rigid", "elastic"] = param(doc="rigid: recoil locked (the paper's experiment); elastic: "
                                               "spring-damper with travel stops", default="rigid")
-    stiffness_N_m: Optional[float] = param(unit="N/m", doc="mount spring k_m (elastic)", default=None, gt=0)
-    damping_N_s_m: float = param(unit="N s/m", doc="mount damper c_m (elastic)", default=0.0, ge=0)
-    travel_m: Optional[float] = param(unit="m", doc="free travel to either stop (elastic)", default=None, gt=0)
-    stop_stiffness_N_m1_5: float = param(unit="N/m^1.5", doc="Hertz stiffness of the travel stops", default=1e9, gt=0)
+    stiffness_N_m: Optional[float] = param(unit="N/m", doc="mount spring k_m (elastic)", default=None, gt=0, le=2e7)
+    damping_N_s_m: float = param(unit="N s/m", doc="mount damper c_m (elastic)", default=0.0, ge=0, le=1e5)
+    travel_m: Optional[float] = param(unit="m", doc="free travel to either stop (elastic)", default=None, gt=0, le=0.2)
+    stop_stiffness_N_m1_5: float = param(unit="N/m^1.5", doc="Hertz stiffness of the travel stops", default=1e9, gt=0, le=1e12)
 
     def check(self) -> None:
         if self.mode == "elastic":
@@ -327,7 +332,23 @@ class RobotParams:
     tires: Tires = section_field(doc="tire Hertz coefficient (eq. 20, Table 1 k_b)")
     mount: Mount = section_field(doc="gun mount in the pitch mechanism", default=Mount())
     dofs: Dofs = section_field(doc="which coordinates are free", default=Dofs())
-    gravity_m_s2: float = param(unit="m/s^2", doc="gravitational acceleration (eq. 22)", default=9.81, gt=0)
+    gravity_m_s2: float = param(unit="m/s^2", doc="gravitational acceleration (eq. 22)", default=9.81, ge=1, le=30)
+
+    def check(self) -> None:
+        # the platform left once the hubs are carved out must be a rigid body: positive mass, and
+        # principal moments that are positive and obey the triangle inequality (I1 + I2 >= I3)
+        mass, _, inertia = sprung_platform(self)
+        mass = float(ca.evalf(mass))
+        moments = np.linalg.eigvalsh(np.array(ca.evalf(inertia)))
+        hubs = ("the hub masses (suspension.*.hub_mass_kg) at the wheel stations (geometry.front_axle_x_m, "
+                "rear_axle_x_m, track_m, wheel_radius_m)")
+        if not mass > 0:
+            raise ValueError("bodies.platform.mass_kg", f"more than {hubs} ({self.bodies.platform.mass_kg - mass:.4g} "
+                                                        "kg): Table 2's platform includes its hubs")
+        if not (moments[0] > 0 and moments[0] + moments[1] >= moments[2] * (1 - 1e-9)):
+            raise ValueError("bodies.platform", f"an inertia (Jx, Jy, Jz) that still describes a rigid body once "
+                                                f"{hubs} are carved out; left: principal moments "
+                                                f"{', '.join(f'{m:.4g}' for m in moments)} kg m^2")
 
 
 @dataclass(frozen=True)
@@ -354,20 +375,20 @@ class GroundParams:
     (``supports.hertz_from_linear``).
     """
 
-    k_z_N_m1_5: Optional[float] = param(unit="N/m^1.5", doc="ground Hertz coefficient k_z (Table 1)", default=None, gt=0)
-    c_z_N_s_m: Optional[float] = param(unit="N s/m", doc="ground vertical damping c_z", default=None, ge=0)
-    k_x_N_m: Optional[float] = param(unit="N/m", doc="ground horizontal stiffness k_x per contact", default=None, ge=0)
-    c_x_N_s_m: Optional[float] = param(unit="N s/m", doc="ground horizontal damping c_x per contact", default=None, ge=0)
-    k_y_N_m: Optional[float] = param(unit="N/m", doc="lateral stiffness k_y (default k_x)", default=None, ge=0)
-    c_y_N_s_m: Optional[float] = param(unit="N s/m", doc="lateral damping c_y (default c_x)", default=None, ge=0)
+    k_z_N_m1_5: Optional[float] = param(unit="N/m^1.5", doc="ground Hertz coefficient k_z (Table 1)", default=None, gt=0, le=1e10)
+    c_z_N_s_m: Optional[float] = param(unit="N s/m", doc="ground vertical damping c_z", default=None, ge=0, le=1e6)
+    k_x_N_m: Optional[float] = param(unit="N/m", doc="ground horizontal stiffness k_x per contact", default=None, ge=0, le=1e9)
+    c_x_N_s_m: Optional[float] = param(unit="N s/m", doc="ground horizontal damping c_x per contact", default=None, ge=0, le=1e6)
+    k_y_N_m: Optional[float] = param(unit="N/m", doc="lateral stiffness k_y (default k_x)", default=None, ge=0, le=1e9)
+    c_y_N_s_m: Optional[float] = param(unit="N s/m", doc="lateral damping c_y (default c_x)", default=None, ge=0, le=1e6)
     soil: Optional[str] = param(doc="soil preset (supports.SOIL_PRESETS)", default=None, choices=tuple(sup.SOIL_PRESETS))
-    youngs_modulus_Pa: Optional[float] = param(unit="Pa", doc="soil Young's modulus E", default=None, gt=0)
+    youngs_modulus_Pa: Optional[float] = param(unit="Pa", doc="soil Young's modulus E", default=None, ge=1e4, le=1e11)
     poisson_ratio: Optional[float] = param(unit="-", doc="soil Poisson's ratio nu", default=None, ge=0, lt=0.5)
-    density_kg_m3: Optional[float] = param(unit="kg/m^3", doc="soil density rho", default=None, gt=0)
-    contact_radius_m: Optional[float] = param(unit="m", doc="equivalent radius r0 of a tire's contact area", default=None, gt=0)
+    density_kg_m3: Optional[float] = param(unit="kg/m^3", doc="soil density rho", default=None, ge=100, le=5000)
+    contact_radius_m: Optional[float] = param(unit="m", doc="equivalent radius r0 of a tire's contact area", default=None, gt=0, le=1)
     contact_gate_width_m: float = param(unit="m", doc="deflection over which a contact's damping and shear fade in",
-                                        default=1e-3, gt=0)
-    max_static_sinkage_m: float = param(unit="m", doc="largest ground sinkage accepted at rest", default=0.05, gt=0)
+                                        default=1e-3, gt=0, le=0.01)
+    max_static_sinkage_m: float = param(unit="m", doc="largest ground sinkage accepted at rest", default=0.05, gt=0, le=0.5)
 
     def _soil_given(self) -> bool:
         return any(v is not None for v in (self.soil, self.youngs_modulus_Pa, self.poisson_ratio, self.density_kg_m3,
@@ -537,6 +558,27 @@ def carve_out_point_masses(mass, cg, inertia, points):
     return rest_mass, rest_cg, about_origin - rest_mass * _steiner(rest_cg)
 
 
+def hub_positions(geo: Geometry) -> dict:
+    """Where each hub sits in platform axes at the unit's free length (s = 0)."""
+    half, r_w = geo.track_m / 2, geo.wheel_radius_m
+    return {"front_left": ca.vertcat(geo.front_axle_x_m, half, r_w),
+            "front_right": ca.vertcat(geo.front_axle_x_m, -half, r_w),
+            "rear": ca.vertcat(geo.rear_axle_x_m, 0, r_w)}
+
+
+def sprung_platform(robot: RobotParams):
+    """(mass, cg, inertia about cg) of body 1 without its hubs. Table 2's platform includes its
+    wheels: the unsprung hub masses are carved out of its mass, first and second moments, so that
+    platform plus hubs is Table 2's body 1 (issue 17)."""
+    b, units = robot.bodies, {"front_left": robot.suspension.front, "front_right": robot.suspension.front,
+                              "rear": robot.suspension.rear}
+    at = hub_positions(robot.geometry)
+    return carve_out_point_masses(
+        b.platform.mass_kg, ca.vertcat(*b.platform.cg_m),
+        ca.diag(ca.vertcat(b.platform.Jx_kg_m2, b.platform.Jy_kg_m2, b.platform.Jz_kg_m2)),
+        [(units[u].hub_mass_kg, at[u]) for u in UNITS if units[u].hub_mass_kg is not None])
+
+
 def build_robot(robot: RobotParams, ground: GroundParams, *, azimuth_rad: float, elevation_rad: float,
                 sym=ca.SX) -> RobotModel:
     """The robot-weapon model at a constant azimuth and elevation (rad), as SX expressions."""
@@ -571,16 +613,8 @@ def build_robot(robot: RobotParams, ground: GroundParams, *, azimuth_rad: float,
     units = {"front_left": front, "front_right": front, "rear": rear}
     hub_mass = {u: units[u].hub_mass_kg for u in UNITS if units[u].hub_mass_kg is not None}
     half, r_w = geo.track_m / 2, geo.wheel_radius_m
-    # where each hub sits in platform axes at the unit's free length (s = 0)
-    hub_at = {"front_left": ca.vertcat(geo.front_axle_x_m, half, r_w),
-              "front_right": ca.vertcat(geo.front_axle_x_m, -half, r_w),
-              "rear": ca.vertcat(geo.rear_axle_x_m, 0, r_w)}
-    # Table 2's platform includes its wheels: the unsprung hub masses are carved out of its mass,
-    # first and second moments, so that platform plus hubs is Table 2's body 1 (issue 17)
-    platform_mass, platform_cg, platform_inertia = carve_out_point_masses(
-        b.platform.mass_kg, ca.vertcat(*b.platform.cg_m),
-        ca.diag(ca.vertcat(b.platform.Jx_kg_m2, b.platform.Jy_kg_m2, b.platform.Jz_kg_m2)),
-        [(hub_mass[u], hub_at[u]) for u in hub_mass])
+    hub_at = hub_positions(geo)
+    platform_mass, platform_cg, platform_inertia = sprung_platform(robot)
 
     recoil, bolt = c["recoil"], c["bolt"]
     bodies = [
@@ -710,6 +744,11 @@ def build_robot(robot: RobotParams, ground: GroundParams, *, azimuth_rad: float,
 # =========================================================================== rest state
 
 
+class CannotStand(ValueError):
+    """The robot has no admissible rest state (no equilibrium, a wheel off the ground, a unit or the
+    mount beyond its travel, too deep a sinkage): a property of the config, reported as bad input."""
+
+
 def _at_rest(expr, model: RobotModel) -> ca.SX:
     return ca.substitute(ca.SX(expr), model.qdot, ca.SX.zeros(model.n))
 
@@ -729,7 +768,7 @@ def static_equilibrium(model: RobotModel, *, Q_extra=None, fixed: Optional[dict]
     Returns a dict: ``q_rest`` (array, order of ``model.coordinates``), ``q`` (name -> value),
     ``wheel_loads``, ``wheel_deflections`` (tire + ground), ``tire_deflections``, ``sinkages``
     (ground part), ``suspension_compressions``, ``suspension_forces`` (dicts by name),
-    ``residual_norm``, ``iterations``. Raises ValueError when the robot cannot stand: no
+    ``residual_norm``, ``iterations``. Raises CannotStand (a ValueError) when the robot cannot stand: no
     equilibrium found (e.g. centre of mass outside the supports), a wheel without load, a
     suspension unit or the gun mount beyond its travel, or a sinkage above
     ``max_static_sinkage_m``.
@@ -793,7 +832,7 @@ def static_equilibrium(model: RobotModel, *, Q_extra=None, fixed: Optional[dict]
     residual_norm = float(np.sqrt(cost))
     if residual_norm >= max(tol * weight, 1e-9 * weight):
         worst = names[free[int(np.argmax(np.abs(r)))]]
-        raise ValueError(
+        raise CannotStand(
             f"the robot cannot stand: no static equilibrium found (residual {residual_norm:.3g} N or N m, worst in "
             f"'{worst}', after {iterations} iterations); check that the centre of mass lies inside the wheel base "
             f"and that the ground and suspension can carry the weight")
@@ -831,22 +870,22 @@ def _check_rest(model: RobotModel, rest: dict) -> None:
     mean_load = robot.bodies.total_mass() * robot.gravity_m_s2 / 4
     for w, load in rest["wheel_loads"].items():
         if load < 1e-3 * mean_load:
-            raise ValueError(f"the robot cannot stand on all wheels: wheel '{w}' carries no load at rest ({load:.3g} N; "
+            raise CannotStand(f"the robot cannot stand on all wheels: wheel '{w}' carries no load at rest ({load:.3g} N; "
                              f"a quarter of the weight is {mean_load:.3g} N)")
     units = {"front_left": robot.suspension.front, "front_right": robot.suspension.front, "rear": robot.suspension.rear}
     for u, dl in rest["suspension_compressions"].items():
         if dl > units[u].travel_m:
-            raise ValueError(f"suspension unit '{u}' is compressed {dl:.4g} m at rest, beyond its travel "
+            raise CannotStand(f"suspension unit '{u}' is compressed {dl:.4g} m at rest, beyond its travel "
                              f"{units[u].travel_m:.4g} m (spring too soft for the load)")
     limit = model.ground_params.max_static_sinkage_m
     for w, s in rest["sinkages"].items():
         if s > limit:
-            raise ValueError(f"wheel '{w}' sinks {s:.4g} m into the ground at rest, above the limit "
+            raise CannotStand(f"wheel '{w}' sinks {s:.4g} m into the ground at rest, above the limit "
                              f"max_static_sinkage_m = {limit:.4g} m (ground too soft)")
     if "recoil" in rest["q"] and robot.mount.mode == "elastic":
         r = rest["q"]["recoil"]
         if abs(r) > robot.mount.travel_m:
-            raise ValueError(f"the gun mount deflects {r:.4g} m at rest, beyond its travel {robot.mount.travel_m:.4g} m")
+            raise CannotStand(f"the gun mount deflects {r:.4g} m at rest, beyond its travel {robot.mount.travel_m:.4g} m")
 
 
 # =========================================================================== linear modes

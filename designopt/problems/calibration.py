@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from designopt import interrupts
 from designopt.config import Config
 from designopt.schema import ConfigError, get_path, replace_path
 from designopt.weapon_run import ROUND_METRICS, WeaponModel
@@ -154,6 +155,8 @@ def solve_least_squares(F, theta0, lower, upper, target, weight, *, name: str, m
     s = ca.MX.sym("s", len(theta0))
     residual = weight * (F(s * ref) - target)
     nlp = {"x": s, "f": 0.5 * ca.sumsqr(residual)}
+    # the last iterate, for an interrupted fit to be continued from (interrupts.RunInterrupted)
+    last = interrupts.LastIterate(f"{name}_iterate", theta0 / ref, 0, decode=lambda x: x * ref)
     solver = ca.nlpsol(name, "ipopt", nlp, {
         # exact Hessian of 1/2 |r|^2 with the residuals' second derivatives taken as zero: Gauss-Newton
         # a small initial barrier: the start is usually well inside the bounds and close to the fit
@@ -161,10 +164,10 @@ def solve_least_squares(F, theta0, lower, upper, target, weight, *, name: str, m
                   "print_level": 5 if echo else 0, "sb": "yes",
                   **({"output_file": str(log_file), "file_print_level": 5} if log_file else {}),
                   **(ipopt_options or {})},
-        "print_time": False})
+        "print_time": False, "iteration_callback": last})
     objective_fn = ca.Function("objective", [s], [nlp["f"]])
     t0 = time.perf_counter()
-    sol = solver(x0=theta0 / ref, lbx=lower / ref, ubx=upper / ref)
+    sol = interrupts.solve_or_interrupt(solver, last, x0=theta0 / ref, lbx=lower / ref, ubx=upper / ref)
     wall = time.perf_counter() - t0
     stats = solver.stats()
     return LeastSquaresFit(final=np.asarray(sol["x"]).ravel() * ref, objective_initial=float(objective_fn(theta0 / ref)),

@@ -105,6 +105,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from designopt import interrupts
 from designopt.config import Config
 from designopt.model import coupled, dispersion
 from designopt.robot_run import build_robot_model, simulate
@@ -815,8 +816,12 @@ def solve_collocation(cfg: Config, paths, *, theta0, scale, lower, upper, norm: 
         ip = dict(ipopt)
         if log_file is not None:
             ip.update(output_file=str(log_file), file_print_level=5, file_append="yes" if k > 1 else "no")
-        solver = tr.nlp.solver(tr.objective, {"ipopt": ip, "print_time": False})[0]
-        sol = solver(x0=tr.start(), lbx=tr.lbx, ubx=tr.ubx, lbg=tr.nlp.lbg, ubg=tr.nlp.ubg)
+        # the pass's last iterate, for an interrupted design to be continued from (interrupts.RunInterrupted)
+        z0 = tr.start()
+        last = interrupts.LastIterate("collocation_iterate", z0, tr.nlp.n_g,
+                                      decode=lambda z: np.clip(tr.decode(z)[0], box_lo, box_hi))
+        solver = tr.nlp.solver(tr.objective, {"ipopt": ip, "print_time": False, "iteration_callback": last})[0]
+        sol = interrupts.solve_or_interrupt(solver, last, x0=z0, lbx=tr.lbx, ubx=tr.ubx, lbg=tr.nlp.lbg, ubg=tr.nlp.ubg)
         stats = solver.stats()
         z = np.asarray(sol["x"]).ravel()
         new = np.clip(tr.decode(z)[0], box_lo, box_hi)

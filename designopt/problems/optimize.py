@@ -39,7 +39,9 @@ Latin hypercube over the bounds, solved in worker processes; the best converged 
 from __future__ import annotations
 
 import math
+import multiprocessing
 import os
+import signal
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
@@ -49,11 +51,15 @@ from typing import Optional
 import casadi as ca
 import numpy as np
 
+from designopt import interrupts
 from designopt.config import DISPERSION_TERMS, OBJECTIVE_TERMS, Config
 from designopt.model import dispersion
 from designopt.model import robot as robot_model
 from designopt.problems.design import COMPRESSIONS, TRACKED, WHEEL_LOADS, DesignModel
-from designopt.schema import ConfigError, get_path, replace_path
+from designopt.problems.parameters import MODEL_SECTIONS, NOT_DIFFERENTIABLE, NUMERICAL
+from designopt.robot_run import require_standing
+from designopt.schema import ConfigError, get_path, out_of_range, replace_path
+from designopt.workers import watch_args
 
 #: terms taken as epigraph variables (peaks: non-smooth maxima over time or rounds)
 _PEAK_TERMS = ("pitch", "x", "muzzle", "recoil_travel", "suspension_travel", "dispersion_spread")
@@ -74,6 +80,10 @@ def check_design(cfg: Config, file: str) -> None:
     if cfg.robot is None:
         raise ConfigError(file, "robot", None, "a robot section",
                           reason="missing required section; `designopt optimize` needs robot: and ground:")
+    if not cfg.design.variables:
+        raise ConfigError(file, "design.variables", [], "at least one design variable (path, lower, upper)",
+                          reason="nothing to design: design.variables is empty")
+    first = {}
     for i, var in enumerate(cfg.design.variables):
         key = f"design.variables[{i}].path"
         try:
@@ -82,6 +92,16 @@ def check_design(cfg: Config, file: str) -> None:
             raise ConfigError(file, key, var.path, "a config key path", reason=err.reason or err.expected) from None
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(file, key, var.path, "the key path of a number")
+        if var.path in first:
+            raise ConfigError(file, key, var.path, "each parameter once",
+                              reason=f"{var.path} is already design.variables[{first[var.path]}]")
+        first[var.path] = i
+        _check_model_parameter(var.path, file, key)
+        for bound in ("lower", "upper"):   # every design IPOPT may reach must be a valid config
+            accepted = out_of_range(cfg, var.path, getattr(var, bound), file=file)
+            if accepted is not None:
+                raise ConfigError(file, f"design.variables[{i}].{bound}", getattr(var, bound),
+                                  f"a bound that {var.path} accepts: {accepted}")
         start = var.initial if var.initial is not None else value
         if not var.lower <= start <= var.upper:
             raise ConfigError(file, f"design.variables[{i}]", float(start),
@@ -107,16 +127,40 @@ def check_design(cfg: Config, file: str) -> None:
     if cfg.design.scenarios:
         from designopt.problems.robust import check_scenarios
         check_scenarios(cfg, file)
+    require_standing(design_start(cfg), file)
+
+
+def design_start(cfg: Config) -> Config:
+    """The config at the design's starting point (each variable's ``initial`` where given)."""
+    for var in cfg.design.variables:
+        if var.initial is not None:
+            cfg = replace_path(cfg, var.path, var.initial)
+    return cfg
+
+
+def _check_model_parameter(path: str, file: str, key: str) -> None:
+    """A design variable must be a physical parameter the design model is built from: robot,
+    ground and weapon are; aim, firing, simulation and the rest are read from the plain config,
+    so IPOPT would leave such a variable at its start and report it as without influence."""
+    section, leaf = path.split(".", 1)[0], path.rsplit(".", 1)[-1].split("[")[0]
+    if section == "target" or path == "robot.gravity_m_s2":
+        raise ConfigError(file, key, path, "a parameter of the robot, ground or weapon",
+                          reason=f"{path} is a constant of the design model (the target range and gravity "
+                                 "are not design variables)")
+    if section not in MODEL_SECTIONS:
+        raise ConfigError(file, key, path, "a parameter under " + ", ".join(MODEL_SECTIONS),
+                          reason=f"{path} is not a parameter of the design model (it is built from "
+                                 f"{', '.join(MODEL_SECTIONS)}; {section} is a setting of the run)")
+    if leaf in NUMERICAL:
+        raise ConfigError(file, key, path, "a physical parameter",
+                          reason=f"{path} is a numerical setting or a validity limit, not a design parameter")
+    if leaf in NOT_DIFFERENTIABLE:
+        raise ConfigError(file, key, path, "a differentiable parameter",
+                          reason=f"{path} is not differentiable yet: {NOT_DIFFERENTIABLE[leaf]}")
 
 
 def check_dispersion_terms(cfg: Config, file: str, used) -> None:
-    """The dispersion terms need a group (two rounds or more) and the shooting transcription; the
-    target and gravity are constants of the design model, not design variables."""
-    for i, var in enumerate(cfg.design.variables):
-        if var.path.startswith("target.") or var.path == "robot.gravity_m_s2":
-            raise ConfigError(file, f"design.variables[{i}].path", var.path, "a parameter of the robot, ground or weapon",
-                              reason=f"{var.path} is a constant of the design model (the target range and gravity "
-                                     "are not design variables)")
+    """The dispersion terms need a group (two rounds or more) and the shooting transcription."""
     for t in DISPERSION_TERMS:
         if t not in used:
             continue
@@ -230,11 +274,7 @@ class DesignProblem:
         self.cfg = cfg
         self.rounds = cfg.firing.rounds
         self.paths = [v.path for v in design.variables]
-        start_cfg = cfg
-        for v in design.variables:
-            if v.initial is not None:
-                start_cfg = replace_path(start_cfg, v.path, v.initial)
-        self.dm = DesignModel.build(start_cfg, self.paths)
+        self.dm = DesignModel.build(design_start(cfg), self.paths)
         # the peak grid of the shooting epigraph (design.peak_grid_s); collocation has its own
         self.grid = (DesignModel.peak_grid(cfg.simulation.duration_s, design.peak_grid_s)
                      if design.peak_grid_s is not None and design.transcription == "shooting" else np.zeros(0))
@@ -435,14 +475,17 @@ class DesignProblem:
                 "print_level": 5 if echo else 0, "sb": "yes"}
         if log_file is not None:
             opts.update(output_file=str(log_file), file_print_level=5)
-        solver = ca.nlpsol("design", "ipopt", nlp, {"ipopt": opts, "print_time": False})
         start = self.evaluate(theta_start)
         tau0 = self._tau_start(start, peak_terms)
+        x0, n = np.concatenate([theta_start / self.scale, tau0]), len(self.paths)
+        # the last iterate, for an interrupted solve to be continued from (interrupts.RunInterrupted)
+        last = interrupts.LastIterate("design_iterate", x0, lbg.size,
+                                      decode=lambda x: np.clip(x[:n] * self.scale, self.lower, self.upper))
+        solver = ca.nlpsol("design", "ipopt", nlp, {"ipopt": opts, "print_time": False, "iteration_callback": last})
         t0 = time.perf_counter()
-        sol = solver(x0=np.concatenate([theta_start / self.scale, tau0]),
-                     lbx=np.concatenate([self.lower / self.scale, np.zeros(len(peak_terms))]),
-                     ubx=np.concatenate([self.upper / self.scale, np.full(len(peak_terms), np.inf)]),
-                     lbg=lbg, ubg=ubg)
+        sol = interrupts.solve_or_interrupt(
+            solver, last, x0=x0, lbx=np.concatenate([self.lower / self.scale, np.zeros(len(peak_terms))]),
+            ubx=np.concatenate([self.upper / self.scale, np.full(len(peak_terms), np.inf)]), lbg=lbg, ubg=ubg)
         wall = time.perf_counter() - t0
         stats = solver.stats()
         x = np.asarray(sol["x"]).ravel()
@@ -500,6 +543,7 @@ def design_problem(cfg: Config, norm: Optional[dict] = None) -> DesignProblem:
 
 def _solve_in_worker(cfg: Config, norm: dict, theta_start, log_file) -> StartResult:
     """A worker process's start: its own model (CasADi objects do not cross processes)."""
+    interrupts.check()   # a start queued to a worker the interrupt already reached is not begun
     try:
         return design_problem(cfg, norm).solve(theta_start, echo=False, log_file=log_file)
     except Exception as err:  # a start that fails is reported, the others go on
@@ -517,20 +561,59 @@ def _run_starts(problem: DesignProblem, points: np.ndarray, *, echo, log_dir, sa
         lambda k: log_dir / ("ipopt.log" if k == 0 else f"ipopt_start_{k:02d}.log"))
     results: list = [None] * len(points)
     if len(points) == 1 or workers == 1:
-        for k, pt in enumerate(points):
-            results[k] = problem.solve(pt, echo=echo and k == 0, log_file=log(k))
-            say(f"start {k + 1}/{len(points)}: {results[k].status}, objective {results[k].objective:.5g}")
+        try:
+            for k, pt in enumerate(points):
+                results[k] = problem.solve(pt, echo=echo and k == 0, log_file=log(k))
+                say(f"start {k + 1}/{len(points)}: {results[k].status}, objective {results[k].objective:.5g}")
+        except KeyboardInterrupt as err:
+            raise _interrupted_starts(err, {}, results, points) from None
         return results
     # spawn: a fresh interpreter per worker (fork would copy CasADi and SUNDIALS state)
-    with ProcessPoolExecutor(max_workers=min(workers, len(points)), mp_context=get_context("spawn")) as pool:
+    with ProcessPoolExecutor(max_workers=min(workers, len(points)), mp_context=get_context("spawn"),
+                             initializer=interrupts.start_worker, initargs=watch_args()) as pool:
         futures = {pool.submit(_solve_in_worker, problem.cfg, problem.norm, pt, log(k)): k
                    for k, pt in enumerate(points)}
-        for fut in as_completed(futures):
-            k = futures[fut]
-            results[k] = fut.result()
-            say(f"start {k + 1}/{len(points)}: {results[k].status}, objective {results[k].objective:.5g}"
-                + (f" ({results[k].error})" if results[k].error else ""))
+        try:
+            for fut in as_completed(futures):
+                k = futures[fut]
+                results[k] = fut.result()
+                say(f"start {k + 1}/{len(points)}: {results[k].status}, objective {results[k].objective:.5g}"
+                    + (f" ({results[k].error})" if results[k].error else ""))
+        except (Exception, KeyboardInterrupt) as err:
+            interrupt = interrupts.as_interrupt(err)
+            if interrupt is None:
+                raise
+            raise _interrupted_starts(interrupt, futures, results, points) from None
     return results
+
+
+#: seconds an interrupted multi-start waits for its workers' last iterates
+_WORKERS_STOP_S = 10.0
+
+
+def _interrupted_starts(err, futures: dict, results: list, points: np.ndarray) -> interrupts.RunInterrupted:
+    """An interrupted multi-start (``err``: this process's interrupt, or a start's): the workers
+    stop too (each solve hands back its last iterate), and the best point known, a finished
+    start's or a stopped one's (lowest objective), is the last iterate; the configured start if
+    none is known."""
+    from concurrent.futures import wait
+    if not isinstance(err, interrupts.Interrupted):   # a KeyboardInterrupt without our handlers
+        err = interrupts.Interrupted(signal.SIGINT)
+    if futures:
+        interrupts.forward_to_workers(err.signum)
+        for fut in futures:
+            fut.cancel()   # starts not begun yet
+        wait(futures, timeout=_WORKERS_STOP_S)
+        for worker in multiprocessing.active_children():   # they have handed back what they had: no need to wait
+            worker.kill()
+    known = [(r.objective, r.theta, r.iterations) for r in results if r is not None and r.feasible]
+    stopped_starts = [err] + [fut.exception(timeout=0) for fut in futures if fut.done() and not fut.cancelled()]
+    for stopped in stopped_starts:
+        if isinstance(stopped, interrupts.RunInterrupted) and stopped.iterations > 0:
+            known.append((stopped.objective, stopped.last_iterate, stopped.iterations))
+    known = [k for k in known if np.isfinite(k[0])]
+    objective, theta, iterations = min(known, key=lambda k: k[0]) if known else (math.nan, points[0], 0)
+    return interrupts.RunInterrupted(err.signum, theta, iterations, objective)
 
 
 def optimize(cfg: Config, *, log_file=None, echo=True, say=print) -> DesignResult:

@@ -23,9 +23,12 @@ anchors are solved first (one wave), then the chains run in parallel. Which poin
 which design never depends on the executor, so serial, process and Dask runs compute the same
 front (up to IPOPT's tolerance; in practice bit for bit).
 
-Nothing is lost: the client writes every finished point (points/NNN.json, the record; points/
-NNN.yaml, the complete config) atomically as its future completes. ``resume`` reuses every
-record that matches the planned task and computes only the rest. A failed point (an exception,
+Nothing is lost: the client writes every finished point (points/NNN.yaml, the complete config,
+then points/NNN.json, the record, which commits the point) atomically as its future completes.
+``resume`` checks every finished point's files (designopt.pareto_cmd: a record that is not whole
+is computed again, a config that is missing or stale is rebuilt from the record), reuses every
+record that matches the planned task and computes only the rest. Worker processes exit when the
+client dies, even by SIGKILL (designopt.workers). A failed point (an exception,
 a worker that died twice) is recorded with its status and its chain goes on from the last good
 design.
 """
@@ -49,6 +52,7 @@ import numpy as np
 
 from designopt.config import Config
 from designopt.schema import replace_path, to_plain
+from designopt.workers import dask_worker_options, watch_args, watch_parent
 
 #: a worker process's design problem, by config digest: built once per worker and shared by every
 #: objective (a task changes only the weights, so a worker never rebuilds the model for a new one)
@@ -123,12 +127,17 @@ class SerialExecutor:
 
 
 class ProcessExecutor:
-    """Worker processes (spawn: fresh interpreters; CasADi objects never cross a process)."""
+    """Worker processes (spawn: fresh interpreters; CasADi objects never cross a process), which
+    exit when this process dies (designopt.workers)."""
     kind = "process"
 
     def __init__(self, workers: int):
         self.workers = workers
-        self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"))
+        self.pool = self._new_pool()
+
+    def _new_pool(self) -> ProcessPoolExecutor:
+        return ProcessPoolExecutor(max_workers=self.workers, mp_context=get_context("spawn"),
+                                   initializer=watch_parent, initargs=watch_args())
 
     def submit(self, fn, *args):
         return self.pool.submit(fn, *args)
@@ -138,7 +147,7 @@ class ProcessExecutor:
 
     def restart(self):
         self.pool.shutdown(wait=False, cancel_futures=True)
-        self.pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=get_context("spawn"))
+        self.pool = self._new_pool()
 
     def close(self):
         self.pool.shutdown(wait=False, cancel_futures=True)
@@ -155,8 +164,9 @@ class DaskExecutor:
             raise RuntimeError("executor kind 'dask' needs Dask distributed: pip install 'designopt[dask]'") from None
         self.cluster = None
         if address is None:
+            # its workers exit when this process dies (designopt.workers)
             self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                        dashboard_address=None)
+                                        dashboard_address=None, **dask_worker_options())
             self.client = Client(self.cluster)
         else:
             self.client = Client(address)

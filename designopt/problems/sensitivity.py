@@ -58,6 +58,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import signal
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
@@ -66,57 +67,20 @@ from typing import Callable, Optional, Sequence
 
 import numpy as np
 
+from designopt import interrupts
 from designopt.config import Config
 from designopt.model import dispersion
 from designopt.model import robot as robot_model
 from designopt.problems.design import COMPRESSIONS, WHEEL_LOADS, DesignModel
+from designopt.problems.parameters import (MODEL_SECTIONS, NOT_DIFFERENTIABLE, NUMERICAL, TIED,  # noqa: F401
+                                          model_parameters, numeric_leaves)
 from designopt.schema import ConfigError, get_path, replace_path
-
-#: the config sections the coupled model is built from
-MODEL_SECTIONS = ("robot", "ground", "weapon")
-#: leaf names that are numerical settings or validity limits, not physics
-NUMERICAL = ("smoothing_m", "contact_gate_width_m", "friction_speed_m_s", "max_static_sinkage_m")
-#: leaf name (index dropped) -> why the model's derivative by it is not available yet. Found by
-#: evaluating each parameter's symbolic model of configs/paper_single_15deg.yaml (values and
-#: derivatives at the initial state): math.* turns a CasADi symbol into NaN without an error
-#: (SX.__float__ of a symbol is nan); a contact's power-law exponent e gives d(d^e)/de = d^e ln d,
-#: 0 * inf while the contact is open (d = 0)
-NOT_DIFFERENTIABLE = {"exponent": "the power of an open contact's d^e: its derivative 0 * ln 0 is NaN"}
-#: key path -> key paths holding the same physical quantity (kept equal by Config.check)
-TIED = {"weapon.mechanism.carrier_mass_kg": ("robot.bodies.bolt_carrier.mass_kg",)}
+from designopt.workers import watch_args
 
 _SOBOL_EXTRA = "pip install 'designopt[sobol]' (SALib)"
 
 
 # --------------------------------------------------------------------------- the parameters
-
-
-def numeric_leaves(obj, prefix: str):
-    """(key path, value) of every float leaf below a bound section (ints, flags, strings, nulls skipped)."""
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        for f in dataclasses.fields(obj):
-            yield from numeric_leaves(getattr(obj, f.name), f"{prefix}.{f.name}")
-    elif isinstance(obj, (list, tuple)):
-        for i, v in enumerate(obj):
-            yield from numeric_leaves(v, f"{prefix}[{i}]")
-    elif isinstance(obj, float):
-        yield prefix, obj
-
-
-def model_parameters(cfg: Config) -> list[str]:
-    """The numeric model parameters of a config (the module docstring's rule), tied twins left out."""
-    twins = {t for ts in TIED.values() for t in ts}
-    out = []
-    for section in MODEL_SECTIONS:
-        node = getattr(cfg, section)
-        if node is None:
-            continue
-        for path, _ in numeric_leaves(node, section):
-            leaf = path.rsplit(".", 1)[-1]
-            if leaf in NUMERICAL or leaf.split("[")[0] in NOT_DIFFERENTIABLE or path in twins:
-                continue
-            out.append(path)
-    return out
 
 
 def with_value(cfg: Config, path: str, value: float) -> Config:
@@ -372,6 +336,7 @@ def _simulate_rows(cfg: Config, paths, rows, outputs) -> np.ndarray:
     from designopt.hybrid import SimulationError
     out = np.full((len(rows), len(outputs)), np.nan)
     for i, row in enumerate(rows):
+        interrupts.check()   # a signal that aborted the previous run ends the share, not just that run
         try:
             out[i] = simulated_metrics(cfg, paths, row, outputs)
         except (SimulationError, ValueError):
@@ -389,12 +354,17 @@ def model_evaluator(cfg: Config, paths: Sequence[str], outputs: Sequence[str], w
         chunks = np.array_split(np.arange(len(X)), 4 * n_workers)
         Y = np.full((len(X), len(outputs)), np.nan)
         # spawn: a fresh interpreter per worker (fork would copy CasADi and SUNDIALS state)
-        with ProcessPoolExecutor(max_workers=n_workers, mp_context=get_context("spawn")) as pool:
+        with ProcessPoolExecutor(max_workers=n_workers, mp_context=get_context("spawn"),
+                                 initializer=interrupts.start_worker, initargs=watch_args()) as pool:
             futures = [(c, pool.submit(_simulate_rows, cfg, list(paths), X[c], list(outputs)))
                        for c in chunks if c.size]
-            for c, fut in futures:
-                Y[c] = fut.result()
-                say(f"sobol: {int(c[-1]) + 1}/{len(X)} model runs")
+            try:
+                for c, fut in futures:
+                    Y[c] = fut.result()
+                    say(f"sobol: {int(c[-1]) + 1}/{len(X)} model runs")
+            except KeyboardInterrupt as err:   # the workers stop too (a SIGTERM reached this process alone)
+                interrupts.forward_to_workers(getattr(err, "signum", signal.SIGINT))
+                raise
         return Y
     return evaluate
 
@@ -444,6 +414,8 @@ def check_sensitivity(cfg: Config, file: str) -> None:
     if cfg.robot is None:
         raise ConfigError(file, "robot", None, "a robot section (and ground)",
                           reason="missing required section; `designopt sensitivity` needs robot: and ground:")
+    from designopt.robot_run import require_standing
+    require_standing(cfg, file)
     sens = cfg.sensitivity
     if sens is None:
         return

@@ -179,7 +179,9 @@ def check_trace_calibration(cfg: Config, file: str = "config") -> list[Trace]:
                           reason="give calibration.traces (robot transient) or calibration.targets (weapon metrics), "
                                  "not both")
     from designopt.problems.calibration import check_free_parameters
+    from designopt.robot_run import require_standing
     check_free_parameters(cfg, file, ("robot.", "ground.", "weapon."))
+    require_standing(cfg, file)
     traces = load_traces(cfg, file)
     from designopt.robot_run import build_robot_model
     try:

@@ -1,0 +1,226 @@
+"""SIGINT and SIGTERM mean what they say (designopt.interrupts): a run stops within seconds, inside
+IPOPT and inside the CasADi callback that simulates an iterate too, exits 130 / 143 with one line on
+stderr, and leaves a run directory whose files are complete and which says it was interrupted; an
+interrupted optimization saves its last iterate as a config to continue from.
+
+The commands run as subprocesses (``python -m designopt``) signalled while they compute; the IPOPT
+mechanics are also checked in this process on a toy NLP.
+"""
+from __future__ import annotations
+
+import json
+import math
+import pickle
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+import yaml
+
+from designopt import interrupts
+from designopt.config import load_config
+from test_design import SMALL
+
+REPO = Path(__file__).resolve().parents[1]
+
+#: test_design's one-variable design on the paper's single shot, with far too tight a tolerance to
+#: converge before the signal (IPOPT iterates for minutes); interpreted, as the base config is
+SMALL_DESIGN = SMALL + "  weights: {{pitch: 1.0, x: 1.0}}\n  max_iter: 200\n  tol: 1.0e-12\n"
+#: an IPOPT iteration line after the start's (iteration 1 or later): IPOPT is iterating
+ITERATING = re.compile(r"^\s*[1-9]\d*\s+-?\d\.\d+e[-+]\d+\s")
+#: seconds a signalled run may take to exit (the brief: a second or two; a loaded 2-core machine)
+STOP_S = 6.0
+
+
+def start(*args, cwd) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "designopt", *map(str, args)], cwd=cwd, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def stop(proc: subprocess.Popen, sig) -> tuple[int, float, str, str]:
+    """Send ``sig``; (exit status, seconds to exit, rest of stdout, stderr)."""
+    sent = time.perf_counter()
+    proc.send_signal(sig)
+    out, err = proc.communicate(timeout=60)
+    return proc.returncode, time.perf_counter() - sent, out, err
+
+
+def assert_one_line(stderr: str) -> str:
+    lines = [line for line in stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and "Traceback" not in stderr, stderr
+    return lines[0]
+
+
+def assert_complete(run_dir: Path) -> dict:
+    """Every file parses (no half-written one, no temporary left behind); the summary says interrupted."""
+    assert not list(run_dir.rglob(".*.tmp"))
+    for f in run_dir.rglob("*.json"):
+        json.loads(f.read_text())
+    for f in run_dir.rglob("*.yaml"):
+        yaml.safe_load(f.read_text())
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["status"] == "interrupted" and summary["success"] is False
+    return summary
+
+
+@pytest.mark.slow
+def test_ctrl_c_while_ipopt_iterates_stops_at_once_and_saves_the_last_iterate(tmp_path):
+    """SIGINT after IPOPT's first iteration (its next iterate being simulated in the callback):
+    exit 130 within seconds, one line naming the command that continues, summary.json
+    "interrupted" (not IPOPT's Solve_Succeeded or Invalid_Number_Detected), and last_iterate.yaml
+    a valid config whose design variables start at the last iterate."""
+    cfg = tmp_path / "small.yaml"
+    cfg.write_text(SMALL_DESIGN.format(base=REPO / "configs" / "paper_single_15deg.yaml"))
+    out = tmp_path / "run"
+    proc = start("optimize", cfg, "--out", out, cwd=tmp_path)
+    seen = []
+    for line in proc.stdout:   # IPOPT's log (echoed without --json)
+        seen.append(line)
+        if ITERATING.match(line):
+            break
+    else:
+        pytest.fail(f"IPOPT never iterated: exit {proc.wait()}\n{''.join(seen)}\n{proc.stderr.read()}")
+    status, seconds, _, stderr = stop(proc, signal.SIGINT)
+    assert status == 130, stderr
+    assert seconds < STOP_S
+    line = assert_one_line(stderr)
+    resume = out / "last_iterate.yaml"
+    assert "SIGINT" in line and f"designopt optimize {resume}" in line
+    summary = assert_complete(out)
+    assert summary["signal"] == "SIGINT" and summary["exit_status"] == 130 and summary["iterations"] >= 1
+    assert not (out / "optimized.yaml").exists()   # no result pretending to be an optimum
+    last = load_config(resume)[0]
+    (variable,) = last.design.variables
+    final = summary["design"]["robot.mount.damping_N_s_m"]["final"]
+    assert variable.initial == pytest.approx(final) and final != pytest.approx(500.0)
+    assert last.robot.mount.damping_N_s_m == pytest.approx(500.0)   # the baseline stays the config's own
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig, status", [(signal.SIGTERM, 143), (signal.SIGINT, 130)], ids=["SIGTERM", "SIGINT"])
+def test_a_signal_during_a_simulation_stops_the_command(tmp_path, sig, status):
+    """The weapon's 30-round burst (about 7 s of integration), signalled 3 s in: the exit status
+    says which signal, one line on stderr, and the run directory says it was interrupted."""
+    out = tmp_path / "run"
+    proc = start("weapon", REPO / "configs" / "bren2_ss109.yaml", "--rounds", 30, "--out", out, cwd=tmp_path)
+    threading.Event().wait(3.0)
+    assert proc.poll() is None, "the burst ended before the signal"
+    code, seconds, _, stderr = stop(proc, sig)
+    assert code == status, stderr
+    assert seconds < STOP_S
+    assert str(out) in assert_one_line(stderr)
+    summary = assert_complete(out)
+    assert summary["signal"] == signal.Signals(sig).name and summary["exit_status"] == status
+    assert (out / "config.yaml").is_file() and not (out / "history.csv").exists()
+
+
+# --------------------------------------------------------------------------- in this process
+
+
+class _Rosenbrock(ca.Callback):
+    """f(x) computed in Python (as the design's simulation is); ``signal_at``: the evaluation at
+    which the process signals itself, as a Ctrl-C during a callback would."""
+
+    def __init__(self, signal_at: int, sig):
+        ca.Callback.__init__(self)
+        self.calls, self.signal_at, self.sig = 0, signal_at, sig
+        self.construct("rosenbrock", {})
+
+    def get_n_in(self): return 1
+    def get_n_out(self): return 1
+    def get_sparsity_in(self, i): return ca.Sparsity.dense(2, 1)
+    def get_sparsity_out(self, i): return ca.Sparsity.dense(1, 1)
+    def has_jacobian(self): return True
+
+    def get_jacobian(self, name, inames, onames, opts):
+        x = ca.MX.sym("x", 2)
+        a, b = x[0], x[1]
+        return ca.Function(name, [x, ca.MX.sym("out", 1)], [ca.horzcat(-2 * (1 - a) - 400 * a * (b - a ** 2),
+                                                                    200 * (b - a ** 2))], inames, onames)
+
+    def eval(self, arg):
+        self.calls += 1
+        if self.calls == self.signal_at:
+            signal.raise_signal(self.sig)
+        x = np.asarray(arg[0]).ravel()
+        return [float((1 - x[0]) ** 2 + 100 * (x[1] - x[0] ** 2) ** 2)]
+
+
+def _handled_here():
+    if threading.current_thread() is not threading.main_thread():
+        pytest.skip("signal handlers are installed from the main thread only")
+
+
+def test_a_signal_inside_a_callback_stops_ipopt_with_its_last_iterate(capsys):
+    """A signal inside a Python callback under IPOPT: the solve ends at once as RunInterrupted with
+    the last iterate IPOPT's iteration callback saw, nothing from CasADi on stderr, and afterwards
+    the previous handlers and stderr are back."""
+    _handled_here()
+    before = signal.getsignal(signal.SIGTERM)
+    f = _Rosenbrock(signal_at=40, sig=signal.SIGTERM)
+    x = ca.MX.sym("x", 2)
+    last = interrupts.LastIterate("toy_iterate", [-1.2, 1.0], 0, decode=lambda v: 10 * v)
+    solver = ca.nlpsol("toy", "ipopt", {"x": x, "f": f(x)}, {
+        "ipopt": {"hessian_approximation": "limited-memory", "print_level": 0, "sb": "yes", "tol": 1e-14},
+        "print_time": False, "iteration_callback": last})
+    with interrupts.handled():
+        with pytest.raises(interrupts.RunInterrupted) as caught:
+            interrupts.solve_or_interrupt(solver, last, x0=[-1.2, 1.0])
+        assert interrupts.received() == signal.SIGTERM
+    err = caught.value
+    assert f.calls == 40   # stopped at the signal, not at convergence
+    assert err.signum == signal.SIGTERM and err.exit_status == 143 and err.signal_name == "SIGTERM"
+    assert err.iterations >= 1 and np.allclose(err.last_iterate, 10 * last.x)
+    assert not np.allclose(last.x, [-1.2, 1.0])
+    assert capsys.readouterr().err == ""
+    assert signal.getsignal(signal.SIGTERM) is before and interrupts.received() is None
+
+
+def test_guarded_turns_what_follows_a_signal_into_the_interrupt():
+    """An exception raised after a signal (CasADi's RuntimeError for an aborted evaluation) is the
+    interrupt, exit 128 + the signal; before any signal an exception is what it is."""
+    _handled_here()
+
+    def command_failing_after(sig):
+        def command(args):
+            if sig is not None:
+                signal.raise_signal(sig)   # recorded, raised here ...
+            raise RuntimeError("Error in Function::call for 'I' [CvodesInterface]")   # ... or swallowed
+
+        return interrupts.guarded(command)
+
+    def swallowing(args):
+        try:
+            signal.raise_signal(signal.SIGINT)
+        except KeyboardInterrupt:
+            pass
+        return 0
+
+    with pytest.raises(interrupts.Interrupted) as caught:
+        command_failing_after(signal.SIGTERM)(None)
+    assert interrupts.exit_status(caught.value) == 143 and "SIGTERM" in interrupts.message(caught.value)
+    with pytest.raises(RuntimeError):
+        command_failing_after(None)(None)
+    with pytest.raises(interrupts.Interrupted) as caught:   # a swallowed signal still ends the run
+        interrupts.guarded(swallowing)(None)
+    assert interrupts.exit_status(caught.value) == 130
+    assert interrupts.exit_status(KeyboardInterrupt()) == 130
+
+
+def test_a_stopped_solve_crosses_a_process_pool():
+    """A worker's RunInterrupted reaches the parent whole (pickled by the pool)."""
+    err = interrupts.RunInterrupted(signal.SIGINT, [1.0, 2.0], iterations=3, objective=0.5, detail="d",
+                                    summary={"stage": "optimization"})
+    back = pickle.loads(pickle.dumps(err))
+    assert isinstance(back, interrupts.RunInterrupted) and back.signum == signal.SIGINT
+    assert back.last_iterate.tolist() == [1.0, 2.0] and back.iterations == 3 and back.objective == 0.5
+    assert back.detail == "d" and back.summary == {"stage": "optimization"}
+    plain = pickle.loads(pickle.dumps(interrupts.Interrupted(signal.SIGTERM)))
+    assert plain.exit_status == 143 and math.isnan(interrupts.RunInterrupted(2, [0.0]).objective)
