@@ -205,3 +205,18 @@ def test_without_salib_the_message_names_the_extra(monkeypatch):
     with pytest.raises(CommandFailed, match=r"designopt\[sobol\]") as err:
         sens.sobol_indices(["x"], [[0, 1]], lambda X: X, ["y"], samples=4)
     assert err.value.status == 2
+
+
+@pytest.mark.slow
+def test_the_muzzle_geometry_is_a_parameter_of_the_impact_too(tiny):
+    """With the muzzle's position a model parameter (as `sensitivity` makes every geometry key),
+    the design model's impact of the shot is the numeric simulation's: the muzzle kinematics take
+    the parameters (they held them as free symbols, and `designopt sensitivity` failed on the
+    shipped config)."""
+    from designopt.robot_run import simulate
+    _, cfg = tiny
+    dm = DesignModel.build(cfg, ["robot.geometry.muzzle_x_m"])
+    raw = dict(zip(dm.metric_names(1), np.asarray(dm.metric_function(1)(dm.theta)).ravel()))
+    shot = simulate(cfg).metrics
+    assert raw["dispersion_horizontal_m_0"] == pytest.approx(shot["dispersion_impact_horizontal_m"][0], rel=1e-6)
+    assert raw["dispersion_vertical_m_0"] == pytest.approx(shot["dispersion_impact_vertical_m"][0], rel=1e-6)

@@ -167,22 +167,25 @@ def group_summary(points, range_m: float) -> dict:
             "dispersion_mean_radius_mil": to_mil(radius, range_m)}
 
 
-def muzzle_kinematics(rm) -> ca.Function:
-    """(q, qdot) -> (m, e, w) of a designopt.model.robot.RobotModel: the muzzle point (m, world),
-    the unit barrel direction and the muzzle point's velocity w = (d m / d q) qdot (m/s)."""
+def muzzle_kinematics(rm, p=None) -> ca.Function:
+    """(q, qdot[, p]) -> (m, e, w) of a designopt.model.robot.RobotModel: the muzzle point (m,
+    world), the unit barrel direction and the muzzle point's velocity w = (d m / d q) qdot (m/s).
+    ``p``: the parameter symbols of a symbolic model (the geometry may be among them)."""
     w = ca.jtimes(rm.muzzle_position, rm.q, rm.qdot)
-    return ca.Function("muzzle_kinematics", [rm.q, rm.qdot], [rm.muzzle_position, rm.barrel_direction, w],
-                       ["q", "qdot"], ["m", "e", "w"])
+    extra, names = ([p], ["p"]) if p is not None else ([], [])
+    return ca.Function("muzzle_kinematics", [rm.q, rm.qdot, *extra], [rm.muzzle_position, rm.barrel_direction, w],
+                       ["q", "qdot", *names], ["m", "e", "w"])
 
 
-def burst_impacts(kinematics: ca.Function, q_rest, exits, range_m: float, gravity_m_s2: float) -> list:
+def burst_impacts(kinematics: ca.Function, q_rest, exits, range_m: float, gravity_m_s2: float, p=None) -> list:
     """[(H_k, V_k)] of the rounds whose exit states ``exits`` = [(q, qdot, v0)] are given (numbers
     or CasADi expressions), the line of sight from the rest coordinates ``q_rest``, the sight
-    zeroed for the burst's mean v0."""
-    m0, e0, _ = kinematics(q_rest, ca.DM.zeros(kinematics.size1_in(1)))
+    zeroed for the burst's mean v0. ``p``: the parameters of a kinematics built with them."""
+    extra = [] if p is None else [p]
+    m0, e0, _ = kinematics(q_rest, ca.DM.zeros(kinematics.size1_in(1)), *extra)
     v_ref = sum(v0 for _, _, v0 in exits) / len(exits)
     out = []
     for q, qdot, v0 in exits:
-        m, e, w = kinematics(q, qdot)
+        m, e, w = kinematics(q, qdot, *extra)
         out.append(impact_point(m0, e0, m, e, w, v0, range_m, gravity_m_s2, v_ref))
     return out

@@ -110,15 +110,15 @@ class DesignModel:
         rest_loads = ca.Function("rest_loads", [rm.q, rm.qdot, model.p], [rm.wheel_load, rm.ground.k_z])
         sig = model.signals["settle"]  # robot signals are the same expressions in every phase
 
-        kinematics = dispersion.muzzle_kinematics(rm)
+        kinematics = dispersion.muzzle_kinematics(rm, model.p)   # the geometry may be a design parameter
         v0 = model.index("projectile_velocity")
 
-        def impacts(x_ends, traj, rest):
+        def impacts(x_ends, traj, rest, p):
             """Each round's impact (H, V) on the target, then the group's mean radius (dispersion)."""
             exits = [(x_ends[q0:q0 + rm.n, k], x_ends[q0 + rm.n:q0 + 2 * rm.n, k], x_ends[v0, k])
                      for k in traj.phase_ends("bore_open")]
             points = dispersion.burst_impacts(kinematics, rest, exits, self.cfg.target.range_m,
-                                              self.cfg.robot.gravity_m_s2)
+                                              self.cfg.robot.gravity_m_s2, p)
             radius = [dispersion.mean_radius(points)] if len(points) > 1 else []
             return [p[0] for p in points] + [p[1] for p in points] + radius
 
@@ -162,7 +162,7 @@ class DesignModel:
             el = [angles(direction(x_ends[q0:q0 + rm.n, k]))[0] - el0 for k in exits]
             az = [angles(direction(x_ends[q0:q0 + rm.n, k]))[1] - az0 for k in exits]
             hav = [dispersion.pointing_haversine(direction(x_ends[q0:q0 + rm.n, k]), e0) for k in exits]
-            return ca.vertcat(*out, *el, *az, *hav, *impacts(x_ends, traj, rest), *on_grid)
+            return ca.vertcat(*out, *el, *az, *hav, *impacts(x_ends, traj, rest, p), *on_grid)
 
         n = 0 if sample_times is None else len(sample_times)
         return HybridFunction("design_metrics", model.system, model.x0, model.schedule(rounds), outputs,
