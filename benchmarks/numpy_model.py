@@ -307,10 +307,11 @@ def _rz(a):
 
 # ============================================================================ the coupled model
 
-#: the override under which designopt's model is the one transcribed here (the driven parts'
-#: energy relative to the gun only; the inertial cross term of designopt.model.mechanism.
-#: driven_momentum_ratio is not transcribed)
-RELATIVE_PARTS = "weapon.mechanism.driven_parts_momentum=relative"
+#: the overrides under which designopt's model is the one transcribed here: the driven parts'
+#: energy relative to the gun only (the inertial cross term of designopt.model.mechanism.
+#: driven_momentum_ratio is not transcribed), and x, y, z the displacement of the platform
+#: frame's origin O1 (robot.dofs.translation_of)
+TRANSCRIBED = ["weapon.mechanism.driven_parts_momentum=relative", "robot.dofs.translation_of=turret_axis_at_ground"]
 
 
 class CoupledNumpy:
@@ -332,7 +333,10 @@ class CoupledNumpy:
         if weapon.mechanism.driven_parts_momentum != "relative":
             raise NotImplementedError("benchmarks/numpy_model.py transcribes the driven parts' reduced mass relative "
                                       "to the gun only: run both models with "
-                                      "weapon.mechanism.driven_parts_momentum=relative (RELATIVE_PARTS)")
+                                      "weapon.mechanism.driven_parts_momentum=relative (TRANSCRIBED)")
+        if robot.dofs.translation_of != "turret_axis_at_ground":
+            raise NotImplementedError("benchmarks/numpy_model.py transcribes x, y, z as O1's displacement: run both "
+                                      "models with robot.dofs.translation_of=turret_axis_at_ground (TRANSCRIBED)")
         # -- free coordinates (designopt.model.robot.coordinates)
         locked = set(robot.dofs.locked)
         if not robot.dofs.lateral:

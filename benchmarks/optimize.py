@@ -445,7 +445,7 @@ def main():
 
     print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f} at start")
     # every row on the model the NumPy peer transcribes (the driven parts relative to the gun)
-    cfg, _ = load_config(args.config, [NM.RELATIVE_PARTS])
+    cfg, _ = load_config(args.config, NM.TRANSCRIBED)
     design = cfg.design
     paths = [v.path for v in design.variables]
     weights = {t: w for t, w in design.weights.items() if w > 0}

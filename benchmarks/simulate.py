@@ -385,7 +385,7 @@ def main():
     print(f"machine: {os.cpu_count()} cores, {cpu}; Python {platform.python_version()}, numpy {np.__version__}, "
           f"scipy {scipy.__version__}, casadi {ca.__version__}")
     # both models in the form the NumPy peer transcribes (the driven parts relative to the gun)
-    cfg, _ = load_config(args.config, [NM.RELATIVE_PARTS])
+    cfg, _ = load_config(args.config, NM.TRANSCRIBED)
     rounds = cfg.firing.rounds
     integ = cfg.integration
     print(f"config: {Path(args.config).name}: {rounds} rounds, {cfg.simulation.duration_s} s, "

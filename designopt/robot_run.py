@@ -36,7 +36,8 @@ def require_standing(cfg: Config, file: str) -> None:
     try:
         coupled.rest_state(build_robot_model(cfg), cfg.weapon.mechanism)
     except robot_model.CannotStand as err:
-        raise ConfigError(file, "robot", None, reason=str(err)) from None
+        why = str(err) if str(err).startswith("the robot cannot stand") else f"the robot cannot stand: {err}"
+        raise ConfigError(file, "robot", None, reason=why) from None
 
 
 def build_robot_model(cfg: Config) -> robot_model.RobotModel:

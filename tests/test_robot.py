@@ -417,3 +417,44 @@ def test_bounce_with_hub_masses_matches_the_characteristic_equation(paper):
     lam = bounce[0].eigenvalue
     assert abs(characteristic(lam)) < 1e-9 * m_platform * abs(lam) ** 2
     print(f"\nbounce with hub masses: {bounce[0].natural_frequency_hz:.3f} Hz, zeta {bounce[0].damping_ratio:.3f}")
+
+
+@pytest.mark.parametrize("translation_of", ["centre_of_mass", "turret_axis_at_ground"])
+def test_body1_centre_of_mass_moves_by_its_lever_arm_in_a_small_pitch(paper, translation_of):
+    """x_cg = x_ref + h pitch to first order (h: the centre of mass above O1, cg_m[2] of Table 2's
+    body 1): the two points the coordinates can follow (robot.dofs.translation_of), by hand."""
+    robot, ground = paper
+    robot = dc.replace(robot, dofs=dc.replace(robot.dofs, translation_of=translation_of))
+    m = build_robot(robot, ground, azimuth_rad=0.0, elevation_rad=0.0)
+    h = robot.bodies.platform.cg_m[2]
+    points = ca.Function("points", [m.q], [ca.vertcat(m.signals["body1_cg_x"], m.signals["turret_ground_x"],
+                                                      m.signals["body1_cg_z"], m.signals["turret_ground_z"])])
+    q = np.zeros(m.n)
+    q[m.index("x")], q[m.index("pitch")] = 2e-4, 1e-4
+    cg_x, o1_x, cg_z, o1_z = np.array(points(q)).ravel()
+    assert cg_x - o1_x == pytest.approx(h * 1e-4, rel=1e-7)          # first order in pitch
+    assert (cg_x if translation_of == "centre_of_mass" else o1_x) == pytest.approx(2e-4, rel=1e-12)
+    assert cg_z - o1_z == pytest.approx(h * (math.cos(1e-4) - 1), abs=1e-15)   # second order
+
+
+@pytest.mark.slow
+def test_both_reference_points_give_the_same_motion_of_the_centre_of_mass(tmp_path):
+    """The coordinates are a choice of point, not of physics: with every translation free (y too:
+    a locked y holds a different point in each convention, the centre of mass or O1, and moves the
+    peaks by 0.1 %), simulating the single shot in either convention gives the same displacement of
+    body 1's centre of mass (its peak from rest, to the integration tolerance), while the turret
+    axis at ground level moves several times less."""
+    from designopt.config import load_config
+    from designopt.robot_run import simulate
+    single = Path(__file__).resolve().parents[1] / "configs" / "paper_single_15deg.yaml"
+    peaks = {}
+    for point in ("centre_of_mass", "turret_axis_at_ground"):
+        cfg, _ = load_config(single, ["simulation.duration_s=0.08", f"robot.dofs.translation_of={point}",
+                                      "robot.dofs.lateral=true"])
+        run = simulate(cfg)
+        sig = dict(zip(run.model.signal_names, run.signals))
+        peaks[point] = {name: float(np.max(np.abs(sig[name] - sig[name][0]))) for name in ("body1_cg_x", "turret_ground_x")}
+    assert peaks["centre_of_mass"]["body1_cg_x"] == pytest.approx(peaks["turret_axis_at_ground"]["body1_cg_x"], rel=1e-5)
+    assert peaks["centre_of_mass"]["turret_ground_x"] == pytest.approx(
+        peaks["turret_axis_at_ground"]["turret_ground_x"], rel=1e-5)
+    assert peaks["centre_of_mass"]["body1_cg_x"] > 2 * peaks["centre_of_mass"]["turret_ground_x"]

@@ -322,6 +322,11 @@ class Dofs:
     locked: tuple[str, ...] = param(doc="other coordinates held at 0 (reduced models), e.g. [x, roll]",
                                     default=(), choices=("x", "z", "roll", "pitch", "recoil", "bolt", "front_left_hub",
                                                          "front_right_hub", "rear_hub"))
+    translation_of: Literal["centre_of_mass", "turret_axis_at_ground"] = param(
+        doc="the point of body 1 whose displacement the coordinates x, y, z are: centre_of_mass, Table 2's body 1 "
+            "(bodies.platform.cg_m, hubs included), as the paper's q1, q2 (Section 2.1: the frame O1 sits at body "
+            "1's centre of mass); turret_axis_at_ground: the platform frame's origin (designopt before 2026-12-18). "
+            "Both points are in the outputs (signals body1_cg_* and turret_ground_*)", default="centre_of_mass")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -597,7 +602,11 @@ def build_robot(robot: RobotParams, ground: GroundParams, *, azimuth_rad: float,
 
     # --- kinematic chain ---------------------------------------------------------------
     R1 = kin.rot_z(c["yaw"]) @ kin.rot_y(c["pitch"]) @ kin.rot_x(c["roll"])
-    r1 = ca.vertcat(c["x"], c["y"], c["z"])
+    # r1: the platform frame's origin O1 (turret axis, ground level: every station is given from
+    # it). x, y, z are the displacement of body 1's centre of mass (paper Section 2.1, q1 and q2)
+    # unless dofs.translation_of says O1: then r1 + R1 cg1 = cg1 + (x, y, z)
+    translation, cg1 = ca.vertcat(c["x"], c["y"], c["z"]), ca.vertcat(*b.platform.cg_m)
+    r1 = translation + (cg1 - R1 @ cg1 if robot.dofs.translation_of == "centre_of_mass" else 0)
     R2 = R1 @ kin.rot_z(azimuth_rad)
     R3 = R2 @ kin.rot_y(-elevation_rad)
     trunnion = r1 + R2 @ ca.vertcat(*geo.trunnion_m)
@@ -730,6 +739,9 @@ def build_robot(robot: RobotParams, ground: GroundParams, *, azimuth_rad: float,
         **{f"{u}_compression": dl[i] for i, u in enumerate(UNITS)},
         **{f"{u}_force": unit_force[i] for i, u in enumerate(UNITS)},
         "muzzle_x": muzzle[0], "muzzle_y": muzzle[1], "muzzle_z": muzzle[2],
+        # displacements of body 1's centre of mass and of the frame origin O1 (either is x, y, z)
+        **{f"body1_cg_{a}": (r1 + R1 @ cg1 - cg1)[i] for i, a in enumerate("xyz")},
+        **{f"turret_ground_{a}": r1[i] for i, a in enumerate("xyz")},
         "barrel_x": barrel_direction[0], "barrel_y": barrel_direction[1], "barrel_z": barrel_direction[2],
     }
     return RobotModel(
