@@ -159,6 +159,29 @@ def cmd_check(args) -> int:
     return 0
 
 
+def cmd_keys(args) -> int:
+    """The config reference: every key with its type and range, unit, default and doc (from the
+    declarations the configs are validated against, so it cannot drift from them)."""
+    from designopt.config import Config
+    from designopt.schema import MISSING, describe
+    rows = [r for r in describe(Config) if not args.pattern or args.pattern in r[0]]
+    if not rows:
+        raise CommandFailed(f"keys: no config key path contains '{args.pattern}' (try a shorter part, e.g. "
+                            "'stiffness')", status=2)
+    if args.json:
+        print(json.dumps([{"key": key, "type": kind, "unit": unit, "required": default is MISSING,
+                           "default": None if default is MISSING else default, "doc": doc}
+                          for key, kind, unit, default, doc in rows], indent=2))
+        return 0
+    for key, kind, unit, default, doc in rows:
+        unit_text = f" [{unit}]" if unit not in (None, "", "-") else ""
+        default_text = "required" if default is MISSING else f"default {default!r}"
+        print(f"{key}: {kind}{unit_text}; {default_text}")
+        if doc:
+            print(f"    {doc}")
+    return 0
+
+
 #: exceptions `main` turns into one line and an exit status (everything else is a bug)
 _ANTICIPATED = (ConfigError, RunDirError, SimulationError, CommandFailed, CannotStand, OSError)
 
@@ -173,6 +196,8 @@ COMMANDS = {
     "sensitivity": (cmd_sensitivity, "rank the model parameters: exact local sensitivities d ln J / d ln p of every "
                                      "metric, and Sobol' indices over stated ranges"),
     "export": (cmd_export, "a run's optimized parameter set as a config (yaml, json) or a table (csv, md)"),
+    "keys": (cmd_keys, "the config reference: every key (or those containing PATTERN) with its type, physical "
+                       "range, unit, default and doc"),
 }
 
 
@@ -195,6 +220,10 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=help_text, description=help_text)
         if name == "export":  # takes a run directory, not a config
             _export_arguments(p)
+            continue
+        if name == "keys":  # takes no config
+            p.add_argument("pattern", nargs="?", default=None, help="show only key paths containing this")
+            p.add_argument("--json", action="store_true", help="the reference as JSON")
             continue
         _common(p, out=name != "check")
         if name in ("weapon", "simulate"):
@@ -243,6 +272,10 @@ def main(argv=None) -> int:
     except CannotStand as err:   # a rest state lost after the up-front check (e.g. a robust scenario's ground)
         print(f"designopt: {args.config}: {err}", file=sys.stderr)
         return 2
+    except BrokenPipeError:   # stdout closed by its reader (`designopt keys | head`): not an error
+        import os
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())   # no second error at exit
+        return 0
     except OSError as err:   # the file system, not the model: one line
         print(f"designopt: file system error: {err}", file=sys.stderr)
         return 2

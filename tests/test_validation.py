@@ -219,3 +219,42 @@ def test_every_numeric_key_either_runs_or_is_refused_naming_it(capsys, section):
             if not ok:
                 wrong.append(f"{key}={text}: exit {status}: {err.strip()[-300:] or out[-300:]}")
     assert not wrong, "\n".join(wrong)
+
+
+# ----------------------------------------------------------------------------- the config reference
+
+
+def _leaf_paths(node, prefix=""):
+    """Key paths of every leaf of plain config data, list indices written [i] as the reference does."""
+    if isinstance(node, dict):
+        for key, value in node.items():
+            yield from _leaf_paths(value, f"{prefix}.{key}" if prefix else str(key))
+    elif isinstance(node, list) and node and all(isinstance(v, dict) for v in node):
+        for value in node:
+            yield from _leaf_paths(value, f"{prefix}[i]")
+    else:
+        yield prefix
+
+
+def test_the_config_reference_lists_every_key_the_shipped_configs_use(capsys):
+    import json
+    status, out, _ = run(capsys, "keys", "--json")
+    reference = {row["key"]: row for row in json.loads(out)}
+    assert status == 0
+    for config in sorted(CONFIGS.glob("*.yaml")):
+        data = load_yaml(config)
+        for path in _leaf_paths(data):
+            parts = path.split(".")
+            # a mapping of names to values (design.weights, a scenario's set): the reference has the mapping
+            named = next((".".join(parts[:k]) for k in range(1, len(parts))
+                          if reference.get(".".join(parts[:k]), {}).get("type", "").startswith("mapping of")), None)
+            assert (named or path) in reference, (config.name, path)
+    wheel = reference["robot.geometry.wheel_radius_m"]
+    assert wheel["unit"] == "m" and "[0.02, 1]" in wheel["type"] and wheel["required"] and wheel["doc"]
+
+
+def test_the_config_reference_filters_and_refuses_an_unknown_pattern(capsys):
+    status, out, _ = run(capsys, "keys", "wheel_radius")
+    assert status == 0 and "robot.geometry.wheel_radius_m: number in [0.02, 1] [m]; required" in out
+    status, _, err = run(capsys, "keys", "no_such_key")
+    refused(status, err, "no config key path contains 'no_such_key'")
