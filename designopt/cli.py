@@ -13,19 +13,12 @@ from pathlib import Path
 
 from designopt import __version__, interrupts
 from designopt.config import load_config
+from designopt.errors import CommandFailed
 from designopt.export_cmd import FORMATS
 from designopt.hybrid import SimulationError
 from designopt.model.robot import CannotStand
 from designopt.rundir import RunDir, RunDirError, prepare_run_dir
 from designopt.schema import ConfigError
-
-
-class CommandFailed(Exception):
-    """A computation ran but did not succeed; ``status`` is the exit code."""
-
-    def __init__(self, message: str, status: int = 4):
-        super().__init__(message)
-        self.status = status
 
 
 def _common(p: argparse.ArgumentParser, *, out=True, json_flag=True):

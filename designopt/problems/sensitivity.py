@@ -286,7 +286,7 @@ def _salib():
         from SALib.analyze import sobol as analyze
         from SALib.sample import sobol as sample
     except ImportError:
-        from designopt.cli import CommandFailed
+        from designopt.errors import CommandFailed
         raise CommandFailed(f"Sobol' indices need SALib: {_SOBOL_EXTRA}", status=2) from None
     return sample, analyze
 
