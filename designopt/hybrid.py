@@ -50,7 +50,12 @@ from designopt import interrupts
 #: the event search integrates a phase in this many chunks of its maximum duration, stopping at the
 #: first chunk with a crossing (so it never integrates far past the event)
 _CHUNKS = 10
-NOISE = 10
+
+#: ``output_rows`` counts a trapezoid defect only beyond this many times the integrator's own
+#: tolerance on the state (rtol |x| + atol scale): below it, cutting chases integration noise (the
+#: rigid-mount cycle, F_sum and F_barrel impulses resolved at 3e-5: 1637 rows at 10, 1963 at 1,
+#: 26 984 at 0; their trapezoid errors 1.2e-5 / 1.7e-5, 6.7e-6 / 7.8e-6, 2.8e-6 / 5.4e-6 relative)
+_OUTPUT_NOISE = 10
 
 #: C compiler and flags for ``compile=True`` (the compiler may be overridden by $DESIGNOPT_CC)
 _CC = "gcc"
@@ -176,14 +181,38 @@ class OutputRows:
     """A trajectory as the rows of an output table (``HybridSystem.output_rows``): ascending times,
     every event as two rows at the same time (before and after its transition), every located
     extremum as a row, and samples dense enough that the trapezoid over the rows reproduces the
-    increments of the chosen states (the impulses)."""
+    increments of the chosen states (the impulses). ``t``, ``x``, ``phase_index`` and ``segments``
+    mean what they mean in ``Trajectory``, so what evaluates signals along one takes the other."""
 
     t: np.ndarray           # (n,)
     x: np.ndarray           # (n_x, n)
-    segment: np.ndarray     # (n,) the segment whose phase's equations hold at the row (for signals)
+    phase_index: np.ndarray  # (n,) index into ``segments``: whose phase's equations hold at the row
     kind: np.ndarray        # (n,) ROW_SAMPLE, ROW_BEFORE, ROW_AFTER or ROW_EXTREMUM
+    segments: list          # the trajectory's
     events: list            # OutputEvent, in time order
     refined: int = 0        # samples added to the numeric pass's
+
+    def event_table(self, event_names: Optional[dict] = None, split_names: Sequence[str] = ()) -> str:
+        """events.csv: one line per event and per located extremum, with the rows of history.csv
+        (data rows counted from 0 after the header) that hold it: ``row_before`` the state at the
+        event before its transition, ``row_after`` the state after it (the same row for an
+        extremum and for the run's end). ``event_names``: phase -> the name of the event that ends
+        it; ``split_names``: the split guards' names, by index."""
+        names = event_names or {}
+        lines = ["t [s],kind,event,phase,next_phase,row_before,row_after,value [SI]"]
+        for ev in self.events:
+            seg = self.segments[ev.segment]
+            after = (self.segments[ev.segment + 1].phase
+                     if ev.kind != "extremum" and ev.segment + 1 < len(self.segments) else "")
+            if ev.kind == "extremum":
+                label = ev.name
+            elif ev.kind == "split":
+                label = split_names[seg.ended_by] if seg.ended_by < len(split_names) else f"split {seg.ended_by}"
+            else:
+                label = names.get(ev.name, f"end of {ev.name}")
+            value = repr(ev.value) if ev.kind == "extremum" else ""
+            lines.append(f"{ev.t!r},{ev.kind},{label},{seg.phase},{after},{ev.row_before},{ev.row_after},{value}")
+        return "\n".join(lines) + "\n"
 
 
 def _blockwise_jacobian(g: ca.Function, ins, outs) -> ca.Function:
@@ -345,7 +374,7 @@ class HybridSystem:
         self._end = _Lazy(lambda name: self._factory[name]["end"]())
         self._search = _Lazy(lambda name: self._factory[name]["search"]())
         self._short = _Lazy(lambda name: self._factory[name]["short"]())
-        self._refine: dict[tuple[str, int], ca.Function] = {}   # (phase, parts) -> output refinement
+        self._dense = _Lazy(lambda name: self._factory[name]["dense"]())
         self._chunk: dict[str, float] = {}
         self._rate: dict[str, ca.Function] = {}
         self._peak_rate: dict[tuple[str, str], ca.Function] = {}
@@ -384,10 +413,6 @@ class HybridSystem:
                 "search": lambda: make(f"{ph.name}_search", grid, n_search, strict=False),
                 # refinements: a finer mesh is tried where Newton fails on the coarse one (contact onsets)
                 "short": lambda: [make(f"{ph.name}_short{i}", [1.0], max(n_search, 2) * 4 ** i) for i in range(3)],
-                # output refinement (``output_rows``): one sample interval in m equal parts, on a mesh
-                # as fine as the short integrators' finest per part
-                "refine": lambda m: make(f"{ph.name}_refine{m}", list(np.linspace(0, 1, m + 1)[1:]),
-                                         m * max(n_search, 2) * 16),
             }
         else:
             opts = {"reltol": self.rtol, "abstol": self.atol, "max_num_steps": 100_000,
@@ -405,10 +430,10 @@ class HybridSystem:
                 # a graph piece of about ``span`` seconds: its step bound in tau sized for that span
                 "piece": lambda span: make("piece", [1.0], dict(opts, max_step_size=ph.max_step_s / span)),
                 "search": lambda: make("search", grid, search_opts),
+                # output refinement (``output_rows``): a stretch of a few samples, on the search's grid,
+                # its steps bounded by a sixteenth of the stretch only
+                "dense": lambda: make("dense", grid, dict(opts, max_step_size=1 / 16)),
                 "short": lambda: [make("short", [1.0], {k: v for k, v in opts.items() if k != "max_step_size"})],
-                # output refinement (``output_rows``): one sample interval, states at m equal parts of it
-                "refine": lambda m: make(f"refine{m}", list(np.linspace(0, 1, m + 1)[1:]),
-                                         {k: v for k, v in opts.items() if k != "max_step_size"}),
             }
         self._chunk[ph.name] = chunk
         xp = ca.SX.sym("x", self.n_x)
@@ -776,8 +801,8 @@ class HybridSystem:
         return out
 
     # -- output rows ---------------------------------------------------------------------------
-    def output_rows(self, traj: Trajectory, p, resolve: Sequence[int] = (), *, rtol: float = 1e-5,
-                    parts: int = 4, max_levels: int = 10) -> OutputRows:
+    def output_rows(self, traj: Trajectory, p, resolve: Sequence[int] = (), *, rtol: float = 3e-5,
+                    max_levels: int = 8) -> OutputRows:
         """The rows of an output table of ``traj`` (history.csv; the graph never reads them).
 
         * Each segment runs from its start, the state after the previous event's transition
@@ -789,13 +814,17 @@ class HybridSystem:
           i in ``resolve`` (impulse quadratures, whose rates are forces; velocities, whose rates are
           accelerations) the trapezoid over the rows must reproduce its increment over every
           segment: sum_j |dx_ij - h_j (f_ij + f_ij+1) / 2| <= rtol x (its total variation over the
-          segment), counting per interval only what exceeds the integration's own noise, 10
-          (rtol_int |x_i| + atol_int scale_i). The intervals with the largest defects are cut into
-          ``parts`` equal pieces, integrated from their left state, until that holds (at most
-          ``max_levels`` rounds). A contact pulse (the carrier's front-stop impact lasts ~0.1 ms
-          against 0.125 ms samples in the lock phase) gets hundreds of rows, smooth stretches none;
-          the trapezoid error of a sampled pulse falls as h^2, and so does the error of its sampled
-          peak.
+          segment), counting per interval only what exceeds the integration's own noise,
+          ``_OUTPUT_NOISE`` (rtol_int |x_i| + atol_int scale_i). The fewest intervals with the
+          largest defects that leave at most half of that are integrated again from their left
+          state, each run of them in one integration on the phase's sample grid (``Phase.samples``
+          equal parts), until it holds (at most ``max_levels`` rounds). A contact pulse (the
+          carrier's front-stop impact lasts ~0.1 ms against 0.125 ms samples in the lock phase)
+          gets hundreds of rows, smooth stretches none; the trapezoid error of a sampled pulse falls
+          as h^2, and so does the error of its sampled peak. Not with collocation: a fixed mesh
+          integrated again on a finer one disagrees with itself by its discretization error (on the
+          single shot the rows' F_sum impulse stayed 4.5e-3 off its quadrature after 230 s of
+          refinement), so its rows are its samples, events and extrema.
         """
         p = np.asarray(p, dtype=float).ravel()
         resolve = np.asarray(list(resolve), dtype=int)
@@ -810,9 +839,14 @@ class HybridSystem:
                 cols = cols[1:]   # column 0 is the initial state, the first segment's start
             t_k = np.concatenate([[seg.t_start], traj.t[cols]])
             x_k = np.hstack([seg.x_start[:, None], traj.x[:, cols]])
+            # an event's two rows carry its time as ``Trajectory.event_times`` gives it (what summaries
+            # report), not the time states, which differ from it by round-off
+            t_k[-1] = seg.t_start + seg.duration
+            if k > 0:
+                t_k[0] = traj.segments[k - 1].t_start + traj.segments[k - 1].duration
             n_0 = t_k.size
-            if resolve.size:
-                t_k, x_k = self._resolve_segment(seg.phase, t_k, x_k, p, resolve, rtol, parts, max_levels)
+            if resolve.size and self.method != "collocation":
+                t_k, x_k = self._resolve_segment(seg.phase, t_k, x_k, p, resolve, rtol, max_levels)
             added += t_k.size - n_0
             kind_k = np.full(t_k.size, ROW_SAMPLE)
             kind_k[0] = ROW_AFTER if k > 0 else ROW_SAMPLE
@@ -827,28 +861,33 @@ class HybridSystem:
                 for j, pk in enumerate(hits):
                     row = rows + int(at[j]) + j
                     events.append(OutputEvent("extremum", pk.name, float(t_hit[j]), k, row, row, float(pk.value)))
+            x_k[0] = t_k   # the time state (state 0, as in ``simulate``) is the row's time
             end = rows + t_k.size - 1
             events.append(OutputEvent("event" if seg.ended_by == -1 else "split", seg.phase, float(t_k[-1]), k,
                                       end, end + 1 if k < last else end))
             ts.append(t_k); xs.append(x_k); segs.append(np.full(t_k.size, k)); kinds.append(kind_k)
             rows += t_k.size
-        return OutputRows(np.concatenate(ts), np.hstack(xs), np.concatenate(segs), np.concatenate(kinds), events,
-                          added)
+        return OutputRows(np.concatenate(ts), np.hstack(xs), np.concatenate(segs), np.concatenate(kinds),
+                          traj.segments, events, added)
 
-    def _resolve_segment(self, phase: str, t, x, p, resolve, rtol: float, parts: int, max_levels: int):
+    def _resolve_segment(self, phase: str, t, x, p, resolve, rtol: float, max_levels: int):
         """(t, x) of one segment with samples added until the trapezoid over them reproduces the
         increments of the ``resolve`` states (``output_rows``)."""
-        rhs = self.phases[phase].rhs
+        ph = self.phases[phase]
+        f = np.asarray(ph.rhs.map(t.size)(x, p))[resolve]
         scale = self.x_scale[resolve][:, None]
         span = t[-1] - t[0]
+        # a run of cut intervals is integrated again in one call on the phase's sample grid
+        # (``_integrate_runs``): one integration per run, not per interval; a run is at most a
+        # quarter of the samples long, so each round cuts at least 4x finer
+        longest = max(1, ph.samples // 4)
         for _ in range(max_levels):
             h = np.diff(t)
             if not h.size:
                 break
             xr = x[resolve]
-            f = np.asarray(rhs.map(t.size)(x, p))[resolve]
             dx = np.diff(xr, axis=1)
-            noise = NOISE * (self.rtol * np.maximum(np.abs(xr[:, :-1]), np.abs(xr[:, 1:])) + self.atol * scale)
+            noise = _OUTPUT_NOISE * (self.rtol * np.maximum(np.abs(xr[:, :-1]), np.abs(xr[:, 1:])) + self.atol * scale)
             excess = np.maximum(np.abs(dx - 0.5 * h * (f[:, :-1] + f[:, 1:])) - noise, 0.0)
             excess[:, h <= 1e-12 * span] = 0.0   # nothing left to cut
             target = rtol * np.abs(dx).sum(axis=1)
@@ -860,35 +899,62 @@ class HybridSystem:
                 cut[order[:int(np.argmax(left <= 0.5 * target[i])) + 1]] = True
             if not cut.any():
                 break
-            j = np.nonzero(cut)[0]
-            inner = self._integrate_parts(phase, x[:, j], p, h[j], parts)   # (n_x, len(j), parts - 1)
-            t_new = t[j][:, None] + h[j][:, None] * (np.arange(1, parts) / parts)[None, :]
-            at = np.repeat(j + 1, parts - 1)
-            t = np.insert(t, at, t_new.ravel())
-            x = np.insert(x, at, inner.reshape(self.n_x, -1), axis=1)
+            runs = []   # [first interval, one past the last] of each run of cut intervals
+            for j in np.nonzero(cut)[0]:
+                if runs and runs[-1][1] == j and j - runs[-1][0] < longest:
+                    runs[-1][1] = j + 1
+                else:
+                    runs.append([j, j + 1])
+            starts = np.array([r[0] for r in runs])
+            ends = np.array([r[1] for r in runs])
+            lengths = t[ends] - t[starts]
+            pool = self._integrate_runs(phase, x[:, starts], p, lengths)   # (n_x, runs, samples)
+            # parts per interval of each run: a trapezoid defect falls as h^2 summed over a stretch, so
+            # m parts leave E / m^2 of a run's excess E; m_r shares a quarter of the budget out evenly
+            # (more where the next round finds it needed, never more than the new samples)
+            run_excess = np.zeros((len(resolve), len(runs)))
+            np.add.at(run_excess, (slice(None), np.repeat(np.arange(len(runs)), ends - starts)),
+                      excess[:, np.concatenate([np.arange(a, b) for a, b in runs])])
+            need = np.sqrt(4 * len(runs) * run_excess / np.maximum(target, 1e-300)[:, None]).max(axis=0)
+            t_parts, x_parts, f_parts, prev = [], [], [], 0
+            for r, (a, b) in enumerate(zip(starts, ends)):
+                # the run's inner nodes are replaced by some of its new samples; its ends are kept
+                m = int(min(max(2, math.ceil(min(need[r], ph.samples))) * (b - a), ph.samples))
+                keep = np.unique(np.round(np.linspace(0, ph.samples, m + 1)).astype(int))[1:-1]
+                t_parts += [t[prev:a + 1], t[a] + lengths[r] * keep / ph.samples]
+                x_parts += [x[:, prev:a + 1], pool[:, r, keep - 1]]
+                f_parts += [f[:, prev:a + 1], np.full((len(resolve), keep.size), np.nan)]
+                prev = b
+            t = np.concatenate(t_parts + [t[prev:]])
+            x = np.hstack(x_parts + [x[:, prev:]])
+            f = np.hstack(f_parts + [f[:, prev:]])
+            new = np.nonzero(np.isnan(f[0]))[0]
+            f[:, new] = np.asarray(ph.rhs.map(new.size)(x[:, new], p))[resolve]
         return t, x
 
-    def _integrate_parts(self, name: str, x0s, p, durations, parts: int) -> np.ndarray:
-        """States (n_x, J, parts - 1) at the inner fractions 1/parts .. (parts-1)/parts of J intervals
-        of phase ``name``, each from its start state x0s[:, j] over durations[j] (s)."""
-        key = (name, parts)
-        if key not in self._refine:
-            self._refine[key] = self._factory[name]["refine"](parts)
+    def _integrate_runs(self, name: str, x0s, p, durations) -> np.ndarray:
+        """States (n_x, J, samples) of phase ``name`` at the fractions 1/samples .. 1 of J stretches,
+        each from its start state x0s[:, j] over durations[j] (s), by the phase's ``dense``
+        integrator: the search's grid, the step bounded by a sixteenth of the stretch only (the
+        stretch is a few samples inside the phase; its pulses began at the phase's start)."""
+        F = self._dense[name]
         n = durations.size
         interrupts.check()
+        args = dict(x0=x0s / self.x_scale[:, None], p=np.vstack([np.repeat(p[:, None], n, axis=1), durations[None, :]]))
         try:
-            res = self._refine[key].map(n)(x0=x0s / self.x_scale[:, None],
-                                           p=np.vstack([np.repeat(p[:, None], n, axis=1), durations[None, :]]))
-            out = (np.asarray(res["xf"]) * self.x_scale[:, None]).reshape(self.n_x, n, parts)
+            xf = np.asarray(F.map(n)(**args)["xf"])
         except RuntimeError:
             interrupts.check()
-            # e.g. a collocation mesh across a kink: one part at a time, finer meshes where Newton fails
-            out = np.zeros((self.n_x, n, parts))
+            # e.g. a stretch that needs more steps than the integrator allows: sample by sample, by
+            # the short integrator (SimulationError, naming the phase, if that fails too)
+            samples = self.phases[name].samples
+            out = np.zeros((self.n_x, n, samples))
             for j in range(n):
                 xj = x0s[:, j]
-                for m in range(parts - 1):
-                    xj = out[:, j, m] = self._integrate(name, xj, p, durations[j] / parts, short=True)[:, -1]
-        return out[:, :, :-1]
+                for i in range(samples):
+                    xj = out[:, j, i] = self._integrate(name, xj, p, durations[j] / samples, short=True)[:, -1]
+            return out
+        return (xf * self.x_scale[:, None]).reshape(self.n_x, n, -1)
 
     def _advance(self, phase: str, x, p, length, pieces: int, bin_: int):
         """x after ``length`` seconds of ``phase`` (MX), in ``pieces`` equal integrator calls of

@@ -60,7 +60,10 @@ def weapon_plots(t, columns: dict, rounds_cycle_end: float):
     a1.set(ylabel="F_sum [kN]", title="Resultant force on the receiver over the first cycle (paper Fig. 5, eq. 23)")
     late = cycle & (t > 3e-3)
     a2.plot(ms[late], columns["F_sum"][late])
-    a2.set(xlabel="time [ms]", ylabel="F_sum after 3 ms [N]")
+    # symmetric log: the spring and buffer forces (~100 N) beside the front-stop impact (tens of kN),
+    # which the rows now resolve
+    a2.set_yscale("symlog", linthresh=100.0)
+    a2.set(xlabel="time [ms]", ylabel="F_sum after 3 ms [N]\n(linear within +-100 N)")
     for a in (a1, a2):
         a.grid(alpha=0.3)
     fig.tight_layout()

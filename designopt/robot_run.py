@@ -11,7 +11,7 @@ import numpy as np
 
 from designopt import __version__
 from designopt.config import Config
-from designopt.hybrid import Trajectory
+from designopt.hybrid import OutputRows, Trajectory
 from designopt.model import coupled, dispersion
 from designopt.model import robot as robot_model
 from designopt.schema import ConfigError
@@ -20,6 +20,9 @@ from designopt.schema import ConfigError
 PEAK_DOFS = (("x", "m"), ("z", "m"), ("roll", "rad"), ("pitch", "rad"), ("recoil", "m"), ("y", "m"), ("yaw", "rad"))
 #: reported even when locked (0): the paper's DOFs; y and yaw only when a config frees them
 _ALWAYS = ("x", "z", "roll", "pitch", "recoil")
+#: force signals whose impulses `simulate` integrates as quadrature states of the ODE (coupled.build's
+#: ``impulses``): F_sum of eq. 23 on the robot and the gas force on the barrel (eq. 24, Bravin after)
+IMPULSES = ("F_sum", "F_barrel")
 
 
 def require_robot(cfg: Config, file: str) -> None:
@@ -46,15 +49,16 @@ def build_robot_model(cfg: Config) -> robot_model.RobotModel:
                                    elevation_rad=math.radians(cfg.aim.elevation_deg))
 
 
-def build_coupled(cfg: Config, p=None, weapon=None) -> coupled.CoupledModel:
-    """Compile the coupled model of a config (``weapon``/``p``: a symbolic weapon and its symbols)."""
+def build_coupled(cfg: Config, p=None, weapon=None, impulses=()) -> coupled.CoupledModel:
+    """Compile the coupled model of a config (``weapon``/``p``: a symbolic weapon and its symbols;
+    ``impulses``: force signals integrated as quadrature states, coupled.build)."""
     integ = cfg.integration
     p = ca.SX.sym("p", 0) if p is None else p
     interval = cfg.firing.interval_s if cfg.firing.mode == "fixed_interval" else None
     return coupled.build(build_robot_model(cfg), cfg.weapon if weapon is None else weapon, p,
                          duration_s=cfg.simulation.duration_s, method=integ.method, rtol=integ.rtol,
                          atol=integ.atol, step_scale=integ.max_step_scale, interval_s=interval,
-                         compile=integ.compile)
+                         impulses=impulses, compile=integ.compile)
 
 
 @dataclass
@@ -117,9 +121,27 @@ def robot_metrics(model: coupled.CoupledModel, traj: Trajectory, signals: np.nda
     out["suspension_travel_max_m"] = float(max(np.max(np.abs(sig[f"{u}_compression"] - rest_dl[u]))
                                                for u in robot_model.UNITS))
     out["shot_exit_times_s"] = exit_times
+    out.update(impulse_metrics(model, traj))
     out["settle_time_s"] = settle_time(traj.t, deviation, cfg.simulation.settle_band)
     out["rounds"] = cfg.firing.rounds
     out["method"] = cfg.integration.method
+    return out
+
+
+def impulse_metrics(model: coupled.CoupledModel, traj: Trajectory) -> dict:
+    """The impulses of the ``IMPULSES`` signals from their quadrature states (N s): per round,
+    ignition to the next ignition (the end of its lock or wait phase: a closed cycle, the carrier back
+    in battery), ``impulse_<s>_Ns``, and over the whole run, ``impulse_<s>_run_Ns``."""
+    out = {}
+    x_ends = traj.x_ends()
+    cycle_ends = traj.phase_ends(model.round_phases[-1])
+    for s in IMPULSES:
+        name = f"impulse_{s}"
+        if name in model.states:
+            i = model.index(name)
+            marks = [float(traj.segments[0].x_start[i])] + [float(x_ends[i, k]) for k in cycle_ends]
+            out[f"{name}_Ns"] = [b - a for a, b in zip(marks, marks[1:])]
+            out[f"{name}_run_Ns"] = float(traj.x_final[i]) - marks[0]
     return out
 
 
@@ -156,7 +178,7 @@ def simulate(cfg: Config, *, at_design_point: bool = False) -> RobotRun:
     t0 = time.perf_counter()
     if at_design_point and cfg.integration.compile:
         cfg = dataclasses.replace(cfg, integration=dataclasses.replace(cfg.integration, compile=False))
-    model = build_coupled(cfg)
+    model = build_coupled(cfg, impulses=IMPULSES)
     x0 = np.asarray(model.x0([])).ravel()
     traj = model.system.simulate(x0, [], model.schedule(cfg.firing.rounds))
     signals = coupled.signals_along(model, traj, [])
@@ -164,24 +186,46 @@ def simulate(cfg: Config, *, at_design_point: bool = False) -> RobotRun:
     return RobotRun(model, traj, signals, robot_metrics(model, traj, signals, cfg), wall)
 
 
-def history(run: RobotRun):
-    """(header, rows): time, every q and qdot, wheel loads, suspension forces, forces (with units)."""
+def output_rows(run: RobotRun) -> OutputRows:
+    """The rows of history.csv (HybridSystem.output_rows): the numeric pass's samples, every event as
+    the states just before and after it (two rows at its time), every located extremum, and samples
+    added until the trapezoid over the rows reproduces, over every phase, the quadrature impulses of
+    F_sum (eq. 23) and F_barrel (eq. 24): so the contact pulses in F_sum, the front stop's and the
+    buffer's (eqs. 32-33, ~0.1 ms against 0.1 ms samples), are resolved, and with them the carrier's
+    velocity change."""
+    model = run.model
+    resolve = [model.index(f"impulse_{s}") for s in IMPULSES if f"impulse_{s}" in model.states]
+    return model.system.output_rows(run.traj, [], resolve)
+
+
+def history(run: RobotRun, rows: OutputRows | None = None):
+    """(header, table) of history.csv, one line per row of ``rows`` (``output_rows``, made when not
+    given): time, every q and qdot, the signals (wheel loads, suspension forces, forces, pressures,
+    each evaluated with its row's phase), the carrier travel, the impulse quadratures, and what the
+    row is (``row_kind``: 0 a sample, 1 the state at an event before its transition, 2 the state
+    after it, 3 a located extremum; ``segment``: the phase visit, as in events.csv), with units."""
     model = run.model
     rm = model.robot
+    rows = output_rows(run) if rows is None else rows
     units = {c: ("rad" if c in ("roll", "pitch", "yaw") else "m") for c in rm.coordinates}
-    cols, header = [run.traj.t], ["t [s]"]
+    cols, header = [rows.t], ["t [s]"]
     for c in rm.coordinates:
-        cols.append(run.traj.x[model.index(c)]); header.append(f"{c} [{units[c]}]")
+        cols.append(rows.x[model.index(c)]); header.append(f"{c} [{units[c]}]")
     for c in rm.coordinates:
-        cols.append(run.traj.x[model.index(c + '_dot')]); header.append(f"{c}_dot [{units[c]}/s]")
-    sig = dict(zip(model.signal_names, run.signals))
+        cols.append(rows.x[model.index(c + '_dot')]); header.append(f"{c}_dot [{units[c]}/s]")
+    sig = dict(zip(model.signal_names, coupled.signals_along(model, rows, [])))
     sig_units = {"load": "N", "force": "N", "deflection": "m", "compression": "m", "shear_x": "N", "shear_y": "N"}
     for name, values in sig.items():
         unit = next((u for key, u in sig_units.items() if name.endswith(key)), None)
-        unit = unit or {"F_sum": "N", "F_barrel": "N", "F_carrier": "N", "p_breech": "Pa", "p_chamber": "Pa",
-                        "ground_force_x": "N"}.get(name, "m" if name.startswith("muzzle") else "-")
+        unit = unit or {"F_sum": "N", "F_barrel": "N", "F_carrier": "N", "F_front": "N", "F_buffer": "N",
+                        "p_breech": "Pa", "p_chamber": "Pa", "ground_force_x": "N"}.get(
+                            name, "m" if name.startswith(("muzzle", "body1_cg", "turret_ground")) else "-")
         cols.append(values); header.append(f"{name} [{unit}]")
-    cols.append(run.traj.x[model.index("bolt")]); header.append("carrier_travel [m]")
+    cols.append(rows.x[model.index("bolt")]); header.append("carrier_travel [m]")
+    for s in IMPULSES:
+        if f"impulse_{s}" in model.states:
+            cols.append(rows.x[model.index(f"impulse_{s}")]); header.append(f"impulse_{s} [N s]")
+    cols += [rows.kind, rows.phase_index]; header += ["row_kind [-]", "segment [-]"]
     return header, np.vstack(cols).T
 
 

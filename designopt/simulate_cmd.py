@@ -4,7 +4,8 @@ from __future__ import annotations
 from designopt import __version__, interrupts, plots
 from designopt.config import Config
 from designopt.model import robot as robot_model
-from designopt.robot_run import history, simulate
+from designopt.model import weapon as wm
+from designopt.robot_run import history, output_rows, simulate
 from designopt.rundir import RunDir
 
 
@@ -14,15 +15,18 @@ def run_simulate_command(cfg: Config, plain: dict, rundir: RunDir, args, say) ->
     sha = rundir.write_provenance(plain, args.config.read_text(), args.argv)
     summary = dict(run.metrics)
     summary.update({"wall_time_s": run.wall_time_s, "config_sha256": sha, "designopt_version": __version__})
-    header, rows = history(run)
-    rundir.write_csv("history.csv", header, rows)
-    model, traj = run.model, run.traj
+    rows = output_rows(run)   # the events before and after, the extrema, the contacts resolved
+    header, table = history(run, rows)
+    rundir.write_csv("history.csv", header, table)
+    rundir.write_text("events.csv", rows.event_table(wm.EVENT_NAMES, wm.SPLIT_NAMES))
+    model = run.model
     rm = model.robot
-    dofs = {c: traj.x[model.index(c)] for c in rm.coordinates if not c.endswith("_hub")}
+    # the plots draw the rows of history.csv, event rows included
+    column = dict(zip((h.rsplit(" [", 1)[0] for h in header), table.T))
+    dofs = {c: column[c] for c in rm.coordinates if not c.endswith("_hub")}
     rest = {c: model.q_rest[rm.index(c)] for c in rm.coordinates}
-    sig = dict(zip(model.signal_names, run.signals))
-    figs = plots.robot_plots(traj.t, dofs, rest, {w: sig[f"{w}_load"] for w in robot_model.WHEELS},
-                             sig["F_sum"], run.metrics["shot_exit_times_s"])
+    figs = plots.robot_plots(rows.t, dofs, rest, {w: column[f"{w}_load"] for w in robot_model.WHEELS},
+                             column["F_sum"], run.metrics["shot_exit_times_s"])
     m = run.metrics
     figs.update(plots.target_plot(m["dispersion_impact_horizontal_m"], m["dispersion_impact_vertical_m"],
                                   m["dispersion_range_m"], m["dispersion_extreme_spread_mm"],
@@ -38,6 +42,12 @@ def run_simulate_command(cfg: Config, plain: dict, rundir: RunDir, args, say) ->
         f"recoil {1e3 * m['recoil_max_m']:.4f} mm",
         f"  bolt stroke {1e3 * m['bolt_stroke_m']:.2f} mm, minimum wheel load {m['wheel_load_min_N']:.1f} N, "
         f"settle time {m['settle_time_s']:.3f} s",
+        "  impulses per round (quadratures) [N s]: F_sum "
+        + ", ".join(f"{v:.5f}" for v in m["impulse_F_sum_Ns"]) + "; F_barrel "
+        + ", ".join(f"{v:.5f}" for v in m["impulse_F_barrel_Ns"]),
+        f"  history.csv: {len(rows.t)} rows ({rows.refined} added to resolve the contacts), "
+        f"{sum(e.kind != 'extremum' for e in rows.events)} events and "
+        f"{sum(e.kind == 'extremum' for e in rows.events)} located extrema (events.csv)",
         "  muzzle errors at each shot exit (elevation, azimuth) [mrad]: "
         + ", ".join(f"({1e3 * e:.4f}, {1e3 * a:.4f})" for e, a in zip(m["muzzle_elevation_error_rad"],
                                                                        m["muzzle_azimuth_error_rad"])),

@@ -8,9 +8,10 @@ import numpy as np
 from designopt import __version__, interrupts, plots
 from designopt.config import Config
 from designopt.model import rigid_mount as rm
+from designopt.model import weapon as wm
 from designopt.rundir import RunDir
 from designopt.schema import replace_path, to_plain
-from designopt.weapon_run import PAPER_VALUES, WeaponModel, energy_balance, time_history
+from designopt.weapon_run import PAPER_VALUES, WeaponModel, energy_balance, output_rows, time_history
 
 
 def comparison_table(metrics: dict, reference: dict, title=("quantity", "computed", "paper", "rel. error")) -> list[str]:
@@ -40,14 +41,17 @@ def run_weapon_command(cfg: Config, plain: dict, rundir: RunDir, args, say) -> d
         "config_sha256": sha,
         "designopt_version": __version__,
     })
-    header, rows, sig = time_history(model, traj)
-    rundir.write_csv("history.csv", header, rows)
-    columns = {name: traj.x[i] for i, name in enumerate(rm.STATES)}
+    rows = output_rows(model, traj)   # the events before and after, the extrema, the contacts resolved
+    header, table, sig = time_history(model, traj, rows)
+    rundir.write_csv("history.csv", header, table)
+    rundir.write_text("events.csv", rows.event_table(wm.EVENT_NAMES, wm.SPLIT_NAMES))
+    # the plots draw the rows of history.csv, event rows included
+    columns = {name: rows.x[i] for i, name in enumerate(rm.STATES)}
     columns.update({name: sig[i] for i, (name, _) in enumerate(rm.SIGNALS)})
     first_cycle_end = traj.phase_ends(model.mount.round_phases[-1])[0]
     bore_segments = [k for k, s in enumerate(traj.segments[:first_cycle_end + 1]) if s.phase in rm.BORE_PHASES]
-    columns["t_bore_mask"] = np.isin(traj.phase_index, bore_segments)
-    figs = plots.weapon_plots(traj.t, columns, traj.event_times()[first_cycle_end])
+    columns["t_bore_mask"] = np.isin(rows.phase_index, bore_segments)
+    figs = plots.weapon_plots(rows.t, columns, traj.event_times()[first_cycle_end])
     for name, fig in figs.items():
         rundir.save_figure(name, fig, dpi=110)
     plots.close(figs)
@@ -55,7 +59,11 @@ def run_weapon_command(cfg: Config, plain: dict, rundir: RunDir, args, say) -> d
     say(f"designopt weapon: {rounds} round(s), {wall:.2f} s; run directory {rundir.path}",
         *comparison_table(summary, PAPER_VALUES),
         f"{'rate_rpm':<18} {summary['rate_rpm']:>14.6g} {876.0:>14.6g} {100 * (summary['rate_rpm'] - 876) / 876:>9.3f}%",
-        f"{'impulse_recoil_Ns':<18} {summary['impulse_recoil_Ns']:>14.6g}")
+        f"{'impulse_recoil_Ns':<18} {summary['impulse_recoil_Ns']:>14.6g}",
+        f"{'impulse_barrel_Ns':<18} {summary['impulse_barrel_Ns']:>14.6g}",
+        f"history.csv: {len(rows.t)} rows ({rows.refined} added to resolve the contacts), "
+        f"{sum(e.kind != 'extremum' for e in rows.events)} events and "
+        f"{sum(e.kind == 'extremum' for e in rows.events)} located extrema (events.csv)")
     return summary
 
 

@@ -7,7 +7,7 @@ import casadi as ca
 import numpy as np
 
 from designopt.config import Config
-from designopt.hybrid import HybridFunction, Trajectory
+from designopt.hybrid import HybridFunction, OutputRows, Trajectory
 from designopt.model import ballistics as ib_model
 from designopt.model import rigid_mount as rm
 from designopt.symbolic import symbolic_config
@@ -34,6 +34,7 @@ ROUND_METRICS = (
     ("bolt_v_max_m_s", "m/s", "maximum carrier velocity"),
     ("bolt_stroke_m", "m", "maximum carrier rearward travel"),
     ("impulse_recoil_Ns", "N s", "integral of F_sum (eq. 23) over the cycle"),
+    ("impulse_barrel_Ns", "N s", "integral of the gas force on the barrel (eq. 24, Bravin's law after) over the cycle"),
 )
 
 
@@ -103,6 +104,7 @@ class WeaponModel:
             "bolt_v_max_m_s": x_peaks[I("carrier_velocity"), peak["bolt_v_max"]],
             "bolt_stroke_m": x_ends[I("carrier_travel"), seg["rearward"]],
             "impulse_recoil_Ns": x_ends[I("impulse_receiver"), last] - x_start[I("impulse_receiver")],
+            "impulse_barrel_Ns": x_ends[I("impulse_barrel"), last] - x_start[I("impulse_barrel")],
         }
 
     def _p_chamber(self, x, p):
@@ -141,14 +143,30 @@ def energy_balance(model: WeaponModel, traj: Trajectory) -> float:
     return (internal + work - released) / released
 
 
-def time_history(model: WeaponModel, traj: Trajectory):
-    """(header, rows) of the CSV: time, every state and the force/pressure signals, with units."""
+def output_rows(model: WeaponModel, traj: Trajectory) -> OutputRows:
+    """The rows of history.csv (HybridSystem.output_rows): the numeric pass's samples, every event as
+    the states just before and after it, every located extremum, and samples added until the
+    trapezoid over the rows reproduces, over every phase, the quadrature impulses of F_sum (eq. 23)
+    and of the gas force on the barrel: so the contact pulses in F_sum, the front stop's and the
+    buffer's (eqs. 32-33), are resolved, and with them the carrier's velocity change."""
+    I = rm.STATES.index
+    return model.mount.system.output_rows(traj, model.theta, [I("impulse_receiver"), I("impulse_barrel")])
+
+
+def time_history(model: WeaponModel, traj: Trajectory, rows: OutputRows | None = None):
+    """(header, table, signals) of history.csv, one line per row of ``rows`` (``output_rows``, made
+    when not given): time, every state (the impulses are its quadratures), the force and pressure
+    signals, each evaluated with its row's phase, and what the row is (``row_kind``: 0 a sample, 1
+    the state at an event before its transition, 2 the state after it, 3 a located extremum;
+    ``segment``: the phase visit, as in events.csv), with units."""
     units = {"t": "s", "burnt_thickness": "-", "projectile_velocity": "m/s", "projectile_travel": "m", "gas_mass": "kg",
              "gas_energy": "J", "exit_breech_pressure": "Pa", "bravin_b": "1/s", "exit_time": "s",
              "exit_port_pressure": "Pa", "exit_gas_RT": "J/kg", "round_start_time": "s", "battery_time": "s", "carrier_travel": "m",
              "carrier_velocity": "m/s", "impulse_barrel": "N s", "impulse_receiver": "N s",
              "work_on_projectile": "J"}
-    sig = rm.signals_along(model.mount, traj, model.theta)
-    header = [f"{n} [{units[n]}]" for n in rm.STATES] + [f"{n} [{u}]" for n, u in rm.SIGNALS]
-    rows = np.vstack([traj.x, sig]).T
-    return header, rows, sig
+    rows = output_rows(model, traj) if rows is None else rows
+    sig = rm.signals_along(model.mount, rows, model.theta)
+    header = ([f"{n} [{units[n]}]" for n in rm.STATES] + [f"{n} [{u}]" for n, u in rm.SIGNALS]
+              + ["row_kind [-]", "segment [-]"])
+    table = np.vstack([rows.x, sig, rows.kind, rows.phase_index]).T
+    return header, table, sig

@@ -21,7 +21,10 @@ State x = [t, w (weapon), q, qdot, impulse of the external gas force along X0 (N
 impulse of the horizontal ground forces along X0 (N s), then for each coordinate c in
 ``quadratures`` the time integrals of d and d^2 (``c_integral``, ``c_sq_integral``), d = c - c_ref
 from the nominal rest state c_ref; a design whose rest r differs takes its RMS deviation as a
-smooth function: int (c - r)^2 = int d^2 - 2 (r - c_ref) int d + (r - c_ref)^2 T].
+smooth function: int (c - r)^2 = int d^2 - 2 (r - c_ref) int d + (r - c_ref)^2 T, then for each
+force signal s in ``impulses`` its impulse int s dt (``impulse_<s>``, N s), integrated by the
+integrator with the phase's own expression of s (e.g. F_sum of eq. 23, the gas force on the barrel
+of eq. 24), not from samples].
 """
 from __future__ import annotations
 
@@ -81,7 +84,8 @@ def rest_state(rm: robot_model.RobotModel, mech) -> dict:
 
 def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duration_s: float,
           method="cvodes", rtol=1e-8, atol=1e-9, step_scale=1.0, interval_s=None,
-          settle_max_step_s=2e-4, rest_guess=None, extra_peaks=(), quadratures=(), compile=False) -> CoupledModel:
+          settle_max_step_s=2e-4, rest_guess=None, extra_peaks=(), quadratures=(), impulses=(),
+          compile=False) -> CoupledModel:
     """Compile the coupled hybrid system (``robot`` and ``weapon`` may hold SX symbols of ``p``).
 
     ``rest_guess``: for a symbolic model, the static equilibrium of the nominal design
@@ -89,6 +93,8 @@ def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duratio
     ``extra_peaks``: coordinates or robot signals whose maximum (``<name>_max``) and minimum
     (``<name>_min``) over the whole run are located and differentiated (design metrics).
     ``quadratures``: coordinates whose time integrals of c and c^2 are appended as states.
+    ``impulses``: force signals (``signal_names``, N) whose time integrals are appended as states
+    ``impulse_<name>`` (N s): quadratures of the ODE, exact across the contact pulses.
     ``compile``: integrator DAEs compiled to C (``HybridSystem``'s ``compile``).
     """
     rm = robot
@@ -96,11 +102,13 @@ def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duratio
     names = rm.coordinates
     states = (("t",) + wm.WEAPON_STATES + tuple(names) + tuple(f"{c}_dot" for c in names)
               + ("impulse_gas_x", "impulse_ground_x")
-              + tuple(f"{c}_{kind}integral" for c in quadratures for kind in ("", "sq_")))
+              + tuple(f"{c}_{kind}integral" for c in quadratures for kind in ("", "sq_"))
+              + tuple(f"impulse_{s}" for s in impulses))
     # a quadrature's size: the coordinate's (or its square's) over the run
     scales = ((1e-2,) + wm.WEAPON_SCALES + tuple(_Q_SCALE.get(c, 1e-3) for c in names)
               + tuple(_QDOT_SCALE.get(c, 1e-2) for c in names) + (5.0, 5.0)
-              + tuple(duration_s * _Q_SCALE.get(c, 1e-3) ** e for c in quadratures for e in (1, 2)))
+              + tuple(duration_s * _Q_SCALE.get(c, 1e-3) ** e for c in quadratures for e in (1, 2))
+              + (5.0,) * len(impulses))   # a shot's impulses are q v0 + beta omega v0 ~ 6 N s
     x = ca.SX.sym("x", len(states))
     t, w = x[0], x[1:1 + N_W]
     q, qdot = x[1 + N_W:1 + N_W + n], x[1 + N_W + n:1 + N_W + 2 * n]
@@ -116,7 +124,10 @@ def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duratio
     ground_x = ca.sum1(rm.wheel_shear[:, 0])
     e_x = rm.barrel_direction[0]
     robot_sig = {**rm.signals, "ground_force_x": ground_x}
-    sig_names = tuple(robot_sig) + ("F_sum", "F_barrel", "F_carrier", "p_breech", "p_chamber")
+    sig_names = tuple(robot_sig) + ("F_sum", "F_barrel", "F_carrier", "p_breech", "p_chamber", "F_front", "F_buffer")
+    unknown = [s for s in impulses if s not in sig_names]
+    if unknown:
+        raise ValueError(f"impulses of unknown signals {unknown}; signals are {list(sig_names)}")
 
     def to_x(expr):
         return ca.substitute(expr, ca.vertcat(rm.q, rm.qdot), ca.vertcat(q, qdot))
@@ -126,7 +137,7 @@ def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duratio
         rest = rest_state(rm, mech)
         q_rest = np.asarray(rest["q_rest"], dtype=float)
         x0 = ca.Function("x0", [p], [ca.vertcat(0, wm.initial_weapon_state(weapon), q_rest, np.zeros(n), 0, 0,
-                                                np.zeros(2 * len(quadratures)))])
+                                                np.zeros(2 * len(quadratures) + len(impulses)))])
     else:
         # design parameters move the rest state: solve it as a CasADi rootfinder in p (its
         # derivative is the implicit-function one), from the rest of the nominal design
@@ -139,7 +150,7 @@ def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duratio
         pm = ca.MX.sym("p", p.numel())
         w0 = ca.Function("w0", [p], [wm.initial_weapon_state(weapon)])
         x0 = ca.Function("x0", [pm], [ca.vertcat(0, w0(pm), solve(ca.DM(q_rest), pm), ca.DM.zeros(n), 0, 0,
-                                                 ca.DM.zeros(2 * len(quadratures)))])
+                                                 ca.DM.zeros(2 * len(quadratures) + len(impulses)))])
     order = wm.round_phases(weapon, fixed_interval=interval_s is not None)
     phases, signal_fns = [], {}
     for name in order + ("settle",):
@@ -147,7 +158,14 @@ def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duratio
         dw, f = wm.weapon_rates(rates_as, t, w, to_x(X), to_x(V), weapon)
         acc = to_x(ca.substitute(qddot, ca.vertcat(Fb, Fc), ca.vertcat(f["F_barrel"], f["F_carrier"])))
         integrands = [(q[names.index(c)] - q_rest[names.index(c)]) ** e for c in quadratures for e in (1, 2)]
-        dx = ca.vertcat(1, dw, qdot, acc, -f["F_barrel"] * to_x(e_x), to_x(ground_x), *integrands)
+        # the signals in this phase: the robot's, then F_sum (eq. 23, F_receiver), the gas force on
+        # the barrel (eq. 24 in the bore, Bravin's law after), the net force on the carrier, the
+        # pressures, the front stop (F_RPP, eq. 33) and rear buffer (F_RZP, eq. 32) contacts
+        sig = dict(zip(sig_names, [to_x(v) for v in robot_sig.values()] + [
+            to_x(f["F_receiver"]), to_x(f["F_barrel"]), to_x(f["F_carrier"]), f["p_breech"], f["p_chamber"],
+            to_x(f["F_front"]), to_x(f["F_buffer"])]))
+        dx = ca.vertcat(1, dw, qdot, acc, -f["F_barrel"] * to_x(e_x), to_x(ground_x), *integrands,
+                        *[sig[s] for s in impulses])
         if name == "settle":
             g, armed = duration_s - t, 1.0
         elif name == "wait":
@@ -179,9 +197,7 @@ def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duratio
             passed=(f"the burst ends after simulation.duration_s = {duration_s:g} s; set simulation.duration_s "
                     "longer than the burst (the time when the last round's carrier is back in battery)"
                     if name == "settle" else "")))
-        sig = [to_x(v) for v in robot_sig.values()] + [to_x(f["F_receiver"]), to_x(f["F_barrel"]),
-                                                       to_x(f["F_carrier"]), f["p_breech"], f["p_chamber"]]
-        signal_fns[name] = ca.Function(f"signals_{name}", [x, p], [ca.vertcat(*sig)])
+        signal_fns[name] = ca.Function(f"signals_{name}", [x, p], [ca.vertcat(*sig.values())])
 
     peaks = [Peak("bolt_v_max", ca.Function("V", [x, p], [to_x(V)]), ("bore_open", "rearward"))]
     all_phases = tuple(ph.name for ph in phases)

@@ -55,6 +55,15 @@ WEAPON_STATES = ("burnt_thickness", "projectile_velocity", "projectile_travel", 
 #: nominal magnitudes, for the integrator's scaling
 WEAPON_SCALES = (1.0, 1e3, 0.1, 1e-5, 1e2, 1e8, 1e3, 1e-2, 1e8, 1e6, 1e-2, 1e-2)
 
+#: the event that ends each phase (its guard, ``guards``), as output tables (events.csv) name it;
+#: ``settle`` is the coupled model's run end
+EVENT_NAMES = {"pre_start": "shot start (p = p_0)", "bore_closed": "gas port passed", "bore_open": "shot exit",
+               "rearward": "carrier at maximum travel (rear buffer)", "return": "carrier in battery (front stop)",
+               "lock": "next ignition (lock time after battery)", "wait": "next ignition (fire interval)",
+               "settle": "end of run"}
+#: the split guards of the bore phases (``burnout_guard``), in order
+SPLIT_NAMES = ("burnout (psi = 1)",)
+
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -1,0 +1,215 @@
+"""Outputs that keep the events (issue 17, item 3): history.csv holds every event as the states just
+before and after it and every located extremum, its rows resolve the contact pulses, and the
+impulses are the integrator's quadratures.
+
+The references are the integrator's own: the quadrature states of F_sum (eq. 23) and of the gas
+force on the barrel, a front-stop peak (F_RPP, eq. 33 as a compliant contact, NOTES 6) located by
+the hybrid system's extremum search or found by a dense re-integration of the impact, and the event
+times of the trajectory. The weapon (rigid mount, in-process, ~2 s) is the fast tier; the robot
+(``simulate``, ~10 s) and the command line are slow.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from designopt.config import load_config
+from designopt.hybrid import HybridSystem, Peak
+from designopt.model import rigid_mount as rm
+from designopt.schema import replace_path
+
+ROOT = Path(__file__).resolve().parents[1]
+WEAPON = ROOT / "configs" / "bren2_ss109.yaml"
+SINGLE = ROOT / "configs" / "paper_single_15deg.yaml"
+#: the single shot ends its cycle (the next ignition) at 0.068 s; 0.08 s keeps it closed
+DURATION_S = 0.08
+
+
+def columns(header, table) -> dict:
+    """history.csv's columns by name without the unit."""
+    return {h.rsplit(" [", 1)[0]: np.asarray(table)[:, i] for i, h in enumerate(header)}
+
+
+def dense_peak(system: HybridSystem, phase: str, x_start, window_s: float, value: ca.Function, n: int = 20_000):
+    """The largest value(x, p) (p empty) over the first ``window_s`` of ``phase`` from ``x_start``: a
+    re-integration on n equal output times, 100x tighter tolerances than the run's."""
+    ph = system.phases[phase]
+    xs, T = ca.SX.sym("x", system.n_x), ca.SX.sym("T")
+    scale = ca.DM(system.x_scale)
+    dae = {"x": xs, "p": T, "ode": T * ph.rhs(xs * scale, ca.DM.zeros(0, 1)) / scale}
+    F = ca.integrator("dense_reference", "cvodes", dae, 0.0, list(np.linspace(0, 1, n + 1)[1:]),
+                      {"reltol": system.rtol / 100, "abstol": system.atol / 100, "max_num_steps": 1_000_000})
+    x = np.asarray(F(x0=np.asarray(x_start) / system.x_scale, p=window_s)["xf"]) * system.x_scale[:, None]
+    return float(np.max(np.asarray(value.map(n)(x, ca.DM.zeros(0, 1)))))
+
+
+def assert_events_kept(t, rows_kind, event_times):
+    """Every event time is two rows of the table, the state before (row_kind 1) and after (2) its
+    transition, except the run's end (before only)."""
+    for k, te in enumerate(event_times):
+        at = np.nonzero(t == te)[0]
+        final = k == len(event_times) - 1
+        assert at.size >= (1 if final else 2), f"event {k} at t = {te!r} s has {at.size} rows"
+        assert 1 in rows_kind[at], f"event {k}: no row with the state before it"
+        if not final:
+            assert 2 in rows_kind[at], f"event {k}: no row with the state after it"
+
+
+# --------------------------------------------------------------------------- the weapon (fast)
+
+
+@pytest.fixture(scope="module")
+def weapon():
+    from designopt.weapon_run import WeaponModel, time_history
+    cfg = load_config(WEAPON)[0]
+    model = WeaponModel.build(cfg)
+    traj = model.simulate(1)
+    header, table, _ = time_history(model, traj)
+    return model, traj, columns(header, table)
+
+
+def test_weapon_F_sum_trapezoid_over_the_rows_equals_the_quadrature_impulse(weapon):
+    """One round is a closed cycle (ignition to the next ignition, the carrier back in battery):
+    the trapezoid of F_sum over history.csv's rows equals the integrator's quadrature of it
+    (impulse_receiver), and likewise the gas force on the barrel (impulse_barrel). Sampled on the
+    numeric pass's grid alone, F_sum gave 8.34 N s against 6.27 (the front-stop impact, ~0.1 ms,
+    fell between two samples 0.125 ms apart)."""
+    _, _, c = weapon
+    assert np.all(np.diff(c["t"]) >= 0)
+    for force, quadrature in (("F_sum", "impulse_receiver"), ("F_barrel", "impulse_barrel")):
+        impulse = c[quadrature][-1] - c[quadrature][0]
+        assert impulse > 5.0   # q v0 + beta omega v0, a real impulse
+        assert np.trapezoid(c[force], c["t"]) == pytest.approx(impulse, rel=1e-4), force
+
+
+def test_weapon_front_stop_peak_in_the_rows_equals_the_located_peak(weapon):
+    """The largest front-stop force over the rows equals the peak the hybrid system locates
+    (a Peak on F_front in the lock phase, refined on d F / dt = 0) to 1e-3, and a dense
+    re-integration of the impact agrees; the numeric pass's samples saw 712 N of ~43 kN."""
+    model, traj, c = weapon
+    mount, system = model.mount, model.mount.system
+    row = [name for name, _ in rm.SIGNALS].index("F_front")
+    xs, ps = ca.SX.sym("x", system.n_x), ca.SX.sym("p", system.n_p)
+    front = ca.Function("F_front", [xs, ps], [mount.signals["lock"](xs, ps)[row]])
+    located = HybridSystem(list(system.phases.values()), [Peak("front_stop", front, ("lock",))], system.x_scale,
+                           system.n_p, method=system.method, rtol=system.rtol, atol=system.atol)
+    peak = located.simulate(np.asarray(mount.x0(model.theta)).ravel(), model.theta, model.schedule(1)).peaks[0]
+    assert peak.value > 1e4   # kN-level
+    assert np.max(c["F_front"]) == pytest.approx(peak.value, rel=1e-3)
+    lock = traj.segments[traj.phase_ends("lock")[0]]
+    assert dense_peak(system, "lock", lock.x_start, 1e-3, front) == pytest.approx(peak.value, rel=1e-6)
+
+
+def test_weapon_rows_hold_every_event_before_and_after_and_every_extremum(weapon):
+    """Every event time is in history.csv twice, before and after its transition (the run's end
+    once); at shot exit the after-effect constants are frozen in the row after, not the row before;
+    every located extremum (p_max, p_chamber_max, bolt_v_max) is a row with its located value."""
+    _, traj, c = weapon
+    assert_events_kept(c["t"], c["row_kind"], traj.event_times())
+    k_exit = traj.phase_ends("bore_open")[0]
+    at = np.nonzero(c["t"] == traj.event_times()[k_exit])[0]
+    before, after = at[c["row_kind"][at] == 1][0], at[c["row_kind"][at] == 2][0]
+    assert c["bravin_b"][before] == 0 and c["bravin_b"][after] > 0
+    assert c["F_barrel"][after] != c["F_barrel"][before]   # the bore law gives way to Bravin's
+    values = {"p_max": "p_mean", "p_chamber_max": "p_chamber", "bolt_v_max": "carrier_velocity"}
+    for pk in traj.peaks:
+        at = np.nonzero((c["t"] == pk.t) & (c["row_kind"] == 3))[0]
+        assert at.size == 1, pk.name
+        assert c[values[pk.name]][at[0]] == pytest.approx(pk.value, rel=1e-12), pk.name
+
+
+# --------------------------------------------------------------------------- the robot (slow)
+
+
+@pytest.fixture(scope="module")
+def robot():
+    from designopt.robot_run import history, simulate
+    cfg = replace_path(load_config(SINGLE)[0], "simulation.duration_s", DURATION_S)
+    run = simulate(cfg)
+    header, table = history(run)
+    return run, columns(header, table)
+
+
+@pytest.mark.slow
+def test_robot_F_sum_trapezoid_over_the_cycle_equals_the_quadrature_impulse(robot):
+    """The robot's single shot over its closed cycle (ignition to the end of the lock phase):
+    the trapezoid of F_sum over the rows equals its quadrature state (and summary's
+    impulse_F_sum_Ns) to 1e-4, and the gas force on the barrel likewise. On the numeric pass's
+    grid F_sum gave 8.38 N s against 6.37."""
+    run, c = robot
+    t_end = run.traj.event_times()[run.traj.phase_ends("lock")[0]]
+    cycle = c["t"] <= t_end
+    for force in ("F_sum", "F_barrel"):
+        quadrature = c[f"impulse_{force}"][cycle][-1]
+        assert quadrature == pytest.approx(run.metrics[f"impulse_{force}_Ns"][0], rel=1e-12)
+        assert np.trapezoid(c[force][cycle], c["t"][cycle]) == pytest.approx(quadrature, rel=1e-4), force
+    assert run.metrics["impulse_F_barrel_Ns"][0] > 5.0
+
+
+@pytest.mark.slow
+def test_robot_front_stop_peak_in_the_rows_equals_a_dense_reintegration(robot):
+    """The front-stop force (F_RPP, eq. 33) peaks at ~42 kN when the carrier returns to battery:
+    the rows' largest value equals a dense re-integration of the impact's first millisecond to 1e-3."""
+    run, c = robot
+    model = run.model
+    xs = ca.SX.sym("x", model.system.n_x)
+    front = ca.Function("F_front", [xs, ca.SX.sym("p", 0)],
+                        [model.signals["lock"](xs, [])[model.signal_names.index("F_front")]])
+    lock = run.traj.segments[run.traj.phase_ends("lock")[0]]
+    reference = dense_peak(model.system, "lock", lock.x_start, 1e-3, front)
+    assert reference > 1e4
+    assert np.max(c["F_front"]) == pytest.approx(reference, rel=1e-3)
+
+
+@pytest.mark.slow
+def test_robot_rows_hold_every_event_before_and_after_and_every_extremum(robot):
+    """Every event (shot exit, the rear buffer's maximum travel, battery, the next ignition, the
+    run's end) is in history.csv before and after; the located carrier-velocity peak is a row."""
+    run, c = robot
+    assert np.all(np.diff(c["t"]) >= 0)
+    assert_events_kept(c["t"], c["row_kind"], run.traj.event_times())
+    for pk in run.traj.peaks:
+        at = np.nonzero((c["t"] == pk.t) & (c["row_kind"] == 3))[0]
+        assert at.size == 1, pk.name
+    v_max = next(pk for pk in run.traj.peaks if pk.name == "bolt_v_max")
+    assert c["bolt_dot"][(c["t"] == v_max.t) & (c["row_kind"] == 3)][0] == pytest.approx(v_max.value, rel=1e-12)
+
+
+@pytest.mark.slow
+def test_simulate_writes_events_csv_that_points_at_history_rows(tmp_path):
+    """`designopt simulate`: events.csv names every event and extremum with the history.csv rows
+    that hold it (data rows from 0), summary.json the quadrature impulses, and the plots exist."""
+    out = tmp_path / "run"
+    r = subprocess.run([sys.executable, "-m", "designopt.cli", "simulate", str(SINGLE), "--out", str(out),
+                        "--set", f"simulation.duration_s={DURATION_S}"], capture_output=True, text=True, cwd=ROOT,
+                       timeout=600)
+    assert r.returncode == 0, r.stderr
+    header = (out / "history.csv").read_text().splitlines()[0].split(",")
+    table = np.loadtxt(out / "history.csv", delimiter=",", skiprows=1)
+    c = columns(header, table)
+    with open(out / "events.csv", newline="") as f:
+        events = list(csv.DictReader(f))
+    names = [e["event"] for e in events]
+    for name in ("shot exit", "carrier at maximum travel (rear buffer)", "carrier in battery (front stop)",
+                 "next ignition (lock time after battery)", "end of run", "bolt_v_max"):
+        assert name in names, name
+    for e in events:
+        t = float(e["t [s]"])
+        before, after = int(e["row_before"]), int(e["row_after"])
+        assert c["t"][before] == t and c["t"][after] == t, e
+        if e["kind"] == "extremum":
+            assert before == after and c["row_kind"][before] == 3
+        elif e["event"] != "end of run":
+            assert after == before + 1 and (c["row_kind"][before], c["row_kind"][after]) == (1, 2), e
+    summary = json.loads((out / "summary.json").read_text())
+    cycle = c["t"] <= float(events[names.index("next ignition (lock time after battery)")]["t [s]"])
+    assert summary["impulse_F_sum_Ns"][0] == pytest.approx(np.trapezoid(c["F_sum"][cycle], c["t"][cycle]), rel=1e-4)
+    for png in ("dofs.png", "wheel_loads.png", "force.png"):
+        assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
