@@ -8,7 +8,7 @@ from designopt.config import Config
 from designopt.export_cmd import design_table_md, unit_of
 from designopt.problems.optimize import optimize
 from designopt.problems.robust import compare_designs, scenario_norms, without_scenarios
-from designopt.robot_run import simulate
+from designopt.robot_run import simulate, stop_warnings
 from designopt.rundir import RunDir
 from designopt.schema import get_path, replace_path, to_plain
 
@@ -183,6 +183,8 @@ def _write_results(cfg: Config, rundir: RunDir, args, say, sha: str, result) -> 
             f"{worst[1]['relative']:.2g} in {worst[0]} (more than {ROUND_TRIP_RTOL:g}); tighten integration.rtol")
     for line in lower_lines:
         say(f"designopt optimize: NOTE: {line}")
+    for line in stop_warnings(optimized_run.metrics):   # the optimum, re-simulated
+        say(f"designopt optimize: the optimum: {line}")
     say(f"designopt optimize: {result.status}, {result.iterations} iterations, {result.wall_time_s:.1f} s; "
         f"objective {result.objective_initial:.4g} -> {result.objective_final:.4g}; run directory {rundir.path}",
         *rows, *mrows)

@@ -76,6 +76,41 @@ def barrel_angles(direction):
     return math.asin(max(-1.0, min(1.0, d[2]))), math.atan2(d[1], d[0])
 
 
+def stop_contacts(model: coupled.CoupledModel, traj: Trajectory, sig: dict, cfg: Config) -> list[dict]:
+    """Every stop the transient engages outside its intended use, on the integrator's samples:
+    the gun mount's travel stops (|recoil| beyond robot.mount.travel_m from the mount's free
+    position, the sag under gravity included; the stops are a Hertz contact, eq. 32-33's kind, not
+    a designed spring), a suspension unit's droop stop (extended beyond its free length: the wheel
+    hangs) and a unit compressed beyond its travel (no bump stop is modelled: the model leaves its
+    validity there). Each: ``stop``, ``first_s`` (first sample in contact), ``max_excess_m``."""
+    t, robot, out = traj.t, cfg.robot, []
+
+    def add(stop, excess):
+        if np.any(excess > 0):
+            out.append({"stop": stop, "first_s": float(t[int(np.argmax(excess > 0))]),
+                        "max_excess_m": float(np.max(excess))})
+
+    if "recoil" in model.robot.coordinates and robot.mount.mode == "elastic":
+        recoil = traj.x[model.index("recoil")]   # positive rearward
+        add("mount_rear_stop", recoil - robot.mount.travel_m)
+        add("mount_front_stop", -recoil - robot.mount.travel_m)
+    units = {"front_left": robot.suspension.front, "front_right": robot.suspension.front,
+             "rear": robot.suspension.rear}
+    for u in robot_model.UNITS:
+        dl = sig[f"{u}_compression"]
+        if units[u].hub_mass_kg is not None:
+            add(f"{u}_droop_stop", -dl)
+        add(f"{u}_beyond_travel", dl - units[u].travel_m)
+    return out
+
+
+def stop_warnings(metrics: dict) -> list[str]:
+    """One line per stop contact of ``stop_contacts`` (empty: none)."""
+    return [f"WARNING: {c['stop'].replace('_', ' ')} engaged at {1e3 * c['first_s']:.2f} ms, up to "
+            f"{1e3 * c['max_excess_m']:.3g} mm beyond its limit (not its intended use: a design that hits it "
+            "is not one to build)" for c in metrics.get("stop_contacts", ())]
+
+
 def robot_metrics(model: coupled.CoupledModel, traj: Trajectory, signals: np.ndarray, cfg: Config) -> dict:
     """The summary metrics of a transient, peaks measured from the static equilibrium (SI)."""
     rm = model.robot
@@ -121,6 +156,9 @@ def robot_metrics(model: coupled.CoupledModel, traj: Trajectory, signals: np.nda
     out["suspension_travel_max_m"] = float(max(np.max(np.abs(sig[f"{u}_compression"] - rest_dl[u]))
                                                for u in robot_model.UNITS))
     out["shot_exit_times_s"] = exit_times
+    if "recoil" in rm.coordinates:   # from the mount's free position: the sag under gravity counts
+        out["mount_travel_max_m"] = float(np.max(np.abs(traj.x[model.index("recoil")])))
+    out["stop_contacts"] = stop_contacts(model, traj, sig, cfg)
     out.update(impulse_metrics(model, traj))
     out["settle_time_s"] = settle_time(traj.t, deviation, cfg.simulation.settle_band)
     out["rounds"] = cfg.firing.rounds

@@ -5,7 +5,7 @@ from designopt import __version__, interrupts, plots
 from designopt.config import Config
 from designopt.model import robot as robot_model
 from designopt.model import weapon as wm
-from designopt.robot_run import history, output_rows, simulate
+from designopt.robot_run import history, output_rows, simulate, stop_warnings
 from designopt.rundir import RunDir
 
 
@@ -52,6 +52,8 @@ def run_simulate_command(cfg: Config, plain: dict, rundir: RunDir, args, say) ->
         + ", ".join(f"({1e3 * e:.4f}, {1e3 * a:.4f})" for e, a in zip(m["muzzle_elevation_error_rad"],
                                                                        m["muzzle_azimuth_error_rad"])),
         dispersion_line(m))
+    for line in stop_warnings(m):
+        say(f"designopt simulate: {line}")
     return summary
 
 

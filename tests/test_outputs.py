@@ -213,3 +213,26 @@ def test_simulate_writes_events_csv_that_points_at_history_rows(tmp_path):
     assert summary["impulse_F_sum_Ns"][0] == pytest.approx(np.trapezoid(c["F_sum"][cycle], c["t"][cycle]), rel=1e-4)
     for png in ("dofs.png", "wheel_loads.png", "force.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.slow
+def test_a_mount_that_hits_its_stop_is_reported_and_warned(tmp_path):
+    """The elastic mount (50 kN/m) recoils about 4.3 mm in one shot: with 2 mm of free travel it
+    meets its rear stop, the summary lists the contact (and the droop stop of the wheel it
+    unloads) and `simulate` warns on stderr; with the shipped 12 mm nothing engages. The mount's
+    travel is from its free position: the sag under gravity along the bore counts."""
+    from designopt.robot_run import simulate
+    base = ["firing.rounds=1", f"simulation.duration_s={DURATION_S}", "integration.compile=false"]
+    flagship = ROOT / "configs" / "burst3_optimize.yaml"
+    free = simulate(load_config(flagship, base)[0]).metrics
+    assert free["stop_contacts"] == [] and 1e-3 < free["mount_travel_max_m"] < 0.012
+    out = tmp_path / "run"
+    r = subprocess.run([sys.executable, "-m", "designopt", "simulate", str(flagship), "--out", str(out),
+                        *(a for s in base + ["robot.mount.travel_m=0.002"] for a in ("--set", s))],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    contacts = {c["stop"]: c for c in json.loads((out / "summary.json").read_text())["stop_contacts"]}
+    rear = contacts["mount_rear_stop"]
+    # the stop's Hertz contact holds the gun: less beyond the 2 mm than the free mount travels
+    assert 0 < rear["first_s"] < 0.01 and 0 < rear["max_excess_m"] < free["mount_travel_max_m"] - 0.002
+    assert "WARNING: mount rear stop engaged" in r.stdout + r.stderr
