@@ -3,7 +3,9 @@
 The source is a `designopt optimize` run directory (summary.json, optimized.yaml) or one point
 of a Pareto study directory (summary.json, front.csv, points/NNN.yaml, config.yaml). yaml and
 json give the optimized config itself (complete, validated, `extends:` resolved; yaml carries
-the design table as comments), csv one row per design parameter, md a Markdown table.
+the design table as comments), csv one row per design parameter, md a Markdown table. An
+interrupted run (summary.json status "interrupted") has nothing to export: the error (exit 2)
+names its last_iterate.yaml and the command that continues it.
 
 The design table ({path: {unit, initial, final, lower, upper}}, the shape of summary.json's
 "design") and its Markdown rows live here and are shared with the `optimize` report.
@@ -83,6 +85,8 @@ def load_source(run_dir, point: int | None = None) -> ExportSource:
     if not summary_file.is_file():
         raise RunDirError(f"{run_dir}: not a run directory (no summary.json); expected {_RUN_KINDS}")
     summary = _read_summary(summary_file)
+    if summary.get("status") == "interrupted" and not (run_dir / "front.csv").exists():
+        raise _interrupted(run_dir, summary)   # (a study interrupted after its front: its points export)
     if (run_dir / "front.csv").exists() or (run_dir / "points").is_dir():
         return _pareto_source(run_dir, summary, point)
     if point is not None:
@@ -102,6 +106,28 @@ def _read_summary(file: Path) -> dict:
     if not isinstance(summary, dict):
         raise _corrupt(file, "the top level", summary, "a JSON object")
     return summary
+
+
+def _interrupted(run_dir: Path, summary: dict) -> RunDirError:
+    """The error for a run an interrupt stopped (summary.json status "interrupted", designopt.interrupts):
+    it has no result to export; where its last iterate is, and the command that continues it."""
+    signal = summary.get("signal") if isinstance(summary.get("signal"), str) else "a signal"
+    command = summary.get("continue") if isinstance(summary.get("continue"), str) else None
+    if (run_dir / "points").is_dir():   # a Pareto study: its finished points are kept, --resume computes the rest
+        return RunDirError(f"{run_dir}: the Pareto study was interrupted ({signal}) before its front was written "
+                           "(front.csv), so it has no point to export yet; "
+                           + (f"finish it with `{command}`" if command else "finish it with `designopt pareto "
+                              f"CONFIG --out {run_dir} --resume`") + ", then export a point")
+    last = run_dir / "last_iterate.yaml"
+    if last.is_file():
+        then = f"its last iterate is {last} (a config to start from)"
+        then += f": continue with `{command}`" if command else ""
+    elif command:
+        then = f"continue it with `{command}`"
+    else:
+        then = "it saved no last iterate (it stopped before its optimizer began): run it again"
+    return RunDirError(f"{run_dir}: the run was interrupted ({signal}) before it finished, so it has no optimized "
+                       f"config to export; {then}")
 
 
 def _corrupt(file: Path, where: str, value, expected: str) -> RunDirError:

@@ -5,11 +5,12 @@ import csv
 import io
 import json
 import math
+import shlex
 import time
 
 import yaml
 
-from designopt import __version__, plots
+from designopt import __version__, interrupts, plots
 from designopt.config import Config, load_config
 from designopt.export_cmd import unit_of
 from designopt.problems.optimize import DesignProblem, check_design, term_value
@@ -124,9 +125,35 @@ def repair_points(rundir: RunDir, cfg: Config, paths, records: dict) -> list[str
     return notes
 
 
+@interrupts.recorded
 def run_pareto_command(cfg: Config, plain: dict, rundir: RunDir, args, say) -> dict:
+    finished: set = set()   # the points whose files are on disk, complete (resumed and computed)
+    try:
+        return _run_pareto(cfg, plain, rundir, args, say, finished)
+    except (Exception, KeyboardInterrupt) as err:
+        interrupt = interrupts.as_interrupt(err)
+        if interrupt is None:
+            raise
+        raise resumable(interrupt, cfg, rundir, args, finished) from None
+
+
+def resumable(err: interrupts.Interrupted, cfg: Config, rundir: RunDir, args, finished: set) -> interrupts.Interrupted:
+    """An interrupted study's line and summary fields: the points finished, and the command that
+    continues the study (this one, with --resume; it computes only the points not finished)."""
+    argv = list(args.argv) + ([] if args.out is not None else ["--out", str(rundir.path)])
+    command = shlex.join(argv + ([] if args.resume else ["--resume"]))
+    n, planned = len(finished), cfg.pareto.points
+    err.detail = (f"{n} of {planned} point{'s' if planned != 1 else ''} finished in {rundir.path / 'points'} "
+                  f"(complete files); continue with `{command}`")
+    err.summary.update({"stage": "points", "finished_points": sorted(finished), "n_points": n,
+                        "n_planned": planned, "continue": command})
+    return err
+
+
+def _run_pareto(cfg: Config, plain: dict, rundir: RunDir, args, say, finished: set) -> dict:
     damaged: list = []  # what --resume found half-written, and what it does about it
     existing = _read_records(rundir, len(cfg.design.variables), damaged) if args.resume else {}
+    finished.update(existing)
     if args.resume:
         old = rundir.path / "config.yaml"
         if not old.exists():
@@ -158,6 +185,8 @@ def run_pareto_command(cfg: Config, plain: dict, rundir: RunDir, args, say) -> d
         k = rec["task"]["index"]
         rundir.write_yaml(f"points/{k:03d}.yaml", point_plain(cfg, baseline_problem.paths, rec["theta"]))
         rundir.write_json(f"points/{k:03d}.json", rec)
+        if rec["status"] != "Error":   # --resume keeps it (a failed point is computed again)
+            finished.add(k)
         if was_computed:
             computed.append(k)
             with rundir.log_path("computed.log").open("a") as log:

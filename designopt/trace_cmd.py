@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
-from designopt import __version__, plots
+from designopt import __version__, interrupts, plots
 from designopt.config import Config
 from designopt.problems.traces import dense_displacements, fit_traces, trace_path, ANGLE_UNITS, LENGTH_UNITS
 from designopt.rundir import RunDir
@@ -46,20 +46,25 @@ def _report(result, rms0, rms1, labels) -> list[str]:
 
 def run_trace_fit_command(cfg: Config, plain: dict, rundir: RunDir, args, say) -> dict:
     sha = rundir.write_provenance(plain, args.config.read_text(), args.argv)
-    # IPOPT writes its iteration log to the run directory itself, and to the terminal unless --json
-    result = fit_traces(cfg, args.config, log_file=rundir.log_path("ipopt.log"), echo=not args.json)
-    m = result.measurements
-    labels = result.column_labels()
-    # the measured data beside the results; calibrated.yaml refers to these copies (run-dir relative)
+    # the measured data beside the results; calibrated.yaml and last_iterate.yaml refer to these
+    # copies (run-dir relative)
     copies = []
     for k, tr in enumerate(cfg.calibration.traces):
         name = f"traces/{k}_{Path(tr.file).name}"
         rundir.write_text(name, trace_path(args.config, tr.file).read_text(encoding="utf-8"))
         copies.append(name)
+    calibration = dict(plain["calibration"], traces=[dict(t, file=copies[k]) for k, t in
+                                                     enumerate(plain["calibration"]["traces"])])
+    # IPOPT writes its iteration log to the run directory itself, and to the terminal unless --json
+    try:
+        result = fit_traces(cfg, args.config, log_file=rundir.log_path("ipopt.log"), echo=not args.json)
+    except interrupts.RunInterrupted as err:   # the config at the last iterate, to continue from
+        from designopt.weapon_cmd import save_calibration_iterate
+        raise save_calibration_iterate(cfg, dict(plain, calibration=calibration), rundir, err) from None
+    m = result.measurements
+    labels = result.column_labels()
     calibrated_plain = to_plain(result.calibrated_config(cfg))
-    calibrated_plain["calibration"] = plain.get("calibration")
-    calibrated_plain["calibration"]["traces"] = [dict(t, file=copies[k]) for k, t in
-                                                 enumerate(plain["calibration"]["traces"])]
+    calibrated_plain["calibration"] = calibration
     rundir.write_yaml("calibrated.yaml", {k: v for k, v in calibrated_plain.items() if v is not None})
     rms0, rms1 = result.residual_rms(result.model_initial), result.residual_rms(result.model_final)
     t = m.times_s[m.time_index]

@@ -13,7 +13,8 @@ it, minutes later. So each worker, as it starts, watches its parent two ways:
   its own, so a parent that died before the worker got this far is caught as well) and ends the
   worker with ``os._exit`` once the worker has been reparented.
 
-Process pools: ``ProcessPoolExecutor(..., initializer=watch_parent, initargs=watch_args())``.
+Process pools: ``ProcessPoolExecutor(..., initializer=watch_parent, initargs=watch_args())``, or
+``initializer=interrupts.start_worker`` (every pool of designopt: this, and SIGINT/SIGTERM handled).
 Dask's local cluster: ``LocalCluster(..., **dask_worker_options())`` (a preload that does the same
 in each worker process; Dask's own parent pipe is a thread, which a GIL-holding task starves).
 """

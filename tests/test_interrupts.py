@@ -12,6 +12,7 @@ import json
 import math
 import pickle
 import re
+import shlex
 import signal
 import subprocess
 import sys
@@ -27,6 +28,7 @@ import yaml
 from designopt import interrupts
 from designopt.config import load_config
 from test_design import SMALL
+from test_pareto_cleanup import _alive, _workers
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -37,6 +39,26 @@ SMALL_DESIGN = SMALL + "  weights: {{pitch: 1.0, x: 1.0}}\n  max_iter: 200\n  to
 ITERATING = re.compile(r"^\s*[1-9]\d*\s+-?\d\.\d+e[-+]\d+\s")
 #: seconds a signalled run may take to exit (the brief: a second or two; a loaded 2-core machine)
 STOP_S = 6.0
+#: the cheapest Pareto study whose points run in worker processes: test_pareto's damper trade-off
+#: cut to its two anchors (one wave, two points running at once), roll locked, no hub masses,
+#: loose integration and one IPOPT iteration a point (a study: about 40 s on an idle 2-core machine)
+STUDY = f"""extends: {REPO / 'configs' / 'paper_single_15deg.yaml'}
+robot:
+  mount: {{mode: elastic, stiffness_N_m: 5.0e+4, damping_N_s_m: 500.0, travel_m: 0.012}}
+  suspension: {{front: {{hub_mass_kg: null}}, rear: {{hub_mass_kg: null}}}}
+  dofs: {{locked: [roll]}}
+simulation: {{duration_s: 0.07}}
+integration: {{rtol: 1.0e-4, atol: 1.0e-5}}
+design:
+  variables:
+    - {{path: robot.mount.damping_N_s_m, lower: 300.0, upper: 3000.0}}
+  max_iter: 1
+  tol: 1.0e-10
+pareto:
+  objectives: [pitch, muzzle]
+  points: 2
+  chains: 1
+"""
 
 
 def start(*args, cwd) -> subprocess.Popen:
@@ -119,6 +141,107 @@ def test_a_signal_during_a_simulation_stops_the_command(tmp_path, sig, status):
     summary = assert_complete(out)
     assert summary["signal"] == signal.Signals(sig).name and summary["exit_status"] == status
     assert (out / "config.yaml").is_file() and not (out / "history.csv").exists()
+
+
+@pytest.mark.slow
+def test_a_signal_stops_a_pareto_study_at_once_and_resume_finishes_it(tmp_path):
+    """SIGINT to a study's main process while both its points run in worker processes: exit 130
+    within seconds (the running points are not waited for), the command's one line and nothing
+    from a worker (no traceback, no CasADi message), the workers gone, summary.json "interrupted"
+    with the points finished and the command that continues; that command (--resume) finishes
+    the study, keeping every point that had finished."""
+    cfg = tmp_path / "study.yaml"
+    cfg.write_text(STUDY)
+    out = tmp_path / "study"
+    proc = start("pareto", cfg, "--out", out, "--workers", 2, "--json", cwd=tmp_path)
+    deadline = time.monotonic() + 300
+    while not list((out / "points").glob("*_ipopt.log")):   # IPOPT began a point in a worker
+        if proc.poll() is not None or time.monotonic() > deadline:
+            proc.kill()
+            pytest.fail(f"no point started: exit {proc.wait()}\n{proc.stderr.read()}")
+        time.sleep(0.1)
+    workers = _workers(proc.pid) if Path("/proc/self/task").is_dir() else []
+    status, seconds, _, stderr = stop(proc, signal.SIGINT)
+    assert status == 130, stderr
+    assert seconds < STOP_S
+    # with --json the command's own lines (designopt pareto: ...) are on stderr too
+    line = assert_one_line("\n".join(l for l in stderr.splitlines() if not l.startswith("designopt pareto: ")))
+    summary = assert_complete(out)
+    assert summary["signal"] == "SIGINT" and summary["n_planned"] == 2
+    finished = summary["finished_points"]
+    assert sorted(int(f.stem) for f in (out / "points").glob("[0-9][0-9][0-9].json")) == finished
+    command = shlex.split(summary["continue"])
+    assert command[:2] == ["designopt", "pareto"] and "--resume" in command
+    assert "SIGINT" in line and summary["continue"] in line
+    gone = time.monotonic() + 5.0
+    while any(_alive(w) for w in workers) and time.monotonic() < gone:
+        time.sleep(0.1)
+    assert not [w for w in workers if _alive(w)]
+    r = subprocess.run([sys.executable, "-m", "designopt", *command[1:]], cwd=tmp_path, capture_output=True,
+                       text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    done = json.loads(r.stdout)
+    assert done["status"] == "complete" and done["n_points"] == 2 and done["failed"] == []
+    assert done["reused_points"] == finished and sorted(done["computed_points"] + finished) == [0, 1]
+
+
+def test_an_interrupted_trace_fit_saves_its_last_iterate(tmp_path, monkeypatch, capsys):
+    """A trace fit stopped inside IPOPT (RunInterrupted, as a signal makes it): exit 130, the line
+    naming the command that continues, and last_iterate.yaml, the config with the fitted
+    parameters at the last iterate whose traces are the run directory's copies."""
+    from designopt import trace_cmd
+    from designopt.cli import main
+    from designopt.problems.traces import check_trace_calibration
+
+    def interrupted_fit(cfg, cfg_file, **kwargs):
+        raise interrupts.RunInterrupted(signal.SIGINT, [3.5e5, 4.5e5], iterations=2)
+
+    monkeypatch.setattr(trace_cmd, "fit_traces", interrupted_fit)
+    out = tmp_path / "run"
+    assert main(["calibrate", str(REPO / "configs" / "calibrate_ground_traces.yaml"), "--out", str(out)]) == 130
+    resume = out / "last_iterate.yaml"
+    assert f"designopt calibrate {resume}" in capsys.readouterr().err
+    summary = assert_complete(out)
+    assert summary["iterations"] == 2 and summary["last_iterate"] == "last_iterate.yaml"
+    assert summary["parameters"] == {"ground.k_x_N_m": 3.5e5, "ground.k_z_N_m1_5": 4.5e5}
+    last = load_config(resume)[0]
+    assert last.ground.k_x_N_m == 3.5e5 and last.ground.k_z_N_m1_5 == 4.5e5
+    (trace,) = check_trace_calibration(last, str(resume))   # the copy beside it
+    assert Path(trace.file).parent == out / "traces"
+
+
+def _interrupted_run(run_dir: Path, summary: dict) -> Path:
+    """A run directory as an interrupt leaves it (designopt.interrupts.write_interrupted_summary)."""
+    run_dir.mkdir()
+    (run_dir / "config.yaml").write_text("{}\n")
+    (run_dir / "summary.json").write_text(json.dumps({"status": "interrupted", "success": False, "signal": "SIGINT",
+                                                      "exit_status": 130, **summary}))
+    return run_dir
+
+
+def test_export_of_an_interrupted_run_points_to_its_last_iterate(tmp_path, capsys):
+    """`designopt export` of an interrupted optimize run: exit 2, saying it was interrupted and
+    where its last iterate is (not that optimized.yaml is missing); of an interrupted Pareto
+    study (no front yet): the command that finishes it."""
+    from designopt.cli import main
+    run = _interrupted_run(tmp_path / "optimize", {
+        "stage": "optimization", "iterations": 3, "last_iterate": "last_iterate.yaml",
+        "design": {"robot.mount.damping_N_s_m": {"initial": 500.0, "final": 620.0, "lower": 300.0, "upper": 3000.0,
+                                                 "unit": "N s/m"}},
+        "continue": f"designopt optimize {tmp_path / 'optimize' / 'last_iterate.yaml'}"})
+    (run / "last_iterate.yaml").write_text("{}\n")
+    assert main(["export", str(run)]) == 2
+    err = capsys.readouterr().err
+    assert "interrupted (SIGINT)" in err and f"`designopt optimize {run / 'last_iterate.yaml'}`" in err
+    assert "optimized.yaml" not in err and len(err.splitlines()) == 1
+    study = _interrupted_run(tmp_path / "study", {"stage": "points", "finished_points": [0], "n_points": 1,
+                                                  "n_planned": 3, "continue": "designopt pareto s.yaml --out study "
+                                                                              "--resume"})
+    (study / "points").mkdir()
+    assert main(["export", str(study), "--point", "0"]) == 2
+    err = capsys.readouterr().err
+    assert "interrupted (SIGINT)" in err and "`designopt pareto s.yaml --out study --resume`" in err
+    assert "front.csv: missing" not in err
 
 
 # --------------------------------------------------------------------------- in this process

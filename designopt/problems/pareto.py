@@ -28,9 +28,10 @@ then points/NNN.json, the record, which commits the point) atomically as its fut
 ``resume`` checks every finished point's files (designopt.pareto_cmd: a record that is not whole
 is computed again, a config that is missing or stale is rebuilt from the record), reuses every
 record that matches the planned task and computes only the rest. Worker processes exit when the
-client dies, even by SIGKILL (designopt.workers). A failed point (an exception,
-a worker that died twice) is recorded with its status and its chain goes on from the last good
-design.
+client dies, even by SIGKILL (designopt.workers); SIGINT or SIGTERM stops the study at once
+(the workers get the signal too, and no running point is waited for: ``run_study``). A failed
+point (an exception, a worker that died twice) is recorded with its status and its chain goes on
+from the last good design.
 """
 from __future__ import annotations
 
@@ -39,6 +40,7 @@ import hashlib
 import json
 import math
 import os
+import signal
 import sys
 import time
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor
@@ -50,9 +52,10 @@ from typing import Optional
 
 import numpy as np
 
+from designopt import interrupts
 from designopt.config import Config
 from designopt.schema import replace_path, to_plain
-from designopt.workers import dask_worker_options, watch_args, watch_parent
+from designopt.workers import dask_worker_options, watch_args
 
 #: a worker process's design problem, by config digest: built once per worker and shared by every
 #: objective (a task changes only the weights, so a worker never rebuilds the model for a new one)
@@ -96,7 +99,10 @@ def solve_point(cfg: Config, task: dict, norm: dict, log_file: Optional[str] = N
                 "feasible": res.feasible, "iterations": res.iterations, "wall_time_s": time.perf_counter() - t0,
                 "objectives": {t: term_value(metrics, t) for t in norm},
                 "metrics": {k: v for k, v in metrics.items() if isinstance(v, (int, float))}, "error": None}
-    except Exception as err:  # recorded; the chain goes on
+    except Exception as err:  # recorded; the chain goes on (unless it is an interrupt's consequence)
+        interrupt = interrupts.as_interrupt(err)
+        if interrupt is not None:   # a stopped point is no failed one: the study stops
+            raise interrupt from None
         return {"task": task, "theta": list(task["theta_start"]), "status": "Error", "success": False,
                 "feasible": False, "iterations": 0, "wall_time_s": time.perf_counter() - t0, "objectives": {},
                 "metrics": {}, "error": f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}"}
@@ -122,25 +128,50 @@ class SerialExecutor:
     def restart(self):
         pass
 
+    def interrupt(self, signum: int):
+        pass
+
     def close(self):
         pass
 
 
 class ProcessExecutor:
     """Worker processes (spawn: fresh interpreters; CasADi objects never cross a process), which
-    exit when this process dies (designopt.workers)."""
+    exit when this process dies (designopt.workers) and stop on SIGINT and SIGTERM as it does
+    (designopt.interrupts.start_worker)."""
     kind = "process"
+    #: seconds an interrupted study gives its workers to stop their points before it kills them
+    STOP_GRACE_S = 1.0
 
     def __init__(self, workers: int):
         self.workers = workers
         self.pool = self._new_pool()
+        self.submitted: set = set()   # the futures not done
 
     def _new_pool(self) -> ProcessPoolExecutor:
         return ProcessPoolExecutor(max_workers=self.workers, mp_context=get_context("spawn"),
-                                   initializer=watch_parent, initargs=watch_args())
+                                   initializer=interrupts.start_worker, initargs=watch_args())
+
+    def interrupt(self, signum: int):
+        """The study was interrupted: pass ``signum`` on to the workers (a SIGTERM sent to this
+        process alone), cancel the points not started, give the running ones ``STOP_GRACE_S`` to
+        stop (the signal stops IPOPT at once), then kill the workers. A worker has nothing to
+        save (this process writes every finished point), and the pool would otherwise hold this
+        process's exit until its running points end and its workers have exited."""
+        processes = list((getattr(self.pool, "_processes", None) or {}).values())
+        interrupts.forward_to_workers(signum)
+        running = [fut for fut in list(self.submitted) if not fut.cancel()]
+        self.pool.shutdown(wait=False, cancel_futures=True)
+        futures_wait(running, timeout=self.STOP_GRACE_S)
+        for proc in processes:
+            if proc.exitcode is None:
+                proc.kill()
 
     def submit(self, fn, *args):
-        return self.pool.submit(fn, *args)
+        fut = self.pool.submit(fn, *args)
+        self.submitted.add(fut)
+        fut.add_done_callback(self.submitted.discard)
+        return fut
 
     def wait_first(self, pending):
         return futures_wait(pending, return_when=FIRST_COMPLETED)[0]
@@ -180,6 +211,9 @@ class DaskExecutor:
 
     def restart(self):
         pass
+
+    def interrupt(self, signum: int):
+        pass   # close() ends a local cluster; a remote one releases this client's tasks as it closes
 
     def close(self):
         self.client.close()
@@ -371,6 +405,7 @@ class Progress:
     def __init__(self, total: int, enabled: bool, stream=None):
         self.total, self.enabled, self.stream = total, enabled, stream or sys.stderr
         self.done, self.t0, self.computed = 0, time.perf_counter(), 0
+        self.open = False   # a line drawn and not yet ended
 
     def update(self, done: int, computed: bool, note: str = ""):
         self.done = done
@@ -384,8 +419,16 @@ class Progress:
         bar = "#" * int(width * done / self.total) + "." * (width - int(width * done / self.total))
         self.stream.write(f"\r[{bar}] {done}/{self.total} points, elapsed {_clock(elapsed)}, ETA {eta} {note[:40]:40s}")
         self.stream.flush()
+        self.open = True
         if done == self.total:
+            self.end()
+
+    def end(self):
+        """End the line drawn (a study stopped before its last point: the next line starts afresh)."""
+        if self.open:
             self.stream.write("\n")
+            self.stream.flush()
+            self.open = False
 
 
 def _clock(seconds: float) -> str:
@@ -395,7 +438,24 @@ def _clock(seconds: float) -> str:
 
 def run_study(study: Study, executor, *, existing: dict, on_record, progress: Progress, retries: int = 1) -> dict:
     """Solve every point not in ``existing`` (index -> record); ``on_record(record, computed)`` is
-    called as each finishes (the caller writes it). Returns index -> record."""
+    called as each finishes (the caller writes it). Returns index -> record.
+
+    Interrupted (SIGINT, SIGTERM: a KeyboardInterrupt), the study stops at once: the signal goes on
+    to the executor's workers, and no running point is waited for. The finished points are the
+    caller's already; ``resume`` computes the rest."""
+    try:
+        return _solve_points(study, executor, existing=existing, on_record=on_record, progress=progress,
+                             retries=retries)
+    except (Exception, KeyboardInterrupt) as err:
+        interrupt = interrupts.as_interrupt(err)   # an exception after a signal is its consequence
+        if interrupt is None and not isinstance(err, KeyboardInterrupt):
+            raise
+        executor.interrupt(signal.SIGINT if interrupt is None else interrupt.signum)
+        progress.end()
+        raise
+
+
+def _solve_points(study: Study, executor, *, existing: dict, on_record, progress: Progress, retries: int) -> dict:
     records = dict(existing)
     attempts: dict = {}
 
@@ -425,12 +485,14 @@ def run_study(study: Study, executor, *, existing: dict, on_record, progress: Pr
                     lost.append(task)
                     continue
                 except Exception as err:  # e.g. Dask's KilledWorker after its own retries
+                    interrupts.check()   # after a signal, a failure is its consequence: the study stops
                     rec = failed(task, f"{type(err).__name__}: {err}")
                 finish(task, rec, True)
                 nxt = follow(rec)
                 if nxt is not None:
                     pending[submit(nxt)] = nxt
             if lost:
+                interrupts.check()   # workers a signal stopped are not restarted
                 # a worker died: every task of the broken pool is retried on a fresh one, then failed
                 lost += list(pending.values())
                 executor.restart()

@@ -37,6 +37,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from designopt import interrupts
 from designopt.config import Config
 from designopt.schema import ConfigError
 
@@ -349,23 +350,36 @@ def fit_traces(cfg: Config, cfg_file, *, log_file=None, echo: bool = True) -> Tr
                       for c, g in enumerate(given)])
     model0 = np.asarray(F(theta0)).ravel()
     theta, passes, fits = theta0, 0, []
-    for passes in (1, 2):
-        logf = log_file if passes == 1 or log_file is None else Path(log_file).with_name(
-            f"{Path(log_file).stem}_pass2.log")
-        fit = solve_least_squares(F, theta, lower, upper, meas.values, 1.0 / sigma[meas.column], name="trace_fit",
-                                  max_iter=cal.max_iter, tol=cal.tol, log_file=logf, echo=echo,
-                                  ipopt_options=_noisy_objective_options(cal.tol))
-        fits.append(fit)
-        theta = fit.final
-        if all(g is not None for g in given) or passes == 2:
-            break
-        d = np.asarray(F(theta)).ravel() - meas.values
-        for c in range(n_col):
-            if given[c] is None:
-                sigma[c] = max(float(np.sqrt(np.mean(d[meas.column == c] ** 2))), 1e-300)
-    w = 1.0 / sigma[meas.column]
-    model1 = np.asarray(F(theta)).ravel()
-    stats = gauss_newton_statistics(F.jacobian_at(theta) * w[:, None], w * (model1 - meas.values))
+    try:
+        for passes in (1, 2):
+            logf = log_file if passes == 1 or log_file is None else Path(log_file).with_name(
+                f"{Path(log_file).stem}_pass2.log")
+            fit = solve_least_squares(F, theta, lower, upper, meas.values, 1.0 / sigma[meas.column],
+                                      name="trace_fit", max_iter=cal.max_iter, tol=cal.tol, log_file=logf, echo=echo,
+                                      ipopt_options=_noisy_objective_options(cal.tol))
+            fits.append(fit)
+            theta = fit.final
+            if all(g is not None for g in given) or passes == 2:
+                break
+            d = np.asarray(F(theta)).ravel() - meas.values
+            for c in range(n_col):
+                if given[c] is None:
+                    sigma[c] = max(float(np.sqrt(np.mean(d[meas.column == c] ** 2))), 1e-300)
+        w = 1.0 / sigma[meas.column]
+        model1 = np.asarray(F(theta)).ravel()
+        stats = gauss_newton_statistics(F.jacobian_at(theta) * w[:, None], w * (model1 - meas.values))
+    except (Exception, KeyboardInterrupt) as err:
+        # interrupted: the last iterate of the pass IPOPT was in, else (between the passes, after
+        # them) the design the last finished pass reached; the iterations of every pass
+        interrupt = interrupts.as_interrupt(err)
+        if interrupt is None:
+            raise
+        done = sum(f.iterations for f in fits)
+        if isinstance(interrupt, interrupts.RunInterrupted):
+            interrupt.iterations += done
+            raise interrupt from None
+        raise interrupts.RunInterrupted(interrupt.signum, theta, done, detail=interrupt.detail,
+                                        summary=interrupt.summary) from None
     return TraceFitResult(
         paths=paths, lower=lower, upper=upper, initial=theta0, final=theta, status=fits[-1].status,
         success=all(f.success for f in fits), iterations=sum(f.iterations for f in fits),
