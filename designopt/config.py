@@ -101,7 +101,7 @@ class Calibration:
     traces: tuple[TraceFile, ...] = section_field(doc="measured time series of the robot to fit (robot, ground or "
                                                       "weapon parameters) instead of targets", default=())
     weights: dict[str, float] = param(doc="metric name -> weight of its squared relative error", default={}, ge=0)
-    max_iter: int = param(doc="IPOPT iteration limit", default=100, ge=1)
+    max_iter: int = param(doc="IPOPT iteration limit", default=100, ge=1, le=100000)
     tol: float = param(unit="-", doc="IPOPT tolerance (dual infeasibility of the scaled least-squares problem)", default=1e-6, gt=0, le=1)
 
 
@@ -168,7 +168,7 @@ class CollocationOptions:
                                  "1 + r (r from 0.25, doubled while the reduced model predicts well): a move of 10x "
                                  "from the start takes about 5 passes", default=12, ge=1, le=50)
     refresh_tol: float = param(unit="-", doc="stop the passes when no design variable moves more than this, "
-                                             "relative to its scale", default=1e-3, gt=0)
+                                             "relative to its scale", default=1e-3, gt=0, le=1)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -211,7 +211,7 @@ class Design:
                       "0.5 ms). null: one constraint per side on the largest located extremum, exact but not "
                       "differentiable where the largest extremum changes (from one round's or swing's to another's), "
                       "which stalls IPOPT at an optimum where two peaks are equal", default=None, gt=0, le=0.1)
-    max_iter: int = param(doc="IPOPT iteration limit", default=40, ge=1)
+    max_iter: int = param(doc="IPOPT iteration limit", default=40, ge=1, le=100000)
     hessian: Literal["limited-memory", "finite-difference"] = param(
         doc="shooting's Hessian of the Lagrangian: limited-memory (IPOPT's L-BFGS; one simulation and one exact "
             "Jacobian per iteration) or finite-difference (forward differences of the exact Jacobian: n more "
@@ -223,7 +223,7 @@ class Design:
         unit="-", doc="IPOPT stops at an 'acceptable' point (status Solved_To_Acceptable_Level, reported as such) when "
                       "this tolerance holds for 3 iterations and the objective changes by less than "
                       "acceptable_obj_change_tol (null: 10 tol). Gradients through an adaptive integrator are accurate "
-                      "to about its tolerance, which bounds what tol can reach", default=None, gt=0)
+                      "to about its tolerance, which bounds what tol can reach", default=None, gt=0, le=1)
     acceptable_obj_change_tol: float = param(unit="-", doc="relative objective change per iteration below which an "
                                                            "acceptable point is taken", default=1e-5, gt=0, le=1)
     scenarios: tuple[Scenario, ...] = section_field(

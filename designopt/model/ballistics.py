@@ -46,14 +46,14 @@ class InteriorBallistics:
     propellant_density_kg_m3: float = param(unit="kg/m^3", doc="propellant solid density delta", gt=500, le=3000)
     flame_temperature_K: float = param(unit="K", doc="adiabatic flame temperature T_1 (reported only)", gt=500, le=5000)
     burn_exponent: float = param(unit="-", doc="burning-law exponent nu in dz/dt = p^nu / I_e", gt=0, le=1.5)
-    burn_coefficient: float = param(unit="Pa^nu s", doc="burning coefficient I_e (Pa s when nu = 1)", gt=0)
+    burn_coefficient: float = param(unit="Pa^nu s", doc="burning coefficient I_e (Pa s when nu = 1)", gt=0, le=1e12)
     form_kappa: float = param(unit="-", doc="form-function coefficient kappa", gt=0, le=5)
     form_lambda: float = param(unit="-", doc="form-function coefficient lambda", ge=-1, le=5)
     form_mu: float = param(unit="-", doc="form-function coefficient mu", default=0.0, ge=-1, le=5)
     second_phase_z_k: Optional[float] = param(
         unit="-", doc="z at which a perforated grain has burnt out (null: single-phase, psi(1) = 1)",
         default=None, gt=1, le=3)
-    second_phase_chi: float = param(unit="-", doc="second-phase form coefficient chi_s", default=0.0, ge=0)
+    second_phase_chi: float = param(unit="-", doc="second-phase form coefficient chi_s", default=0.0, ge=0, le=10)
     second_phase_lambda: float = param(unit="-", doc="second-phase form coefficient lambda_s", default=0.0, ge=-5, le=5)
     secondary_work_phi1: float = param(unit="-", doc="secondary-work coefficient phi_1 (phi = phi_1 + omega/(3q))", ge=1.0, le=1.5)
     shot_start_pressure_Pa: float = param(unit="Pa", doc="shot-start (forcing) pressure p_0", gt=0, le=2e8)

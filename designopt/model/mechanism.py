@@ -51,7 +51,7 @@ class DrivenPart:
 
 @dataclass(frozen=True, kw_only=True)
 class Contact:
-    stiffness: float = param(unit="N/m^n", doc="contact stiffness k in F = k d^n", gt=0)
+    stiffness: float = param(unit="N/m^n", doc="contact stiffness k in F = k d^n", gt=0, le=1e14)
     exponent: float = param(unit="-", doc="contact exponent n (1.5 Hertz, 1 linear)", default=1.5, ge=1, le=3)
     restitution: float = param(unit="-", doc="coefficient of restitution e at the reference speed", gt=0, le=1)
     reference_speed_m_s: float = param(unit="m/s", doc="impact speed v_ref at which e holds", gt=0, le=100)
