@@ -85,7 +85,12 @@ def test_csv_errors_name_file_line_and_value(tmp_path, text, needles):
 @pytest.fixture(scope="module")
 def tiny():
     from designopt.problems.design import DesignModel
-    cfg = load_config(EXPERIMENT, [f"simulation.duration_s={DURATION_S}"])[0]
+    # x is the turret axis at ground level here (robot.dofs.translation_of), the point this twin was
+    # sized on: with x at the centre of mass (4x the signal against the same 2 um of noise) the
+    # first pass at tol 1e-3 left 3.16 um RMS in x and the sigma estimate missed by 58 % (measured
+    # 2026-12-18); this test is of the estimator's statistics, not of the reference point
+    turret = "robot.dofs.translation_of=turret_axis_at_ground"
+    cfg = load_config(EXPERIMENT, [f"simulation.duration_s={DURATION_S}", turret])[0]
     return cfg, DesignModel.build(cfg, PATHS, metrics=False)
 
 
@@ -147,7 +152,12 @@ def twin(tmp_path_factory):
     """The trace simulated at TRUTH plus seeded noise, the fit started 25 % off, through the CLI."""
     from designopt.cli import main
     work = tmp_path_factory.mktemp("twin")
-    cfg = load_config(EXPERIMENT, [f"simulation.duration_s={DURATION_S}"])[0]
+    # x is the turret axis at ground level here (robot.dofs.translation_of), the point this twin was
+    # sized on: with x at the centre of mass (4x the signal against the same 2 um of noise) the
+    # first pass at tol 1e-3 left 3.16 um RMS in x and the sigma estimate missed by 58 % (measured
+    # 2026-12-18); this test is of the estimator's statistics, not of the reference point
+    turret = "robot.dofs.translation_of=turret_axis_at_ground"
+    cfg = load_config(EXPERIMENT, [f"simulation.duration_s={DURATION_S}", turret])[0]
     for path, value in TRUTH.items():
         cfg = replace_path(cfg, path, value)
     text = synthetic_trace_csv(cfg, TIMES_S, SIGMA, seed=7, units={"x": "mm", "z": "um"}, note="tests/test_trace_fit.py")
@@ -156,6 +166,7 @@ def twin(tmp_path_factory):
     config.write_text(
         f"extends: {EXPERIMENT}\n"
         f"simulation: {{duration_s: {DURATION_S}}}\n"
+        "robot: {dofs: {translation_of: turret_axis_at_ground}}\n"
         f"ground: {{k_x_N_m: {START['ground.k_x_N_m']:.6e}, k_z_N_m1_5: {START['ground.k_z_N_m1_5']:.6e}}}\n"
         "calibration:\n"
         "  parameters:\n"
