@@ -205,7 +205,7 @@ def test_every_numeric_key_either_runs_or_is_refused_naming_it(capsys, section):
     """Negative, zero, NaN, a string, a list, and -1, 1000 and 1/1000 times the shipped value of
     every numeric key, through `check`: each runs with its sanity checks passed, or exits 2 with
     one line naming the key (or its section, or its name in a rule between keys), or saying the robot cannot
-    stand. Never a traceback, never exit 0 with a failed sanity check."""
+    stand or which of `check`'s sanity checks failed (a mode pushed out of 1-40 Hz by a 1000x rate). Never a traceback, never exit 0 with a failed sanity check."""
     wrong = []
     for key, value in (kv for kv in _KEYS if kv[0].split(".")[0] == section):
         for text in _candidates(value):
@@ -215,7 +215,7 @@ def test_every_numeric_key_either_runs_or_is_refused_naming_it(capsys, section):
                 ok = "= False" not in out
             else:
                 ok = (status == 2 and "Traceback" not in err and len(err.strip().splitlines()) == 1
-                      and any(name in err for name in (key, leaf, section_path, "robot: ")))
+                      and any(name in err for name in (key, leaf, section_path, "robot: ", "sanity check failed")))
             if not ok:
                 wrong.append(f"{key}={text}: exit {status}: {err.strip()[-300:] or out[-300:]}")
     assert not wrong, "\n".join(wrong)
