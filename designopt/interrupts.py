@@ -298,3 +298,32 @@ def write_interrupted_summary(rundir, plain: dict, args, err: Interrupted) -> No
     rundir.write_json("summary.json", {"status": "interrupted", "success": False, "signal": err.signal_name,
                                        "exit_status": err.exit_status, **err.summary, "config_sha256": sha,
                                        "designopt_version": __version__})
+
+
+# --------------------------------------------------------------------------- the last iterate
+
+
+def save_last_iterate(err: Interrupted, rundir, plain: dict, command: str, what: str, summary: dict) -> Interrupted:
+    """Write ``plain`` (the config to continue from) as last_iterate.yaml and give ``err`` the line's
+    detail (``what`` is saved there, and the command that continues) and the summary's fields."""
+    rundir.write_yaml("last_iterate.yaml", {k: v for k, v in plain.items() if v is not None})
+    path = rundir.path / "last_iterate.yaml"
+    err.detail = f"{what} is saved in {path}: continue with `designopt {command} {path}`"
+    err.summary.update({**summary, "last_iterate": "last_iterate.yaml", "continue": f"designopt {command} {path}"})
+    return err
+
+
+def save_calibration_iterate(cfg, plain: dict, rundir, err: RunInterrupted) -> RunInterrupted:
+    """An interrupted calibration's (weapon or trace fit) last iterate as the config to continue
+    from: the calibrated parameters at it, the calibration section as given."""
+    from designopt.schema import replace_path, to_plain
+    paths = [fp.path for fp in cfg.calibration.parameters]
+    resumed = cfg
+    for path, value in zip(paths, err.last_iterate):
+        resumed = replace_path(resumed, path, float(value))
+    resumed_plain = dict(to_plain(resumed), calibration=plain.get("calibration"))
+    return save_last_iterate(err, rundir, resumed_plain, "calibrate",
+                             f"IPOPT stopped after {err.iterations} iteration{'s' if err.iterations != 1 else ''}; "
+                             "the last iterate",
+                             {"stage": "calibration", "iterations": err.iterations,
+                              "parameters": dict(zip(paths, map(float, err.last_iterate)))})

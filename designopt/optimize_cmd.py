@@ -73,16 +73,11 @@ def save_last_iterate(cfg: Config, rundir: RunDir, err: interrupts.Interrupted, 
     resumed = cfg
     for i, value in enumerate(theta):
         resumed = replace_path(resumed, f"design.variables[{i}].initial", float(value))
-    rundir.write_yaml("last_iterate.yaml", {k: v for k, v in to_plain(resumed).items() if v is not None})
-    path = rundir.path / "last_iterate.yaml"
-    err.detail = (f"{what} is saved in {path} (the design variables' initial values): "
-                  f"continue with `designopt optimize {path}`")
-    err.summary.update({
+    return interrupts.save_last_iterate(err, rundir, to_plain(resumed), "optimize",
+                                        f"{what} (the design variables' initial values)", {
         "stage": "report" if result is not None else "optimization", "iterations": iterations,
         "design": {v.path: {"initial": float(start[i]), "final": float(theta[i]), "lower": v.lower, "upper": v.upper,
-                            "unit": unit_of(v.path)} for i, v in enumerate(cfg.design.variables)},
-        "last_iterate": "last_iterate.yaml", "continue": f"designopt optimize {path}"})
-    return err
+                            "unit": unit_of(v.path)} for i, v in enumerate(cfg.design.variables)}})
 
 
 def _write_results(cfg: Config, rundir: RunDir, args, say, sha: str, result) -> dict:

@@ -59,8 +59,7 @@ def run_trace_fit_command(cfg: Config, plain: dict, rundir: RunDir, args, say) -
     try:
         result = fit_traces(cfg, args.config, log_file=rundir.log_path("ipopt.log"), echo=not args.json)
     except interrupts.RunInterrupted as err:   # the config at the last iterate, to continue from
-        from designopt.weapon_cmd import save_calibration_iterate
-        raise save_calibration_iterate(cfg, dict(plain, calibration=calibration), rundir, err) from None
+        raise interrupts.save_calibration_iterate(cfg, dict(plain, calibration=calibration), rundir, err) from None
     m = result.measurements
     labels = result.column_labels()
     calibrated_plain = to_plain(result.calibrated_config(cfg))

@@ -10,7 +10,7 @@ from designopt.config import Config
 from designopt.model import rigid_mount as rm
 from designopt.model import weapon as wm
 from designopt.rundir import RunDir
-from designopt.schema import replace_path, to_plain
+from designopt.schema import to_plain
 from designopt.weapon_run import PAPER_VALUES, WeaponModel, energy_balance, output_rows, time_history
 
 
@@ -78,7 +78,7 @@ def run_calibrate_command(cfg: Config, plain: dict, rundir: RunDir, args, say) -
     try:
         result = calibrate(cfg, log_file=rundir.log_path("ipopt.log"), echo=not args.json)
     except interrupts.RunInterrupted as err:
-        raise save_calibration_iterate(cfg, plain, rundir, err) from None
+        raise interrupts.save_calibration_iterate(cfg, plain, rundir, err) from None
     calibrated = result.calibrated_config(cfg)
     calibrated_plain = to_plain(calibrated)
     calibrated_plain["calibration"] = plain.get("calibration")
@@ -108,23 +108,3 @@ def run_calibrate_command(cfg: Config, plain: dict, rundir: RunDir, args, say) -
     rundir.write_json("summary.json", summary)
     say(*rows, *prows, f"calibrated config: {rundir.path / 'calibrated.yaml'}")
     return summary
-
-
-def save_calibration_iterate(cfg: Config, plain: dict, rundir: RunDir, err: interrupts.RunInterrupted):
-    """An interrupted calibration's last iterate as the config to continue from, last_iterate.yaml
-    (the calibrated parameters at it, the calibration section as given); returns ``err`` with the
-    line's detail and the summary's fields."""
-    paths = [fp.path for fp in cfg.calibration.parameters]
-    resumed = cfg
-    for path, value in zip(paths, err.last_iterate):
-        resumed = replace_path(resumed, path, float(value))
-    resumed_plain = to_plain(resumed)
-    resumed_plain["calibration"] = plain.get("calibration")
-    rundir.write_yaml("last_iterate.yaml", {k: v for k, v in resumed_plain.items() if v is not None})
-    path = rundir.path / "last_iterate.yaml"
-    err.detail = (f"IPOPT stopped after {err.iterations} iteration{'s' if err.iterations != 1 else ''}; the last "
-                  f"iterate is saved in {path}: continue with `designopt calibrate {path}`")
-    err.summary.update({"stage": "calibration", "iterations": err.iterations,
-                        "parameters": dict(zip(paths, map(float, err.last_iterate))),
-                        "last_iterate": "last_iterate.yaml", "continue": f"designopt calibrate {path}"})
-    return err
