@@ -115,11 +115,11 @@ def test_optimize_command_reports_a_non_converged_run_and_keeps_the_last_iterate
 @pytest.mark.slow
 def test_optimize_command_fails_clearly_on_an_impossible_constraint(tmp_path):
     """A static sinkage below what the ground allows (the mount damping cannot change it): the
-    run exits 4, names the unmet constraint, and still writes the last iterate. (Two IPOPT
-    iterations: no design reaches the limit, so more iterations cannot meet it either; the
+    run exits 4, names the unmet constraint, and still writes the last iterate. (One IPOPT
+    iteration: no design reaches the limit, so more iterations cannot meet it either; the
     command's report of the violation at the last iterate is what is checked.)"""
     import json
-    r, out = _optimize_cli(tmp_path, "  constraints: {static_sinkage_max_m: 1.0e-4}\n  max_iter: 2\n" + CLI_INTEGRATION)
+    r, out = _optimize_cli(tmp_path, "  constraints: {static_sinkage_max_m: 1.0e-4}\n  max_iter: 1\n" + CLI_INTEGRATION)
     assert r.returncode == 4, r.stderr
     assert "constraints not met: static_sinkage_max_m" in r.stderr and "Traceback" not in r.stderr
     summary = json.loads((out / "summary.json").read_text())

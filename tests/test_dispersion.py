@@ -236,10 +236,23 @@ def test_simulate_reports_the_group_from_the_exit_states(burst2):
 
 
 @pytest.fixture(scope="module")
-def design2(burst2):
+def problem2(burst2):
+    """The design NLP of the burst: built once (its design model and baseline simulation are the
+    costly part) for the design-model tests and the NLP's own."""
+    cfg, _ = burst2
+    return DesignProblem(cfg)
+
+
+@pytest.fixture(scope="module")
+def design2(burst2, problem2):
+    """The design model of the burst, ``DesignModel.build(cfg, [PATH])`` and its metric function for
+    2 rounds: the design problem's own (it builds exactly these from the config, whose start is the
+    config itself: no variable has an ``initial``), so one build serves every test here."""
     cfg, run = burst2
-    dm = DesignModel.build(cfg, [PATH])
-    F = dm.metric_function(2)
+    assert [v.initial for v in cfg.design.variables] == [None] and problem2.paths == [PATH]
+    assert problem2.rounds == 2 and problem2.grid.size == 0   # metric_function(2), no peak grid
+    dm, F = problem2.dm, problem2.F
+    assert isinstance(dm, DesignModel) and dm.metric_names(2) == problem2.names
     values = dict(zip(dm.metric_names(2), np.asarray(F(dm.theta)).ravel()))
     return dm, F, values
 
@@ -310,12 +323,12 @@ def test_dispersion_jacobian_matches_central_differences_of_simulate(burst2, des
 
 
 @pytest.mark.slow
-def test_design_problem_terms_epigraph_and_gradient(burst2):
+def test_design_problem_terms_epigraph_and_gradient(burst2, problem2):
     """The design NLP with the dispersion terms: the objective `simulate` gives equals the
     optimizer's at the baseline; the spread's epigraph constraint (squared pair distance) is active
     at tau = ES / ES_0 = 1; the NLP's exact Jacobian of f and g equals central differences."""
     cfg, run = burst2
-    problem = DesignProblem(cfg)
+    problem = problem2
     base = problem.baseline
     assert simulated_objective(run.metrics, problem.weights, problem.norm) == pytest.approx(
         problem.objective(base), rel=1e-5)

@@ -33,8 +33,15 @@ from test_pareto_cleanup import _alive, _workers
 REPO = Path(__file__).resolve().parents[1]
 
 #: test_design's one-variable design on the paper's single shot, with far too tight a tolerance to
-#: converge before the signal (IPOPT iterates for minutes); interpreted, as the base config is
-SMALL_DESIGN = SMALL + "  weights: {{pitch: 1.0, x: 1.0}}\n  max_iter: 200\n  tol: 1.0e-12\n"
+#: converge before the signal (IPOPT iterates for minutes); interpreted, as the base config is. On
+#: the cheapest model that still has the design's trade-off (the STUDY's below: roll locked, no hub
+#: masses, loose integration): what is under test is the signal and the saved iterate, not the
+#: optimum, and each iterate's simulation is then a few times cheaper
+SMALL_DESIGN = (SMALL.replace("robot: {{", "robot: {{suspension: {{front: {{hub_mass_kg: null}}, rear: {{hub_mass_kg: "
+                                           "null}}}}, dofs: {{locked: [roll]}}, ", 1)
+                .replace("design:\n", "integration: {{rtol: 1.0e-4, atol: 1.0e-5}}\ndesign:\n", 1)
+                + "  weights: {{pitch: 1.0, x: 1.0}}\n  max_iter: 200\n  tol: 1.0e-12\n")
+assert SMALL_DESIGN.count("hub_mass_kg: null") == 2 and SMALL_DESIGN.count("integration:") == 1, SMALL_DESIGN
 #: an IPOPT iteration line after the start's (iteration 1 or later): IPOPT is iterating
 ITERATING = re.compile(r"^\s*[1-9]\d*\s+-?\d\.\d+e[-+]\d+\s")
 #: seconds a signalled run may take to exit (the brief: a second or two; a loaded 2-core machine)

@@ -22,16 +22,22 @@ ROOT = Path(__file__).resolve().parents[1]
 
 # peak pitch against the muzzle's pointing error at the projectile's exit, by the mount damper: more
 # damping passes the recoil to the robot sooner (a larger error at exit) and damps the pitch that
-# follows, a real trade-off in one variable (measured: pitch 2.65 -> 2.37 mrad, muzzle error
-# 4.7 -> 14 urad as c_m goes 300 -> 3000 N s/m). Integrated at rtol 1e-6 (atol 1e-7), not the
-# default 1e-8: every comparison here is of one computation against another at the same tolerance
-# (executors, resume, `optimize`, `simulate` of a point's config to 0.1 %), and a design
-# evaluation costs less (the serial study 99 s of CPU against 123 s, measured); the points take
-# the same IPOPT iterations (8, 7 and 4) to the same designs (c_m 2999.86, 1564.39, 300.005
-# against 2999.86, 1564.38, 300.005 at rtol 1e-8).
+# follows, a real trade-off in one variable. On the cheapest model that has it (test_interrupts'
+# STUDY's): roll locked and the hubs massless (as the paper has them), which makes a design
+# evaluation several times cheaper (simulation and Jacobian 2.9 s against 18 s, measured side by
+# side on a loaded machine) with the same trade-off (measured: pitch 2.64 -> 2.37 mrad, muzzle
+# error 4.5 -> 13 urad as c_m goes 300 -> 3000 N s/m; with roll and the hubs 2.65 -> 2.37 mrad,
+# 4.7 -> 14 urad). Nothing here is about the robot's roll or its hubs: every test compares the
+# study with itself (executors, resume), with `optimize` or `simulate` of the same model.
+# Integrated at rtol 1e-6 (atol 1e-7), not the default 1e-8: every comparison here is of one
+# computation against another at the same tolerance (executors, resume, `optimize`, `simulate` of
+# a point's config to 0.1 %), and a design evaluation costs less; the points take 7, 7 and 4 IPOPT
+# iterations to c_m 2997.6, 1566.7 and 300.005.
 TINY = f"""extends: {ROOT / 'configs' / 'paper_single_15deg.yaml'}
 robot:
   mount: {{mode: elastic, stiffness_N_m: 5.0e+4, damping_N_s_m: 500.0, travel_m: 0.012}}
+  suspension: {{front: {{hub_mass_kg: null}}, rear: {{hub_mass_kg: null}}}}
+  dofs: {{locked: [roll]}}
 simulation: {{duration_s: 0.07}}
 integration: {{rtol: 1.0e-6, atol: 1.0e-7}}
 design:

@@ -126,14 +126,19 @@ def test_optimize_keeps_the_mount_within_its_travel_limit_and_reports_the_refere
     """The muzzle error of a single shot wants a soft mount: without a limit this problem ends at
     k_m = 7.1e3 N/m and 11.5 mm of travel, just inside the stops (measured, 15 iterations). With
     3 mm, below the start's 4.27 mm from the free position, the optimum meets it by `simulate`; and
-    summary.json and report.md set the reference beside the start and the optimum."""
+    summary.json and report.md set the reference beside the start and the optimum.
+
+    Integrated at rtol 1e-6 (atol 1e-7), not the default 1e-8: the optimum is checked against the
+    limit by `simulate` and the round trip compares the design model with `simulate`, each pair
+    at the same tolerance, and every design evaluation costs less."""
     text = small_config(tmp_path).read_text()
     text = text.replace("robot.mount.damping_N_s_m, lower: 50.0, upper: 5000.0",
                         "robot.mount.stiffness_N_m, lower: 5.0e+3, upper: 5.0e+5")
     text = text.replace("weights: {pitch: 3.0, x: 1.0}", "weights: {muzzle: 1.0}")
     path = tmp_path / "limited.yaml"
     path.write_text(text + "  constraints: {mount_travel_max_m: 0.003}\n  max_iter: 25\n"
-                    "  checks: [{name: steep, set: {aim.elevation_deg: 60.0}}]\n")
+                    "  checks: [{name: steep, set: {aim.elevation_deg: 60.0}}]\n"
+                    "integration: {rtol: 1.0e-6, atol: 1.0e-7}\n")
     out = tmp_path / "run"
     r = subprocess.run([sys.executable, "-m", "designopt.cli", "optimize", str(path), "--out", str(out), "--json"],
                        capture_output=True, text=True, timeout=900)

@@ -15,7 +15,7 @@ import pytest
 
 from designopt.config import load_config
 from designopt.problems.design import WHEEL_LOADS
-from designopt.problems.optimize import DesignProblem, check_design
+from designopt.problems.optimize import check_design, term_value
 from designopt.problems.robust import (RobustDesignProblem, compare_designs, scenario_config, scenario_norms,
                                        without_scenarios)
 from designopt.schema import ConfigError
@@ -218,10 +218,17 @@ def test_wheel_load_minimum_derivatives_match_differences(nlp_differences):
 
 @pytest.fixture(scope="module")
 def solved(problem):
+    """The robust optimum (with its epigraph multipliers and t) and the nominal one. The nominal
+    design problem is the robust problem's own ``nominal`` (DesignProblem(without_scenarios(cfg)),
+    built and evaluated at the baseline already, since no scenario is the config's own case):
+    solving it is solving the nominal problem, without a second model build."""
     robust = problem.solve(echo=False)
     multipliers = problem.epigraph_multipliers()
     t_final = problem.last_solution["x"][-1]
-    nominal_problem = DesignProblem(without_scenarios(problem.cfg))
+    nominal_problem = problem.nominal
+    assert nominal_problem.cfg == without_scenarios(problem.cfg) and nominal_problem.reference is None
+    assert nominal_problem.norm == {t: max(term_value(nominal_problem.baseline, t), 1e-12)
+                                    for t in nominal_problem.norm}   # its own baseline's, as a fresh one's
     nominal = nominal_problem.solve(echo=False)
     return robust, multipliers, t_final, nominal
 

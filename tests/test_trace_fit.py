@@ -3,8 +3,8 @@ hybrid machinery (two integration paths agree; exact Jacobian against central di
 twin experiment through `designopt calibrate` (traces simulated with known ground constants plus
 seeded noise; the fit from 25 % off recovers them within their reported standard errors).
 
-Tiny problem: the paper's experiment (single shot, 0/0 deg, rigid mount) over 0.07 s, two
-ground constants, X and Z sampled at 250 Hz.
+Tiny problem: the paper's experiment (single shot, 0/0 deg, rigid mount; roll locked, which it
+does not excite) over 0.07 s, two ground constants, X and Z sampled at 250 Hz.
 """
 from __future__ import annotations
 
@@ -28,6 +28,11 @@ TRUTH = {"ground.k_x_N_m": 3.0e5, "ground.k_z_N_m1_5": 4.85e5}   # configs/robot
 START = {"ground.k_x_N_m": 2.25e5, "ground.k_z_N_m1_5": 6.06e5}   # 25 % below, 25 % above
 TIMES_S = np.arange(1, 18) * 4e-3                                 # 250 Hz, 4 .. 68 ms
 SIGMA = {"x": 2e-6, "z": 4e-7}                                    # m, ~1 % and ~2 % of the peaks
+#: fired at 0 deg azimuth and elevation, the robot does not roll (its roll over the run: 5e-19 rad,
+#: measured): locking it changes no trace and no fit, and drops a DOF from every simulation and
+#: Jacobian (the twin's calibration 80 s against 269 s, measured on a loaded machine, to the same
+#: fit: k_x 299192.1 and k_z 471633 against 471631, s^2 0.9076 against 0.9074, 7 iterations each)
+NO_ROLL = "robot.dofs.locked=[roll]"
 
 
 def _write(tmp_path, text, name="trace.csv"):
@@ -90,7 +95,7 @@ def tiny():
     # first pass at tol 1e-3 left 3.16 um RMS in x and the sigma estimate missed by 58 % (measured
     # 2026-12-18); this test is of the estimator's statistics, not of the reference point
     turret = "robot.dofs.translation_of=turret_axis_at_ground"
-    cfg = load_config(EXPERIMENT, [f"simulation.duration_s={DURATION_S}", turret])[0]
+    cfg = load_config(EXPERIMENT, [f"simulation.duration_s={DURATION_S}", turret, NO_ROLL])[0]
     return cfg, DesignModel.build(cfg, PATHS, metrics=False)
 
 
@@ -157,7 +162,7 @@ def twin(tmp_path_factory):
     # first pass at tol 1e-3 left 3.16 um RMS in x and the sigma estimate missed by 58 % (measured
     # 2026-12-18); this test is of the estimator's statistics, not of the reference point
     turret = "robot.dofs.translation_of=turret_axis_at_ground"
-    cfg = load_config(EXPERIMENT, [f"simulation.duration_s={DURATION_S}", turret])[0]
+    cfg = load_config(EXPERIMENT, [f"simulation.duration_s={DURATION_S}", turret, NO_ROLL])[0]
     for path, value in TRUTH.items():
         cfg = replace_path(cfg, path, value)
     text = synthetic_trace_csv(cfg, TIMES_S, SIGMA, seed=7, units={"x": "mm", "z": "um"}, note="tests/test_trace_fit.py")
@@ -166,7 +171,7 @@ def twin(tmp_path_factory):
     config.write_text(
         f"extends: {EXPERIMENT}\n"
         f"simulation: {{duration_s: {DURATION_S}}}\n"
-        "robot: {dofs: {translation_of: turret_axis_at_ground}}\n"
+        "robot: {dofs: {translation_of: turret_axis_at_ground, locked: [roll]}}\n"   # NO_ROLL
         f"ground: {{k_x_N_m: {START['ground.k_x_N_m']:.6e}, k_z_N_m1_5: {START['ground.k_z_N_m1_5']:.6e}}}\n"
         "calibration:\n"
         "  parameters:\n"

@@ -199,9 +199,23 @@ def _candidates(value):
     return out
 
 
+@pytest.fixture(scope="module")
+def fuzz_config(tmp_path_factory):
+    """_FUZZ_CONFIG resolved (its `extends:` chain merged) into one file without comments, as JSON
+    (plain YAML): the same config, asserted equal, but each `check` reads one small file instead of
+    the chain of four commented ones. Most of the fuzz's 1252 runs end at validation, where reading
+    the YAML (pure Python) is most of their cost: the weapon keys' runs take half the CPU time
+    (225 runs: 8.3 s against 15.9 s, measured); the robot keys' mostly build the model, as before."""
+    import json
+    path = tmp_path_factory.mktemp("fuzz") / f"{_FUZZ_CONFIG.stem}.json"
+    path.write_text(json.dumps(load_yaml(_FUZZ_CONFIG)))
+    assert load_config(path)[0] == load_config(_FUZZ_CONFIG)[0]
+    return path
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("section", sorted({k.split(".")[0] for k, _ in _KEYS}))
-def test_every_numeric_key_either_runs_or_is_refused_naming_it(capsys, section):
+def test_every_numeric_key_either_runs_or_is_refused_naming_it(capsys, fuzz_config, section):
     """Negative, zero, NaN, a string, a list, and -1, 1000 and 1/1000 times the shipped value of
     every numeric key, through `check`: each runs with its sanity checks passed, or exits 2 with
     one line naming the key (or its section, or its name in a rule between keys), or saying the robot cannot
@@ -209,7 +223,7 @@ def test_every_numeric_key_either_runs_or_is_refused_naming_it(capsys, section):
     wrong = []
     for key, value in (kv for kv in _KEYS if kv[0].split(".")[0] == section):
         for text in _candidates(value):
-            status, out, err = run(capsys, "check", _FUZZ_CONFIG, "--set", f"{key}={text}")
+            status, out, err = run(capsys, "check", fuzz_config, "--set", f"{key}={text}")
             section_path, leaf = key.rsplit(".", 1)[0].split("[")[0], key.rsplit(".", 1)[-1].split("[")[0]
             if status == 0:
                 ok = "= False" not in out
