@@ -48,7 +48,7 @@ def evaluate(config_path: str, paths, theta, weights, norm):
     cfg = load_config(config_path)[0]
     for path, value in zip(paths, theta):
         cfg = replace_path(cfg, path, float(value))
-    metrics = simulate(cfg, at_design_point=True).metrics   # interpreted: a C build per design would cost minutes
+    metrics = simulate(cfg).metrics
     violations = simulated_violations(metrics, cfg)
     return simulated_objective(metrics, weights, norm), max(violations.values())
 

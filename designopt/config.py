@@ -67,11 +67,12 @@ class Integration:
     max_step_scale: float = param(unit="-", doc="multiplier on the per-phase bound of the integrator step", default=1.0,
                                   gt=0, le=100)
     compile: bool = param(doc="cvodes / idas: compile each phase's right-hand side and its derivatives to C "
-                              "(gcc -O2; phases with the same right-hand side share a library; cached in "
-                              "$DESIGNOPT_CACHE or ~/.cache/designopt by a hash of the DAE, which holds the model's "
-                              "values: worth it where one model is integrated many times, as in optimize, pareto "
-                              "and calibrate); falls back to the interpreted one, with a warning, without a working "
-                              "gcc", default=False)
+                              "(gcc -O1, $DESIGNOPT_OPT to change; phases with the same right-hand side share a "
+                              "library; cached in $DESIGNOPT_CACHE or ~/.cache/designopt by a hash of the DAE, which "
+                              "holds the model's structure, not its values: every design, soil, aim and Pareto, "
+                              "robust or Sobol' point of the same model reuses it); about 2-3 minutes the first "
+                              "time, then a simulation runs about 4x faster than interpreted; falls back to the "
+                              "interpreted one, with a warning, without a working gcc", default=False)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -57,15 +57,22 @@ _CHUNKS = 10
 #: 26 984 at 0; their trapezoid errors 1.2e-5 / 1.7e-5, 6.7e-6 / 7.8e-6, 2.8e-6 / 5.4e-6 relative)
 _OUTPUT_NOISE = 10
 
-#: C compiler and flags for ``compile=True`` (the compiler may be overridden by $DESIGNOPT_CC)
+#: C compiler and flags for ``compile=True`` (overridden by $DESIGNOPT_CC and by $DESIGNOPT_OPT, e.g.
+#: -O0 for a quick build of code that runs slower). -O1: the coupled model's three libraries
+#: (value-independent, 2.9 MB of C each) built in 144 s and simulated the paper burst in 2.2 s
+#: warm; -O2 232 s and 2.25 s; -O0 40 s and 3.4 s (benchmarks/cold_build.py, 2-core machine, load 5-7)
 _CC = "gcc"
-_CFLAGS = ("-O2", "-fPIC", "-shared")
+_CFLAGS = ("-O1", "-fPIC", "-shared")
 #: what ``_dae_source`` generates (part of the cache key: change it when the generated code changes)
-_RECIPE = "dae + blockwise jac + fwd1, v1"
-#: seconds one library of the coupled model takes to build on an idle 2-core machine (the estimate
-#: the first build announces: the six phases' libraries took 155 s cold at -O2 in an earlier
-#: measurement; beside the test suite, three took 809 s)
-_BUILD_ESTIMATE_S = 60
+_RECIPE = "dae + blockwise jac + fwd1, v2 (constant trailing parameters)"
+
+
+def _cflags() -> tuple:
+    opt = os.environ.get("DESIGNOPT_OPT")
+    return _CFLAGS if not opt else (opt,) + _CFLAGS[1:]
+#: seconds one library of the coupled model takes to build (the estimate the first build announces:
+#: at -O1 three took 144 s, two at a time, on the 2-core machine at load 5-7)
+_BUILD_ESTIMATE_S = 70
 
 
 class SimulationError(RuntimeError):
@@ -95,6 +102,10 @@ class Phase:
     #: what it means when the guard is already <= 0 at the phase's start (a time guard the run
     #: has passed): the error then says this at once instead of integrating max_duration_s
     passed: str = ""
+    #: rhs_values(x, p, c) -> dx/dt, ``rhs`` with the model's numeric values as the input c
+    #: (``HybridSystem``'s ``values``): what a compiled library is generated from, so that one
+    #: library serves every value of them
+    rhs_values: Optional[ca.Function] = None
 
 
 @dataclass(frozen=True)
@@ -215,21 +226,54 @@ class OutputRows:
         return "\n".join(lines) + "\n"
 
 
-def _blockwise_jacobian(g: ca.Function, ins, outs) -> ca.Function:
+def _blockwise_jacobian(g: ca.Function, ins, outs, n_diff: Optional[int] = None) -> ca.Function:
     """``g.jacobian()`` (same name, scheme and sparsity) with each block ``jacobian(out_i, in_j)``.
 
     The integrator's Newton matrix of an interpreted DAE is ``jacobian(ode, x)``; built the same
     way here, the compiled one agrees with it to the last bit, so compiled and interpreted runs take
     the same steps (``g.jacobian()`` of all inputs at once differs by round-off, which changes the
     step sequence, and event times and sensitivities then differ at tolerance level).
+    ``n_diff``: only the first n_diff parameters (input 3) are differentiated; the blocks of the
+    others are structurally zero, because they are constants wherever the library is used (the
+    model's values, ``HybridSystem``'s ``values``): d/dc of 140 values in every Newton matrix made
+    the compiled simulation slower than the interpreted one (measured, issue 12).
     """
     J = g.jacobian()
     extra = [ca.SX.sym(J.name_in(g.n_in() + k), J.sparsity_in(g.n_in() + k)) for k in range(g.n_out())]
-    blocks = [ca.jacobian(o, i) for o in outs for i in ins]
+    blocks = []
+    for o in outs:
+        for j, i in enumerate(ins):
+            if j == 3 and n_diff is not None:
+                b = ca.horzcat(ca.jacobian(o, i[:n_diff]), ca.SX(o.numel(), i.numel() - n_diff))
+            else:
+                b = ca.jacobian(o, i)
+            blocks.append(b)
     for k, b in enumerate(blocks):
-        if b.sparsity() != J.sparsity_out(k):
+        if n_diff is None and b.sparsity() != J.sparsity_out(k):
             raise RuntimeError(f"Jacobian block {J.name_out(k)} of {g.name()} has an unexpected sparsity")
     return ca.Function(J.name(), list(ins) + extra, blocks, J.name_in(), J.name_out())
+
+
+def _forward_derivative(g: ca.Function, ins, outs, n_diff: Optional[int] = None) -> ca.Function:
+    """``g.forward(1)`` (same name and scheme); with ``n_diff``, the seeds of the parameters after
+    the first n_diff are ignored (constants, as in ``_blockwise_jacobian``)."""
+    F = g.forward(1)
+    if n_diff is None:
+        return F
+    args = F.sx_in()
+    arg_in, seeds = args[:g.n_in()], args[g.n_in() + g.n_out():]
+    var = ca.vertcat(*[a if j != 3 else a[:n_diff] for j, a in enumerate(arg_in)])
+    seed = ca.vertcat(*[ca.vec(s) if j != 3 else s[:n_diff] for j, s in enumerate(seeds)])
+    fwd = [ca.jtimes(o, var, seed) if o.numel() else ca.SX(o.sparsity()) for o in g.call(arg_in)]
+    return ca.Function(F.name(), args, fwd, F.name_in(), F.name_out())
+
+
+def _with_constants(F: ca.Function, constants: np.ndarray) -> ca.Function:
+    """Integrator ``F`` of a value-independent DAE with its trailing parameters fixed to
+    ``constants`` (the model's values and the state scale): inputs x0 and p, output xf."""
+    x0 = ca.MX.sym("x0", F.sparsity_in("x0"))
+    p = ca.MX.sym("p", F.size1_in("p") - constants.size)
+    return ca.Function(F.name(), [x0, p], [F(x0=x0, p=ca.vertcat(p, ca.DM(constants)))["xf"]], ["x0", "p"], ["xf"])
 
 
 def _dae_function(fname: str, dae: dict) -> ca.Function:
@@ -239,7 +283,7 @@ def _dae_function(fname: str, dae: dict) -> ca.Function:
     return ca.Function(fname, ins, [dae["ode"], none, none, none], ca.dyn_in(), ca.dyn_out())
 
 
-def _dae_source(fd: ca.Function) -> str:
+def _dae_source(fd: ca.Function, n_diff: Optional[int] = None) -> str:
     """C source of a DAE Function with the derivatives its integrators use (``_RECIPE``).
 
     CasADi looks an external's derivatives up in its library by name, so they go into the same
@@ -250,11 +294,12 @@ def _dae_source(fd: ca.Function) -> str:
     sensitivities, which use its second-order correction) would need the derivatives of these too
     and fail with "Derivatives cannot be calculated for fwd1_dae_...": nothing here takes them,
     and the model's second derivatives are NaN in places (the interpreted ones fail as well).
+    ``n_diff``: derivatives by the first n_diff parameters only (``_blockwise_jacobian``).
     """
     ins = fd.sx_in()
     outs = fd.call(ins)
     cg = ca.CodeGenerator(f"{fd.name()}.c")
-    for g in (fd, _blockwise_jacobian(fd, ins, outs), fd.forward(1)):
+    for g in (fd, _blockwise_jacobian(fd, ins, outs, n_diff), _forward_derivative(fd, ins, outs, n_diff)):
         cg.add(g)
     return cg.dump()
 
@@ -268,7 +313,7 @@ def _build_library(exe: str, source: str, lib: Path) -> Optional[str]:
             handle, tmp = tempfile.mkstemp(prefix=f".{lib.name}.", suffix=".tmp", dir=lib.parent)
             os.close(handle)
             try:
-                run = subprocess.run([exe, *_CFLAGS, str(c_file), "-o", tmp, "-lm"], capture_output=True, text=True)
+                run = subprocess.run([exe, *_cflags(), str(c_file), "-o", tmp, "-lm"], capture_output=True, text=True)
                 if run.returncode != 0:
                     return f"{Path(exe).name} failed: " + (run.stderr.strip().splitlines() or
                                                           [f"exit status {run.returncode}"])[-1]
@@ -281,7 +326,7 @@ def _build_library(exe: str, source: str, lib: Path) -> Optional[str]:
     return None
 
 
-def _build_locked(exe: str, fd: ca.Function, lib: Path) -> Optional[str]:
+def _build_locked(exe: str, fd: ca.Function, lib: Path, n_diff: Optional[int] = None) -> Optional[str]:
     """Generate and compile ``fd``'s library unless another process has, under a lock file beside
     it (so concurrent runs build each library once); None, or why it failed."""
     try:
@@ -296,7 +341,7 @@ def _build_locked(exe: str, fd: ca.Function, lib: Path) -> Optional[str]:
             try:
                 if lib.exists() and _load_dae(fd.name(), lib) is not None:
                     return None
-                return _build_library(exe, _dae_source(fd), lib)
+                return _build_library(exe, _dae_source(fd, n_diff), lib)
             finally:
                 # a waiter holding the old file then finds the library (or builds it again)
                 lock_file.unlink(missing_ok=True)
@@ -356,7 +401,7 @@ class HybridSystem:
 
     def __init__(self, phases: Sequence[Phase], peaks: Sequence[Peak], x_scale, n_p: int, *,
                  method: str = "cvodes", rtol: float = 1e-8, atol: float = 1e-9, state_names=(),
-                 compile: bool = False):
+                 compile: bool = False, values=None):
         if method not in ("cvodes", "idas", "collocation"):
             raise ValueError(f"unknown integrator method {method!r}; expected 'cvodes', 'idas' or 'collocation'")
         self.phases = {ph.name: ph for ph in phases}
@@ -368,6 +413,11 @@ class HybridSystem:
         self.rtol, self.atol = rtol, atol
         self.state_names = tuple(state_names)
         self.compile = bool(compile)
+        #: the numeric values c of every phase's ``rhs_values`` (None: the libraries are generated
+        #: from ``rhs``, values built in)
+        self.values = None if values is None else np.asarray(values, dtype=float).ravel()
+        if self.values is not None and any(ph.rhs_values is None for ph in phases):
+            raise ValueError("values given, but a phase has no rhs_values")
         self._compiled: Optional[dict[str, Optional[ca.Function]]] = None   # phase -> compiled DAE
         # phase -> integrator, each created on first use (``simulate`` never needs the graph's)
         self._factory: dict[str, dict] = {}
@@ -386,11 +436,19 @@ class HybridSystem:
     # -- compilation ---------------------------------------------------------------------------
     def _compile(self, ph: Phase) -> None:
         p, dae = self._scaled_dae(ph)
+        constants = None   # appended to every call's p: the values of a value-independent library
         if self.compile and self.method != "collocation":
             if self._compiled is None:   # first phase: build every phase's library at once
                 self._compiled = self._compile_daes()
             if self._compiled.get(ph.name) is not None:
                 dae = self._compiled[ph.name]
+                if self.values is not None:
+                    constants = np.concatenate([self.values, self.x_scale])
+        elif self.values is not None and self.method != "collocation":
+            # interpreted, from the same value-independent DAE a library is generated from (the
+            # reference compiled runs are compared with bit for bit)
+            dae = self._scaled_dae(ph, values=True)[1]
+            constants = np.concatenate([self.values, self.x_scale])
         grid = list(np.linspace(0, 1, ph.samples + 1)[1:])
         chunk = ph.max_duration_s / _CHUNKS
         if self.method == "collocation":
@@ -424,7 +482,8 @@ class HybridSystem:
             search_opts = dict(opts, max_step_size=ph.max_step_s / chunk)
 
             def make(kind, out_grid, options):
-                return ca.integrator(f"{ph.name}_{kind}", self.method, dae, 0.0, out_grid, options)
+                F = ca.integrator(f"{ph.name}_{kind}", self.method, dae, 0.0, out_grid, options)
+                return F if constants is None else _with_constants(F, constants)
             self._factory[ph.name] = {
                 "end": lambda: make("end", [1.0], opts),
                 # a graph piece of about ``span`` seconds: its step bound in tau sized for that span
@@ -448,14 +507,20 @@ class HybridSystem:
                 self._peak_rate[(pk.name, ph.name)] = ca.Function(
                     f"{pk.name}_{ph.name}_rate", [xp, p], [e, de, ca.jtimes(de, xp, ph.rhs(xp, p))])
 
-    def _scaled_dae(self, ph: Phase):
-        """(p, the integrator DAE of ``ph``): scaled state, time-scaled, duration as the last parameter."""
+    def _scaled_dae(self, ph: Phase, values: bool = False):
+        """(p, the integrator DAE of ``ph``): scaled state, time-scaled, duration as the parameter
+        after p. ``values``: from ``rhs_values``, with the model's values c and the state scale
+        as the parameters after the duration (a DAE that holds no number of the config)."""
         xs = ca.SX.sym("xs", self.n_x)        # scaled state
         p = ca.SX.sym("p", self.n_p)
         dur = ca.SX.sym("duration")
+        if values:
+            c = ca.SX.sym("c", self.values.size)
+            scale = ca.SX.sym("x_scale", self.n_x)
+            f = ph.rhs_values(xs * scale, p, c)
+            return p, {"x": xs, "p": ca.vertcat(p, dur, c, scale), "ode": dur * f / scale}
         scale = ca.DM(self.x_scale)
-        x = xs * scale
-        f = ph.rhs(x, p)
+        f = ph.rhs(xs * scale, p)
         return p, {"x": xs, "p": ca.vertcat(p, dur), "ode": dur * f / scale}
 
     def _compile_daes(self) -> dict[str, Optional[ca.Function]]:
@@ -476,15 +541,17 @@ class HybridSystem:
         cache = Path(os.environ.get("DESIGNOPT_CACHE") or Path.home() / ".cache" / "designopt")
         out: dict[str, Optional[ca.Function]] = {}
         todo: dict[str, tuple] = {}   # fname -> (DAE Function, library, phases)
+        # with values, the derivatives by p and the duration only: c and the scale are constants
+        n_diff = self.n_p + 1 if self.values is not None else None
         for ph in self.phases.values():
-            dae = self._scaled_dae(ph)[1]
-            key = hashlib.sha256("\0".join([_RECIPE, ca.__version__, platform.machine(), cc, *_CFLAGS,
+            dae = self._scaled_dae(ph, values=self.values is not None)[1]
+            key = hashlib.sha256("\0".join([_RECIPE, ca.__version__, platform.machine(), cc, *_cflags(), str(n_diff),
                                              _dae_function("dae", dae).serialize()]).encode()).hexdigest()[:20]
             fname = f"dae_{key}"   # a C identifier
             lib = cache / f"{fname}.so"
             out[ph.name] = _load_dae(fname, lib) if lib.exists() else None
             if out[ph.name] is None:   # missing, or unreadable (e.g. truncated by a crash)
-                todo.setdefault(fname, (_dae_function(fname, dae), lib, []))[2].append(ph.name)
+                todo.setdefault(fname, (_dae_function(fname, dae), lib, [], n_diff))[2].append(ph.name)
         if not todo:
             return out
         failures = []
@@ -501,13 +568,15 @@ class HybridSystem:
                 started = time.perf_counter()
                 # one line: what is built and for how long, completed by the time it took
                 print(f"designopt: compiling {len(todo)} right-hand side librar{'y' if len(todo) == 1 else 'ies'} "
-                      f"of this model to C ({Path(exe).name} {_CFLAGS[0]}, {workers} at a time, roughly "
-                      f"{_BUILD_ESTIMATE_S * math.ceil(len(todo) / workers):.0f} s on an idle 2-core machine and "
-                      f"several times that under load; once: cached in {cache}) ...", end="", file=sys.stderr,
+                      f"of this model to C ({Path(exe).name} {_cflags()[0]}, {workers} at a time, roughly "
+                      f"{_BUILD_ESTIMATE_S * math.ceil(len(todo) / workers):.0f} s on a busy 2-core machine; once "
+                      f"{'for its structure, whatever its values' if self.values is not None else 'for its values'}: "
+                      f"cached in {cache}) ...", end="", file=sys.stderr,
                       flush=True)
                 with ThreadPoolExecutor(max_workers=workers) as pool:
-                    jobs = {fname: pool.submit(_build_locked, exe, fd, lib) for fname, (fd, lib, _) in todo.items()}
-                for fname, (_, lib, names) in todo.items():
+                    jobs = {fname: pool.submit(_build_locked, exe, fd, lib, n_d)
+                            for fname, (fd, lib, _, n_d) in todo.items()}
+                for fname, (_, lib, names, _) in todo.items():
                     error = jobs[fname].result()
                     loaded = _load_dae(fname, lib) if error is None else None
                     if error is None and loaded is None:

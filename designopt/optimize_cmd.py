@@ -88,8 +88,8 @@ def _write_results(cfg: Config, rundir: RunDir, args, say, sha: str, result) -> 
     rundir.write_yaml("optimized.yaml", {k: v for k, v in optimized_plain.items() if v is not None})
     rundir.write_json("optimized.json", {k: v for k, v in optimized_plain.items() if v is not None})
     # the optimized design re-simulated by `simulate` (what `designopt simulate optimized.yaml` gives)
-    baseline_run, optimized_run = (simulate(result.config(cfg, result.initial), at_design_point=True),
-                                    simulate(optimized, at_design_point=True))
+    baseline_run, optimized_run = (simulate(result.config(cfg, result.initial)),
+                                    simulate(optimized))
     checks = round_trip(result.metrics_final, optimized_run.metrics)
     worst = max(checks.items(), key=lambda kv: kv[1]["relative"])
     design = {p: {"initial": float(result.initial[i]), "final": float(result.final[i]),

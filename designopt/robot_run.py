@@ -1,10 +1,10 @@
 """`designopt simulate` and `designopt check`: the robot-weapon transient and the rest state."""
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from dataclasses import dataclass
+from typing import Optional
 
 import casadi as ca
 import numpy as np
@@ -15,6 +15,7 @@ from designopt.hybrid import OutputRows, Trajectory
 from designopt.model import coupled, dispersion
 from designopt.model import robot as robot_model
 from designopt.schema import ConfigError
+from designopt.symbolic import symbolic_config
 
 #: the DOFs whose peaks (from the static equilibrium) the summary reports, with units
 PEAK_DOFS = (("x", "m"), ("z", "m"), ("roll", "rad"), ("pitch", "rad"), ("recoil", "m"), ("y", "m"), ("yaw", "rad"))
@@ -55,10 +56,27 @@ def build_coupled(cfg: Config, p=None, weapon=None, impulses=()) -> coupled.Coup
     integ = cfg.integration
     p = ca.SX.sym("p", 0) if p is None else p
     interval = cfg.firing.interval_s if cfg.firing.mode == "fixed_interval" else None
+    values = model_values(cfg) if integ.compile and weapon is None else None
     return coupled.build(build_robot_model(cfg), cfg.weapon if weapon is None else weapon, p,
                          duration_s=cfg.simulation.duration_s, method=integ.method, rtol=integ.rtol,
                          atol=integ.atol, step_scale=integ.max_step_scale, interval_s=interval,
-                         impulses=impulses, compile=integ.compile)
+                         impulses=impulses, compile=integ.compile, values=values)
+
+
+def model_values(cfg: Config, cfg_p: Optional[Config] = None, exclude=()) -> tuple:
+    """(robot, weapon, c, values) for coupled.build's ``values``: the model of ``cfg_p`` (default
+    ``cfg``; a config whose design paths hold symbols already) with every other numeric model
+    parameter (``problems.parameters.model_parameters`` and the tied twins) and the aim's azimuth
+    and elevation as a symbol of c, so that a compiled library is generated from a right-hand side
+    that holds none of their values."""
+    from designopt.problems.parameters import TIED, model_parameters
+    twins = [t for ts in TIED.values() for t in ts]
+    paths = [q for q in model_parameters(cfg) + twins if q not in exclude]
+    cfg_c, c, values = symbolic_config(cfg if cfg_p is None else cfg_p, paths, file="parameters", name="c")
+    aim = ca.SX.sym("aim", 2)   # azimuth, elevation (rad): one library for every aim too
+    robot = robot_model.build_robot(cfg_c.robot, cfg_c.ground, azimuth_rad=aim[0], elevation_rad=aim[1])
+    return (robot, cfg_c.weapon, ca.vertcat(c, aim),
+            np.concatenate([values, [math.radians(cfg.aim.azimuth_deg), math.radians(cfg.aim.elevation_deg)]]))
 
 
 @dataclass
@@ -214,14 +232,11 @@ def settle_time(t, deviation: dict, band: float) -> float:
     return last
 
 
-def simulate(cfg: Config, *, at_design_point: bool = False) -> RobotRun:
-    """The robot-weapon transient of ``cfg``. ``at_design_point``: one of many designs (a
-    re-simulation inside optimize, Pareto, collocation, robust or Sobol' runs): interpreted even
-    with integration.compile, whose library has every robot value built in and would be compiled
-    again (minutes) for each new design; the numbers are the same to round-off."""
+def simulate(cfg: Config) -> RobotRun:
+    """The robot-weapon transient of ``cfg``. With integration.compile its libraries are the ones
+    of every config of the same structure, whatever the values (coupled.build's ``values``): the
+    re-simulations inside optimize, Pareto, collocation, robust and Sobol' runs reuse them."""
     t0 = time.perf_counter()
-    if at_design_point and cfg.integration.compile:
-        cfg = dataclasses.replace(cfg, integration=dataclasses.replace(cfg.integration, compile=False))
     model = build_coupled(cfg, impulses=IMPULSES)
     x0 = np.asarray(model.x0([])).ravel()
     traj = model.system.simulate(x0, [], model.schedule(cfg.firing.rounds))

@@ -7,9 +7,9 @@ import numpy as np
 from designopt.schema import ConfigError, get_path, replace_path
 
 
-def symbolic_config(cfg, paths, file="parameters", prefix=""):
+def symbolic_config(cfg, paths, file="parameters", prefix="", name="p"):
     """(config with SX symbols at ``paths``, p, their numeric values); each path must hold a number."""
-    p = ca.SX.sym("p", len(paths))
+    p = ca.SX.sym(name, len(paths))
     values = []
     for i, path in enumerate(paths):
         if not path.startswith(prefix):

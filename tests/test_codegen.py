@@ -1,7 +1,8 @@
 """integration.compile: the phases' integrator DAEs compiled to C give the interpreted results.
 
 The compiled libraries are cached in pytest's cache directory (``.pytest_cache``), so only the
-first run compiles (a few seconds for the weapon's five phases).
+first run compiles (a few seconds for the weapon's five phases; the coupled model's, at -O0,
+about 30 s).
 """
 from __future__ import annotations
 
@@ -129,20 +130,87 @@ def test_idas_runs_on_the_compiled_dae_too(cfg, cache_dir, monkeypatch):
         assert runs[1][name] == pytest.approx(value, rel=1e-6, abs=1e-300), name
 
 
-@pytest.mark.slow
-def test_a_design_point_is_simulated_without_compiling(monkeypatch):
-    """simulate(at_design_point=True) (the re-simulations of optimize, collocation, robust and
-    Sobol' runs) stays interpreted under integration.compile: a compiled library has every robot
-    value built in, so each new design would be compiled again."""
-    from designopt.hybrid import HybridSystem
+def _every_value_moved(cfg):
+    """``cfg`` with every model parameter moved by 2 % (alternating sign, tied twins kept equal)
+    and the aim turned: values a library built for ``cfg`` has never seen."""
+    from designopt.problems.parameters import TIED, model_parameters
+    from designopt.schema import get_path
+    for i, path in enumerate(model_parameters(cfg)):
+        cfg = replace_path(cfg, path, get_path(cfg, path) * (1 + 0.02 * (-1) ** i))
+    for key, twins in TIED.items():
+        for twin in twins:
+            cfg = replace_path(cfg, twin, get_path(cfg, key))
+    return replace_path(replace_path(cfg, "aim.elevation_deg", 40.0), "aim.azimuth_deg", 10.0)
+
+
+@pytest.fixture(scope="module")
+def coupled_cache(cache_dir):
+    """The coupled model's libraries, built at -O0 (what is tested is the code, not its speed)."""
     from designopt.robot_run import simulate
-
-    def refuse(self):
-        raise AssertionError("a design point must not be compiled")
-
-    monkeypatch.setattr(HybridSystem, "_compile_daes", refuse)
     base = replace_path(load_config(ROOT / "configs" / "paper_single_15deg.yaml")[0], "simulation.duration_s", 0.08)
-    run = simulate(replace_path(base, "integration.compile", True), at_design_point=True)
-    assert run.metrics["pitch_max_rad"] > 0
-    with pytest.raises(AssertionError, match="must not be compiled"):
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("DESIGNOPT_CACHE", str(cache_dir))
+        mp.setenv("DESIGNOPT_OPT", "-O0")
         simulate(replace_path(base, "integration.compile", True))
+    return base
+
+
+@pytest.mark.slow
+def test_one_library_serves_every_value_of_the_coupled_model(coupled_cache, cache_dir, monkeypatch, tmp_path,
+                                                           capsys):
+    """A config changed in every numeric model value and in its aim runs on the libraries built for
+    another (no compiler on the PATH, no warning) and gives the interpreted run of the same
+    value-independent right-hand side bit for bit (1e-12), and the interpreted model with its
+    values built in to integration tolerance (the arithmetic differs by round-off, so the steps do)."""
+    from designopt import robot_run
+    from designopt.model import coupled
+    from designopt.robot_run import IMPULSES, build_robot_model, model_values, robot_metrics
+    moved = _every_value_moved(coupled_cache)
+    monkeypatch.setenv("DESIGNOPT_CACHE", str(cache_dir))
+    monkeypatch.setenv("DESIGNOPT_OPT", "-O0")
+    monkeypatch.setenv("PATH", str(tmp_path))   # no gcc on the PATH
+    capsys.readouterr()
+    compiled = robot_run.simulate(replace_path(moved, "integration.compile", True))
+    assert compiled.model.system.values is not None
+    assert all(f is not None for f in compiled.model.system._compiled.values())
+    assert capsys.readouterr().err == ""
+
+    def interpreted(values):
+        model = coupled.build(build_robot_model(moved), moved.weapon, compiled.model.p,
+                              duration_s=moved.simulation.duration_s, impulses=IMPULSES, values=values)
+        traj = model.system.simulate(np.asarray(model.x0([])).ravel(), [], model.schedule(1))
+        return robot_metrics(model, traj, coupled.signals_along(model, traj, []), moved)
+
+    same_rhs, baked = interpreted(model_values(moved)), interpreted(None)
+    checked = 0
+    for name, value in baked.items():   # every number and list of numbers (the muzzle errors by round)
+        if isinstance(value, (float, list)) and np.size(value) and np.all(np.isreal(value)) and np.any(value):
+            got = np.asarray(compiled.metrics[name], dtype=float)
+            np.testing.assert_allclose(got, np.asarray(same_rhs[name], dtype=float), rtol=1e-12, atol=0, err_msg=name)
+            np.testing.assert_allclose(got, np.asarray(value, dtype=float), rtol=1e-6, atol=0, err_msg=name)
+            checked += 1
+    assert checked >= 15 and baked["pitch_max_rad"] > 0
+
+
+@pytest.mark.slow
+def test_a_compiled_design_model_has_the_interpreted_value_and_jacobian(cache_dir, monkeypatch):
+    """The design model's library (design variables as its differentiated parameters, every other
+    value a constant input) gives the interpreted metrics and forward sensitivities to
+    integration tolerance."""
+    from designopt.problems.design import DesignModel
+    paths = ["robot.suspension.front.stiffness_N_m", "robot.mount.stiffness_N_m"]
+    base = replace_path(load_config(ROOT / "configs" / "paper_single_15deg.yaml")[0], "simulation.duration_s", 0.08)
+    base = replace_path(base, "robot.mount.mode", "elastic")
+    monkeypatch.setenv("DESIGNOPT_CACHE", str(cache_dir))
+    monkeypatch.setenv("DESIGNOPT_OPT", "-O0")
+    out = []
+    for compile_ in (False, True):
+        dm = DesignModel.build(replace_path(base, "integration.compile", compile_), paths)
+        F = dm.metric_function(1)
+        out.append((np.asarray(F(dm.theta)).ravel(), F.jacobian_at(dm.theta)))
+    assert dm.model.system.values is not None and all(f is not None for f in dm.model.system._compiled.values())
+    (v0, J0), (v1, J1) = out
+    np.testing.assert_allclose(v1, v0, rtol=1e-5, atol=1e-12)
+    scale = np.max(np.abs(J0), axis=1, keepdims=True)
+    assert np.count_nonzero(scale) > 10
+    assert np.all(np.abs(J1 - J0) <= 1e-3 * scale + 1e-300)

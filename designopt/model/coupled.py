@@ -98,7 +98,7 @@ def rest_state(rm: robot_model.RobotModel, mech) -> dict:
 def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duration_s: float,
           method="cvodes", rtol=1e-8, atol=1e-9, step_scale=1.0, interval_s=None,
           settle_max_step_s=2e-4, rest_guess=None, extra_peaks=(), quadratures=(), impulses=(),
-          compile=False) -> CoupledModel:
+          compile=False, values=None) -> CoupledModel:
     """Compile the coupled hybrid system (``robot`` and ``weapon`` may hold SX symbols of ``p``).
 
     ``rest_guess``: for a symbolic model, the static equilibrium of the nominal design
@@ -109,6 +109,9 @@ def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duratio
     ``impulses``: force signals (``signal_names``, N) whose time integrals are appended as states
     ``impulse_<name>`` (N s): quadratures of the ODE, exact across the contact pulses.
     ``compile``: integrator DAEs compiled to C (``HybridSystem``'s ``compile``).
+    ``values``: (robot, weapon, c, c values): the same model with the config's numeric values as
+    the symbols c (besides p): each phase's right-hand side is also built from it, so that a
+    compiled library is generated without a number of the config in it and serves every value.
     """
     rm = robot
     n = rm.n
@@ -126,21 +129,50 @@ def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duratio
     t, w = x[0], x[1:1 + N_W]
     q, qdot = x[1 + N_W:1 + N_W + n], x[1 + N_W + n:1 + N_W + 2 * n]
 
-    mech = weapon.mechanism
     b = rm.index("bolt")
-    X, V = rm.q[b], rm.qdot[b]
-    T_parts = driven_parts_energy(rm, mech)
     Fb, Fc = ca.SX.sym("F_barrel"), ca.SX.sym("F_carrier")
-    eom = rm.eom(rm.generalized_force(Fb, Fc), T_extra=T_parts)
-    qddot = ca.solve(eom.M, eom.Q - eom.bias)
-    # the ground's horizontal force on the robot along X0, for the momentum balance
-    ground_x = ca.sum1(rm.wheel_shear[:, 0])
-    e_x = rm.barrel_direction[0]
-    robot_sig = {**rm.signals, "ground_force_x": ground_x}
+
+    def dynamics(rm_, weapon_):
+        """The model's accelerations and signals as expressions of (rm_.q, rm_.qdot, Fb, Fc)."""
+        eom = rm_.eom(rm_.generalized_force(Fb, Fc), T_extra=driven_parts_energy(rm_, weapon_.mechanism))
+        # the ground's horizontal force on the robot along X0, for the momentum balance
+        ground_x_ = ca.sum1(rm_.wheel_shear[:, 0])
+        return {"rm": rm_, "weapon": weapon_, "qddot": ca.solve(eom.M, eom.Q - eom.bias), "ground_x": ground_x_,
+                "robot_sig": {**rm_.signals, "ground_force_x": ground_x_}}
+
+    model = dynamics(rm, weapon)
+    robot_sig = model["robot_sig"]
     sig_names = tuple(robot_sig) + ("F_sum", "F_barrel", "F_carrier", "p_breech", "p_chamber", "F_front", "F_buffer")
     unknown = [s for s in impulses if s not in sig_names]
     if unknown:
         raise ValueError(f"impulses of unknown signals {unknown}; signals are {list(sig_names)}")
+
+    def rates(dyn, rates_as, q_ref):
+        """(dx/dt, the signals) of a phase of the model ``dyn`` (``dynamics``) with the weapon
+        rates of ``rates_as``; ``q_ref``: the quadratures' reference (the nominal rest state)."""
+        rm_, mech_ = dyn["rm"], dyn["weapon"].mechanism
+
+        def to_x(expr):
+            return ca.substitute(expr, ca.vertcat(rm_.q, rm_.qdot), ca.vertcat(q, qdot))
+
+        X_, V_ = to_x(rm_.q[b]), to_x(rm_.qdot[b])
+        dw, f = wm.weapon_rates(rates_as, t, w, X_, V_, dyn["weapon"])
+        acc = to_x(ca.substitute(dyn["qddot"], ca.vertcat(Fb, Fc), ca.vertcat(f["F_barrel"], f["F_carrier"])))
+        integrands = [(q[names.index(c)] - q_ref[names.index(c)]) ** e for c in quadratures for e in (1, 2)]
+        # the signals in this phase: the robot's, then F_sum (eq. 23, F_receiver), the gas force on
+        # the barrel (eq. 24 in the bore, Bravin's law after), the net force on the carrier, the
+        # pressures, the front stop (F_RPP, eq. 33) and rear buffer (F_RZP, eq. 32) contacts
+        # F_sum (momentum form, designopt.model.weapon) with the carrier's acceleration relative to the gun
+        F_sum = to_x(f["F_barrel"]) - mech_model.group_momentum_rate(X_, V_, acc[b], mech_)
+        sig = dict(zip(sig_names, [to_x(v) for v in dyn["robot_sig"].values()] + [
+            F_sum, to_x(f["F_barrel"]), to_x(f["F_carrier"]), f["p_breech"], f["p_chamber"],
+            to_x(f["F_front"]), to_x(f["F_buffer"])]))
+        dx = ca.vertcat(1, dw, qdot, acc, -f["F_barrel"] * to_x(rm_.barrel_direction[0]), to_x(dyn["ground_x"]),
+                        *integrands, *[sig[s] for s in impulses])
+        return dx, sig
+
+    mech = weapon.mechanism
+    X, V = rm.q[b], rm.qdot[b]
 
     def to_x(expr):
         return ca.substitute(expr, ca.vertcat(rm.q, rm.qdot), ca.vertcat(q, qdot))
@@ -166,21 +198,17 @@ def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duratio
                                                  ca.DM.zeros(2 * len(quadratures) + len(impulses)))])
     order = wm.round_phases(weapon, fixed_interval=interval_s is not None)
     phases, signal_fns = [], {}
+    if values is not None:
+        robot_c, weapon_c, c, c_values = values
+        # the quadratures' reference: the nominal rest state, as values too
+        q_ref = ca.SX.sym("q_ref", n)
+        c_all, c_values = ca.vertcat(c, q_ref), np.concatenate([np.asarray(c_values, dtype=float).ravel(), q_rest])
+        model_c = dynamics(robot_c, weapon_c)
     for name in order + ("settle",):
         rates_as = "return" if name in ("lock", "wait", "settle") else name
-        dw, f = wm.weapon_rates(rates_as, t, w, to_x(X), to_x(V), weapon)
-        acc = to_x(ca.substitute(qddot, ca.vertcat(Fb, Fc), ca.vertcat(f["F_barrel"], f["F_carrier"])))
-        integrands = [(q[names.index(c)] - q_rest[names.index(c)]) ** e for c in quadratures for e in (1, 2)]
-        # the signals in this phase: the robot's, then F_sum (eq. 23, F_receiver), the gas force on
-        # the barrel (eq. 24 in the bore, Bravin's law after), the net force on the carrier, the
-        # pressures, the front stop (F_RPP, eq. 33) and rear buffer (F_RZP, eq. 32) contacts
-        # F_sum (momentum form, designopt.model.weapon) with the carrier's acceleration relative to the gun
-        F_sum = to_x(f["F_barrel"]) - mech_model.group_momentum_rate(to_x(X), to_x(V), acc[b], mech)
-        sig = dict(zip(sig_names, [to_x(v) for v in robot_sig.values()] + [
-            F_sum, to_x(f["F_barrel"]), to_x(f["F_carrier"]), f["p_breech"], f["p_chamber"],
-            to_x(f["F_front"]), to_x(f["F_buffer"])]))
-        dx = ca.vertcat(1, dw, qdot, acc, -f["F_barrel"] * to_x(e_x), to_x(ground_x), *integrands,
-                        *[sig[s] for s in impulses])
+        dx, sig = rates(model, rates_as, q_rest)
+        dx_values = None if values is None else ca.Function(f"rhs_{name}_values", [x, p, c_all],
+                                                            [rates(model_c, rates_as, q_ref)[0]])
         if name == "settle":
             g, armed = duration_s - t, 1.0
         elif name == "wait":
@@ -207,7 +235,7 @@ def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duratio
             guard=ca.Function(f"guard_{name}", [x, p], [g]),
             armed=ca.Function(f"armed_{name}", [x, p], [armed]),
             transition=None if trans is None else ca.Function(f"jump_{name}", [x, p], [trans]),
-            max_duration_s=max_duration, max_step_s=max_step * step_scale, samples=samples,
+            max_duration_s=max_duration, max_step_s=max_step * step_scale, samples=samples, rhs_values=dx_values,
             splits=(ca.Function(f"burnout_{name}", [x, p], [wm.burnout_guard(w, weapon)]),) if name in BORE_PHASES else (),
             passed=(f"the burst ends after simulation.duration_s = {duration_s:g} s; set simulation.duration_s "
                     "longer than the burst (the time when the last round's carrier is back in battery)"
@@ -222,7 +250,7 @@ def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duratio
         peaks += [Peak(f"{name}_max", ca.Function(f"{name}_up", [x, p], [value]), all_phases),
                   Peak(f"{name}_min", ca.Function(f"{name}_down", [x, p], [-value]), all_phases)]
     system = HybridSystem(phases, peaks, scales, p.numel(), method=method, rtol=rtol, atol=atol, state_names=states,
-                          compile=compile)
+                          compile=compile, values=None if values is None else c_values)
 
     return CoupledModel(rm, weapon, system, states, x0, q_rest, rest, signal_fns, sig_names, order, duration_s, p)
 

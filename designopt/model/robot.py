@@ -468,7 +468,7 @@ class RobotModel:
     robot: RobotParams
     ground_params: GroundParams
     ground: GroundCoefficients
-    azimuth_rad: float
+    azimuth_rad: float        # or an SX symbol (a model whose values are inputs, coupled.build's values)
     elevation_rad: float
     coordinates: tuple[str, ...]
     q: ca.SX
@@ -582,6 +582,10 @@ def sprung_platform(robot: RobotParams):
         b.platform.mass_kg, ca.vertcat(*b.platform.cg_m),
         ca.diag(ca.vertcat(b.platform.Jx_kg_m2, b.platform.Jy_kg_m2, b.platform.Jz_kg_m2)),
         [(units[u].hub_mass_kg, at[u]) for u in UNITS if units[u].hub_mass_kg is not None])
+
+
+def _number_or_symbol(value):
+    return value if isinstance(value, ca.SX) else float(value)
 
 
 def build_robot(robot: RobotParams, ground: GroundParams, *, azimuth_rad: float, elevation_rad: float,
@@ -745,7 +749,7 @@ def build_robot(robot: RobotParams, ground: GroundParams, *, azimuth_rad: float,
         "barrel_x": barrel_direction[0], "barrel_y": barrel_direction[1], "barrel_z": barrel_direction[2],
     }
     return RobotModel(
-        robot=robot, ground_params=ground, ground=coeff, azimuth_rad=float(azimuth_rad), elevation_rad=float(elevation_rad),
+        robot=robot, ground_params=ground, ground=coeff, azimuth_rad=_number_or_symbol(azimuth_rad), elevation_rad=_number_or_symbol(elevation_rad),
         coordinates=tuple(names), q=q, qdot=qdot, bodies=bodies, T=T, Pi=Pi, D=D, Q_supports=Q, k_c=k_c,
         muzzle_position=muzzle, barrel_direction=barrel_direction, breech_point=breech, carrier_point=carrier_point,
         gun_point_jacobian_at_carrier=J_gun_at_carrier, wheel_deflection=wheel_deflection, wheel_load=wheel_load,

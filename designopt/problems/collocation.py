@@ -302,7 +302,7 @@ def reintegrate(model, seg, offsets) -> np.ndarray:
 def reference(cfg: Config, paths, theta) -> Reference:
     """Simulate the full coupled model at ``theta`` and sample it at the collocation points."""
     cfg_t = design_config(cfg, paths, theta)
-    run = simulate(cfg_t, at_design_point=True)
+    run = simulate(cfg_t)
     model, traj = run.model, run.traj
     degree = cfg.design.collocation.degree
     tau, _, B = radau(degree)

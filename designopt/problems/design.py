@@ -57,7 +57,7 @@ class DesignModel:
         """The symbolic coupled model; recoil peaks when the mount is elastic, suspension peaks
         when the design limits their travel. ``metrics`` False: without the peaks and quadratures
         the design metrics need (a model for trajectories only, e.g. trace fitting)."""
-        from designopt.robot_run import build_robot_model
+        from designopt.robot_run import build_robot_model, model_values
         nominal = coupled.build(build_robot_model(cfg), cfg.weapon, ca.SX.sym("p", 0),
                                 duration_s=cfg.simulation.duration_s)  # checks that the robot stands
         cfg_sym, p, theta = symbolic_config(cfg, list(paths), file="design")
@@ -80,7 +80,8 @@ class DesignModel:
                               extra_peaks=(extremes + WHEEL_LOADS + tuple(c for c in droop if c not in extremes)
                                            if metrics else ()),
                               quadratures=TRACKED if metrics else (),
-                              compile=integ.compile)
+                              compile=integ.compile,
+                              values=model_values(cfg, cfg_sym, exclude=paths) if integ.compile else None)
         return cls(cfg, tuple(paths), theta, model, extremes, droop if metrics else ())
 
     def metric_names(self, rounds: int, samples: int = 0) -> list[str]:

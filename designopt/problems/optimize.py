@@ -267,7 +267,7 @@ def simulate_reference(cfg: Config) -> dict:
     """The reference design of ``cfg`` (design.reference) run by `simulate` in the config's case:
     its metrics."""
     from designopt.robot_run import simulate
-    return simulate(reference_config(cfg), at_design_point=True).metrics
+    return simulate(reference_config(cfg)).metrics
 
 
 def reference_norm(reference: dict, start_norm: dict) -> dict:

@@ -186,7 +186,7 @@ def compare_designs(cfg: Config, designs: dict, norms: dict) -> dict:
             case = base
             for path, value in zip(paths, theta):
                 case = replace_path(case, path, float(value))
-            metrics = simulate(case, at_design_point=True).metrics
+            metrics = simulate(case).metrics
             table[sc.name][label] = {
                 "metrics": {k: metrics[k] for k in keys},
                 "objective": simulated_objective(metrics, weights, norms[sc.name]),
@@ -224,7 +224,7 @@ def check_cases(cfg: Config, designs: dict) -> dict:
         out[check.name] = {}
         for label, design_cfg in designs.items():
             case = check_case_config(cfg, design_cfg, i)
-            m = simulate(case, at_design_point=True).metrics
+            m = simulate(case).metrics
             row = {k: m[k] for k in CHECK_METRICS if k in m}
             row["muzzle_error_max_rad"] = max(m["muzzle_error_rad"])
             row["stop_contacts"] = m["stop_contacts"]

@@ -327,7 +327,7 @@ def simulated_metrics(cfg: Config, paths: Sequence[str], row, outputs: Sequence[
     from designopt.robot_run import simulate
     for p, v in zip(paths, row):
         cfg = with_value(cfg, p, float(v))
-    m = simulate(cfg, at_design_point=True).metrics
+    m = simulate(cfg).metrics
     return [float(max(m[SIMULATED[o]]) if isinstance(m[SIMULATED[o]], list) else m[SIMULATED[o]]) for o in outputs]
 
 
