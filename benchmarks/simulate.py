@@ -65,7 +65,9 @@ class OverBudget(Exception):
 
 # ============================================================================== designopt
 
-def build_designopt(cfg, *, rtol=None, atol=None):
+def build_designopt(cfg, *, rtol=None, atol=None, compile=False):
+    """The coupled model; ``compile``: on the value-independent C libraries (robot_run.model_values)."""
+    from designopt.robot_run import model_values
     rm = R.build_robot(cfg.robot, cfg.ground, azimuth_rad=np.radians(cfg.aim.azimuth_deg),
                        elevation_rad=np.radians(cfg.aim.elevation_deg))
     p = ca.SX.sym("p", 0)
@@ -73,7 +75,8 @@ def build_designopt(cfg, *, rtol=None, atol=None):
     interval = cfg.firing.interval_s if cfg.firing.mode == "fixed_interval" else None
     model = C.build(rm, cfg.weapon, p, duration_s=cfg.simulation.duration_s, method=integ.method,
                     rtol=integ.rtol if rtol is None else rtol, atol=integ.atol if atol is None else atol,
-                    step_scale=integ.max_step_scale, interval_s=interval)
+                    step_scale=integ.max_step_scale, interval_s=interval, compile=compile,
+                    values=model_values(cfg) if compile else None)
     return model
 
 
@@ -405,6 +408,13 @@ def main():
     print(f"simulate (library call, in process): median {sim_med:.3f} s  [{fmt_times(sim_times)}]")
     e2e_med, e2e_times, _ = timed(lambda: designopt_simulate(build_designopt(cfg), rounds), args.repeats)
     print(f"build + simulate (in process):       median {e2e_med:.3f} s  [{fmt_times(e2e_times)}]")
+    # compiled (integration.compile): the first build compiles unless the libraries are cached
+    t0 = time.perf_counter()
+    cmodel = build_designopt(cfg, compile=True)
+    cbuild_s = time.perf_counter() - t0
+    csim_med, csim_times, ctraj = timed(lambda: designopt_simulate(cmodel, rounds), args.repeats)
+    print(f"compiled (integration.compile): first build {cbuild_s:.1f} s (includes the C build when not cached)")
+    print(f"compiled simulate (library call):    median {csim_med:.3f} s  [{fmt_times(csim_times)}]")
     cli = cli_available()
     cli_med = None
     if cli:
@@ -418,6 +428,7 @@ def main():
         print("`designopt simulate` CLI: not available in this checkout (`designopt simulate --help` fails); "
               "the library call above is the one timed")
     ref_metrics = designopt_metrics(model, traj)
+    compiled_metrics = designopt_metrics(cmodel, ctraj)
     tight = None
     if not args.no_reference:
         tmodel = build_designopt(cfg, rtol=integ.rtol / 100, atol=integ.atol / 100)
@@ -513,6 +524,7 @@ def main():
         vals = "  ".join(f"{d[n]:+12.1e}" for n, _, _ in PEAK_COORDS if n in d)
         print(f"{label:<36} {vals}  {d['stroke']:+12.1e}  {d['events']:12.1e} s")
     print("relative difference vs designopt:")
+    row("designopt compiled", compiled_metrics)
     if tight is not None:
         row(f"designopt, tolerances / 100 ({tight_s:.1f} s)", tight)
     for (key, method), res in results.items():
@@ -528,6 +540,7 @@ def main():
 
     # ---------------------------------------------------------------- summary
     print("\n== summary")
+    print(f"designopt compiled simulate: {csim_med:.3f} s (library call, median of {args.repeats})")
     print(f"designopt simulate: {sim_med:.3f} s (library call, median of {args.repeats}); build + simulate "
           f"{e2e_med:.3f} s" + (f"; CLI whole process {cli_med:.3f} s" if cli_med is not None else ""))
     aims = {"a": 50.0, "b": 5.0}
@@ -539,6 +552,7 @@ def main():
         best = min(done, key=lambda m: done[m]["median"])
         t_best = done[best]["median"]
         line = (f"{label}: best scipy method {best} {t_best:.3f} s; ratio scipy / designopt = {t_best / sim_med:.2f}"
+                f" interpreted, {t_best / csim_med:.2f} compiled"
                 f" (aim >= {aims[key]:g}; {t_best / e2e_med:.2f} counting designopt's build")
         if cli_med is not None:
             line += f", {t_best / cli_med:.2f} against the whole CLI process"

@@ -106,6 +106,9 @@ class Phase:
     #: (``HybridSystem``'s ``values``): what a compiled library is generated from, so that one
     #: library serves every value of them
     rhs_values: Optional[ca.Function] = None
+    #: this phase's values after the system's (c = [values, values_tail]): phases with one
+    #: ``rhs_values`` told apart by a value share one library
+    values_tail: tuple = ()
 
 
 @dataclass(frozen=True)
@@ -443,12 +446,12 @@ class HybridSystem:
             if self._compiled.get(ph.name) is not None:
                 dae = self._compiled[ph.name]
                 if self.values is not None:
-                    constants = np.concatenate([self.values, self.x_scale])
+                    constants = np.concatenate([self.values, ph.values_tail, self.x_scale])
         elif self.values is not None and self.method != "collocation":
             # interpreted, from the same value-independent DAE a library is generated from (the
             # reference compiled runs are compared with bit for bit)
             dae = self._scaled_dae(ph, values=True)[1]
-            constants = np.concatenate([self.values, self.x_scale])
+            constants = np.concatenate([self.values, ph.values_tail, self.x_scale])
         grid = list(np.linspace(0, 1, ph.samples + 1)[1:])
         chunk = ph.max_duration_s / _CHUNKS
         if self.method == "collocation":
@@ -515,7 +518,7 @@ class HybridSystem:
         p = ca.SX.sym("p", self.n_p)
         dur = ca.SX.sym("duration")
         if values:
-            c = ca.SX.sym("c", self.values.size)
+            c = ca.SX.sym("c", self.values.size + len(ph.values_tail))
             scale = ca.SX.sym("x_scale", self.n_x)
             f = ph.rhs_values(xs * scale, p, c)
             return p, {"x": xs, "p": ca.vertcat(p, dur, c, scale), "ode": dur * f / scale}

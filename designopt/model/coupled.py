@@ -147,16 +147,17 @@ def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duratio
     if unknown:
         raise ValueError(f"impulses of unknown signals {unknown}; signals are {list(sig_names)}")
 
-    def rates(dyn, rates_as, q_ref):
-        """(dx/dt, the signals) of a phase of the model ``dyn`` (``dynamics``) with the weapon
-        rates of ``rates_as``; ``q_ref``: the quadratures' reference (the nominal rest state)."""
+    def rates(dyn, weapon_rates, q_ref):
+        """(dx/dt, the signals) of a phase of the model ``dyn`` (``dynamics``) whose weapon rates
+        and forces are ``weapon_rates(X, V)``; ``q_ref``: the quadratures' reference (the
+        nominal rest state)."""
         rm_, mech_ = dyn["rm"], dyn["weapon"].mechanism
 
         def to_x(expr):
             return ca.substitute(expr, ca.vertcat(rm_.q, rm_.qdot), ca.vertcat(q, qdot))
 
         X_, V_ = to_x(rm_.q[b]), to_x(rm_.qdot[b])
-        dw, f = wm.weapon_rates(rates_as, t, w, X_, V_, dyn["weapon"])
+        dw, f = weapon_rates(X_, V_)
         acc = to_x(ca.substitute(dyn["qddot"], ca.vertcat(Fb, Fc), ca.vertcat(f["F_barrel"], f["F_carrier"])))
         integrands = [(q[names.index(c)] - q_ref[names.index(c)]) ** e for c in quadratures for e in (1, 2)]
         # the signals in this phase: the robot's, then F_sum (eq. 23, F_receiver), the gas force on
@@ -198,17 +199,28 @@ def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duratio
                                                  ca.DM.zeros(2 * len(quadratures) + len(impulses)))])
     order = wm.round_phases(weapon, fixed_interval=interval_s is not None)
     phases, signal_fns = [], {}
+    def rates_as(name):
+        return "return" if name in ("lock", "wait", "settle") else name
+
+    kinds = tuple(dict.fromkeys(rates_as(name) for name in order + ("settle",)))
+    dx_values = None
     if values is not None:
         robot_c, weapon_c, c, c_values = values
-        # the quadratures' reference: the nominal rest state, as values too
-        q_ref = ca.SX.sym("q_ref", n)
-        c_all, c_values = ca.vertcat(c, q_ref), np.concatenate([np.asarray(c_values, dtype=float).ravel(), q_rest])
-        model_c = dynamics(robot_c, weapon_c)
+        # the quadratures' reference (the nominal rest state) as values too, and the phase's
+        # weapon rates picked by its index in ``kinds``: every phase has one right-hand side, so
+        # one library (the robot's equations, 5/6 of its code, are the same in every phase)
+        q_ref, kind = ca.SX.sym("q_ref", n), ca.SX.sym("weapon_phase")
+        c_values = np.concatenate([np.asarray(c_values, dtype=float).ravel(), q_rest])
+
+        def picked(X_, V_):
+            parts = [wm.weapon_rates(k, t, w, X_, V_, weapon_c) for k in kinds]
+            pick = lambda vals: sum(ca.if_else(kind == i, ca.SX(v), 0) for i, v in enumerate(vals))
+            return pick([dw for dw, _ in parts]), {key: pick([f[key] for _, f in parts]) for key in parts[0][1]}
+
+        dx_values = ca.Function("rhs_values", [x, p, ca.vertcat(c, q_ref, kind)],
+                                [rates(dynamics(robot_c, weapon_c), picked, q_ref)[0]])
     for name in order + ("settle",):
-        rates_as = "return" if name in ("lock", "wait", "settle") else name
-        dx, sig = rates(model, rates_as, q_rest)
-        dx_values = None if values is None else ca.Function(f"rhs_{name}_values", [x, p, c_all],
-                                                            [rates(model_c, rates_as, q_ref)[0]])
+        dx, sig = rates(model, lambda X_, V_: wm.weapon_rates(rates_as(name), t, w, X_, V_, weapon), q_rest)
         if name == "settle":
             g, armed = duration_s - t, 1.0
         elif name == "wait":
@@ -236,6 +248,7 @@ def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duratio
             armed=ca.Function(f"armed_{name}", [x, p], [armed]),
             transition=None if trans is None else ca.Function(f"jump_{name}", [x, p], [trans]),
             max_duration_s=max_duration, max_step_s=max_step * step_scale, samples=samples, rhs_values=dx_values,
+            values_tail=(float(kinds.index(rates_as(name))),),
             splits=(ca.Function(f"burnout_{name}", [x, p], [wm.burnout_guard(w, weapon)]),) if name in BORE_PHASES else (),
             passed=(f"the burst ends after simulation.duration_s = {duration_s:g} s; set simulation.duration_s "
                     "longer than the burst (the time when the last round's carrier is back in battery)"
