@@ -53,4 +53,4 @@ design:
   max_iter: 60
   tol: 1.0e-3                     # the gradient is as accurate as the integration (rtol 1e-8); see README
 integration:
-  compile: true                   # every iterate integrates the same design DAE: compiled to C once (cached), ~8x faster
+  compile: auto                   # optimize compiles the design DAE to C once per model structure (cached; minutes the first time), ~4x faster

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -178,6 +179,9 @@ def cmd_keys(args) -> int:
 #: exceptions `main` turns into one line and an exit status (everything else is a bug)
 _ANTICIPATED = (ConfigError, RunDirError, SimulationError, CommandFailed, CannotStand, OSError)
 
+#: the commands that integrate one model many times: integration.compile ``auto`` compiles for them
+MANY_SIMULATIONS = ("calibrate", "optimize", "pareto", "sensitivity")
+
 COMMANDS = {
     "weapon": (cmd_weapon, "the weapon's firing cycle on a rigid mount"),
     "calibrate": (cmd_calibrate, "fit weapon parameters to target metrics, or robot and ground parameters to "
@@ -250,6 +254,8 @@ def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     args.argv = ["designopt", *argv]
+    if args.command in MANY_SIMULATIONS:   # integration.compile auto: compiled (and inherited by workers)
+        os.environ.setdefault("DESIGNOPT_COMPILE", "1")
     try:
         # SIGINT and SIGTERM stop the command wherever it is (designopt.interrupts)
         return _report_bugs(interrupts.guarded(COMMANDS[args.command][0]), args)
@@ -266,7 +272,6 @@ def main(argv=None) -> int:
         print(f"designopt: {args.config}: {err}", file=sys.stderr)
         return 2
     except BrokenPipeError:   # stdout closed by its reader (`designopt keys | head`): not an error
-        import os
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())   # no second error at exit
         return 0
     except OSError as err:   # the file system, not the model: one line

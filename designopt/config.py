@@ -66,13 +66,15 @@ class Integration:
                         default=1e-9, gt=0, le=1e-2)
     max_step_scale: float = param(unit="-", doc="multiplier on the per-phase bound of the integrator step", default=1.0,
                                   gt=0, le=100)
-    compile: bool = param(doc="cvodes / idas: compile each phase's right-hand side and its derivatives to C "
-                              "(gcc -O1, $DESIGNOPT_OPT to change; phases with the same right-hand side share a "
-                              "library; cached in $DESIGNOPT_CACHE or ~/.cache/designopt by a hash of the DAE, which "
-                              "holds the model's structure, not its values: every design, soil, aim and Pareto, "
-                              "robust or Sobol' point of the same model reuses it); about 2-3 minutes the first "
-                              "time, then a simulation runs about 4x faster than interpreted; falls back to the "
-                              "interpreted one, with a warning, without a working gcc", default=False)
+    compile: Literal[True, False, "auto"] = param(
+        doc="cvodes / idas: compile the phases' right-hand side and its derivatives to C (gcc -O1, $DESIGNOPT_OPT "
+            "to change) and integrate on it, about 4x faster than interpreted. One library per model structure, "
+            "cached in $DESIGNOPT_CACHE or ~/.cache/designopt by a hash of the DAE, which holds no value of the "
+            "config: every design, soil, aim and Pareto, robust or Sobol' point of the same model reuses it; "
+            "building it takes minutes once. auto: compiled for the commands that integrate one model many times "
+            "(optimize, pareto, sensitivity, calibrate), interpreted for weapon, simulate and check "
+            "($DESIGNOPT_COMPILE=1 or 0 decides auto everywhere). Without a working gcc: interpreted, with a "
+            "warning", default="auto")
 
 
 @dataclass(frozen=True, kw_only=True)

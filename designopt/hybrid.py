@@ -67,6 +67,16 @@ _CFLAGS = ("-O1", "-fPIC", "-shared")
 _RECIPE = "dae + blockwise jac + fwd1, v2 (constant trailing parameters)"
 
 
+def compiles(mode, many: bool) -> bool:
+    """Whether integration.compile ``mode`` (True, False or "auto") compiles. auto: $DESIGNOPT_COMPILE
+    ("1" or "0") if set (the CLI sets 1 for the commands that integrate one model many times), else
+    ``many`` (whether the caller integrates this model many times: a design model does)."""
+    if mode == "auto":
+        env = os.environ.get("DESIGNOPT_COMPILE", "").strip()
+        return env == "1" if env in ("0", "1") else many
+    return bool(mode)
+
+
 def _cflags() -> tuple:
     opt = os.environ.get("DESIGNOPT_OPT")
     return _CFLAGS if not opt else (opt,) + _CFLAGS[1:]

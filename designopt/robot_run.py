@@ -11,7 +11,7 @@ import numpy as np
 
 from designopt import __version__
 from designopt.config import Config
-from designopt.hybrid import OutputRows, Trajectory
+from designopt.hybrid import OutputRows, Trajectory, compiles
 from designopt.model import coupled, dispersion
 from designopt.model import robot as robot_model
 from designopt.schema import ConfigError
@@ -56,11 +56,12 @@ def build_coupled(cfg: Config, p=None, weapon=None, impulses=()) -> coupled.Coup
     integ = cfg.integration
     p = ca.SX.sym("p", 0) if p is None else p
     interval = cfg.firing.interval_s if cfg.firing.mode == "fixed_interval" else None
-    values = model_values(cfg) if integ.compile and weapon is None else None
+    compile_ = compiles(integ.compile, many=False)
+    values = model_values(cfg) if compile_ and weapon is None else None
     return coupled.build(build_robot_model(cfg), cfg.weapon if weapon is None else weapon, p,
                          duration_s=cfg.simulation.duration_s, method=integ.method, rtol=integ.rtol,
                          atol=integ.atol, step_scale=integ.max_step_scale, interval_s=interval,
-                         impulses=impulses, compile=integ.compile, values=values)
+                         impulses=impulses, compile=compile_, values=values)
 
 
 def model_values(cfg: Config, cfg_p: Optional[Config] = None, exclude=()) -> tuple:

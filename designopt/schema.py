@@ -296,6 +296,11 @@ _PLURAL = {
 }
 
 
+def _yaml_choice(value) -> str:
+    """A choice as it is written in YAML: true / false for booleans, quoted strings otherwise."""
+    return str(value).lower() if isinstance(value, bool) else repr(value)
+
+
 def _expected(t: _Type, meta: _Meta, *, with_unit: bool = True) -> str:
     """What a field accepts, e.g. "a number in Pa", "one of 'ball', 'tubular'", "a list of numbers [s]"."""
     unit = meta.unit if with_unit and meta.unit not in (None, "", "-") else None
@@ -307,7 +312,7 @@ def _expected(t: _Type, meta: _Meta, *, with_unit: bool = True) -> str:
         elif t.kind == "dict":
             text = "a mapping of names to " + ("numbers" if t.item.kind == "float" else "scalar values")
         elif t.kind == "literal" or meta.choices is not None:
-            text = "one of " + ", ".join(map(repr, t.choices if t.kind == "literal" else meta.choices))
+            text = "one of " + ", ".join(_yaml_choice(c) for c in (t.choices if t.kind == "literal" else meta.choices))
         else:
             text = _NOUN[t.kind]
         text += f" [{unit}]" if unit else ""

@@ -7,7 +7,7 @@ import casadi as ca
 import numpy as np
 
 from designopt.config import Config
-from designopt.hybrid import HybridFunction, OutputRows, Trajectory
+from designopt.hybrid import HybridFunction, OutputRows, Trajectory, compiles
 from designopt.model import ballistics as ib_model
 from designopt.model import rigid_mount as rm
 from designopt.symbolic import symbolic_config
@@ -55,7 +55,8 @@ class WeaponModel:
         integ = cfg.integration
         interval = cfg.firing.interval_s if cfg.firing.mode == "fixed_interval" else None
         mount = rm.build(cfg_sym.weapon, p, method=integ.method, rtol=integ.rtol, atol=integ.atol,
-                         step_scale=integ.max_step_scale, interval_s=interval, compile=integ.compile)
+                         step_scale=integ.max_step_scale, interval_s=interval,
+                         compile=compiles(integ.compile, many=bool(paths)))
         return cls(cfg, mount, tuple(paths), theta, p)
 
     def schedule(self, rounds: int):

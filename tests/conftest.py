@@ -10,6 +10,10 @@ import os
 
 import pytest
 
+# integration.compile auto runs interpreted in the suite (the reference every compiled test compares
+# with; a library per test structure would cost minutes of gcc): tests that compile say so
+os.environ["DESIGNOPT_COMPILE"] = "0"
+
 
 def pytest_configure(config):
     config.addinivalue_line("markers", "slow: a whole optimization, Pareto study, robust design or burst "

@@ -214,3 +214,16 @@ def test_a_compiled_design_model_has_the_interpreted_value_and_jacobian(cache_di
     scale = np.max(np.abs(J0), axis=1, keepdims=True)
     assert np.count_nonzero(scale) > 10
     assert np.all(np.abs(J1 - J0) <= 1e-3 * scale + 1e-300)
+
+
+def test_compile_auto_is_decided_by_the_command_or_the_environment(monkeypatch):
+    """integration.compile auto: compiled where one model is integrated many times (a design
+    model), interpreted for a single run; $DESIGNOPT_COMPILE (set to 1 by optimize, pareto,
+    sensitivity and calibrate, to 0 by this suite) decides it everywhere; true and false stand."""
+    from designopt.hybrid import compiles
+    monkeypatch.delenv("DESIGNOPT_COMPILE", raising=False)
+    assert compiles("auto", many=True) and not compiles("auto", many=False)
+    for env, want in (("1", True), ("0", False)):
+        monkeypatch.setenv("DESIGNOPT_COMPILE", env)
+        assert compiles("auto", many=True) is want and compiles("auto", many=False) is want
+        assert compiles(True, many=False) and not compiles(False, many=True)

@@ -28,7 +28,7 @@ import casadi as ca
 import numpy as np
 
 from designopt.config import Config
-from designopt.hybrid import ExactJacobianCallback, HybridFunction
+from designopt.hybrid import ExactJacobianCallback, HybridFunction, compiles
 from designopt.model import coupled, dispersion
 from designopt.model import robot as robot_model
 from designopt.symbolic import symbolic_config
@@ -80,8 +80,9 @@ class DesignModel:
                               extra_peaks=(extremes + WHEEL_LOADS + tuple(c for c in droop if c not in extremes)
                                            if metrics else ()),
                               quadratures=TRACKED if metrics else (),
-                              compile=integ.compile,
-                              values=model_values(cfg, cfg_sym, exclude=paths) if integ.compile else None)
+                              compile=compiles(integ.compile, many=True),
+                              values=(model_values(cfg, cfg_sym, exclude=paths)
+                                      if compiles(integ.compile, many=True) else None))
         return cls(cfg, tuple(paths), theta, model, extremes, droop if metrics else ())
 
     def metric_names(self, rounds: int, samples: int = 0) -> list[str]:
