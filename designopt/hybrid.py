@@ -67,14 +67,28 @@ _CFLAGS = ("-O1", "-fPIC", "-shared")
 _RECIPE = "dae + blockwise jac + fwd1, v2 (constant trailing parameters)"
 
 
-def compiles(mode, many: bool) -> bool:
-    """Whether integration.compile ``mode`` (True, False or "auto") compiles. auto: $DESIGNOPT_COMPILE
-    ("1" or "0") if set (the CLI sets 1 for the commands that integrate one model many times), else
-    ``many`` (whether the caller integrates this model many times: a design model does)."""
+def compiles(mode, many: bool):
+    """How integration.compile ``mode`` (True, False or "auto") compiles: True (build what is not
+    cached), False (interpreted) or "cached" (the cached libraries, else interpreted). auto:
+    $DESIGNOPT_COMPILE ("1" True, "0" False) if set (the CLI sets 1 for the commands that
+    integrate one model many times), else True where the caller integrates this model many times
+    (``many``: a design model), "cached" for a single run (a library costs minutes to build once)."""
     if mode == "auto":
         env = os.environ.get("DESIGNOPT_COMPILE", "").strip()
-        return env == "1" if env in ("0", "1") else many
+        if env in ("0", "1"):
+            return env == "1"
+        return True if many else "cached"
     return bool(mode)
+
+
+_NOTED: set = set()
+
+
+def _note_once(line: str) -> None:
+    """``line`` on stderr, once per process."""
+    if line not in _NOTED:
+        _NOTED.add(line)
+        print(line, file=sys.stderr)
 
 
 def _cflags() -> tuple:
@@ -426,6 +440,8 @@ class HybridSystem:
         self.rtol, self.atol = rtol, atol
         self.state_names = tuple(state_names)
         self.compile = bool(compile)
+        #: "cached": use the cached libraries only, build none (``compiles``)
+        self._build = compile != "cached"
         #: the numeric values c of every phase's ``rhs_values`` (None: the libraries are generated
         #: from ``rhs``, values built in)
         self.values = None if values is None else np.asarray(values, dtype=float).ravel()
@@ -570,6 +586,11 @@ class HybridSystem:
             if out[ph.name] is None:   # missing, or unreadable (e.g. truncated by a crash)
                 todo.setdefault(fname, (_dae_function(fname, dae), cache / f"{fname}.so", [], n_diff))[2].append(ph.name)
         if not todo:
+            return out
+        if not self._build:   # a single run: interpreted rather than minutes of gcc first
+            _note_once(f"designopt: interpreted: this model's C library is not built yet (integration.compile "
+                       f"auto builds it in optimize, pareto, sensitivity and calibrate; true builds it here, "
+                       f"minutes once, then every run of this model is ~4x faster)")
             return out
         failures = []
         exe = shutil.which(cc)

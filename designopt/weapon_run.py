@@ -54,9 +54,10 @@ class WeaponModel:
         cfg_sym, p, theta = symbolic_config(cfg, list(paths), prefix="weapon.")
         integ = cfg.integration
         interval = cfg.firing.interval_s if cfg.firing.mode == "fixed_interval" else None
+        # the weapon's libraries hold its values (rigid_mount.build): a cached one would rarely match
+        compile_ = compiles(integ.compile, many=bool(paths)) is True
         mount = rm.build(cfg_sym.weapon, p, method=integ.method, rtol=integ.rtol, atol=integ.atol,
-                         step_scale=integ.max_step_scale, interval_s=interval,
-                         compile=compiles(integ.compile, many=bool(paths)))
+                         step_scale=integ.max_step_scale, interval_s=interval, compile=compile_)
         return cls(cfg, mount, tuple(paths), theta, p)
 
     def schedule(self, rounds: int):

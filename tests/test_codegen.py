@@ -193,6 +193,31 @@ def test_one_library_serves_every_value_of_the_coupled_model(coupled_cache, cach
 
 
 @pytest.mark.slow
+def test_a_single_run_on_auto_takes_a_cached_library_and_never_builds_one(coupled_cache, cache_dir, monkeypatch,
+                                                                          tmp_path, capsys):
+    """integration.compile auto in a single simulate: the libraries in the cache when there are, no
+    build (no compiler on the PATH is needed); an empty cache: interpreted, with one line saying how
+    to build them, and nothing written to the cache."""
+    from designopt import hybrid, robot_run
+    monkeypatch.delenv("DESIGNOPT_COMPILE", raising=False)
+    monkeypatch.setenv("DESIGNOPT_OPT", "-O0")
+    monkeypatch.setenv("PATH", str(tmp_path))
+    monkeypatch.setattr(hybrid, "_NOTED", set())
+    auto = replace_path(coupled_cache, "integration.compile", "auto")
+    monkeypatch.setenv("DESIGNOPT_CACHE", str(cache_dir))
+    cached = robot_run.simulate(auto)
+    assert cached.model.system.values is not None and all(f is not None for f in cached.model.system._compiled.values())
+    assert capsys.readouterr().err == ""
+    monkeypatch.setenv("DESIGNOPT_CACHE", str(tmp_path / "empty"))
+    fresh = robot_run.simulate(auto)
+    assert all(f is None for f in fresh.model.system._compiled.values())
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and "interpreted" in err[0] and "not built yet" in err[0], err
+    assert not (tmp_path / "empty").exists()
+    assert fresh.metrics["pitch_max_rad"] == pytest.approx(cached.metrics["pitch_max_rad"], rel=1e-6)
+
+
+@pytest.mark.slow
 def test_a_compiled_design_model_has_the_interpreted_value_and_jacobian(cache_dir, monkeypatch):
     """The design model's library (design variables as its differentiated parameters, every other
     value a constant input) gives the interpreted metrics and forward sensitivities to
@@ -218,11 +243,11 @@ def test_a_compiled_design_model_has_the_interpreted_value_and_jacobian(cache_di
 
 def test_compile_auto_is_decided_by_the_command_or_the_environment(monkeypatch):
     """integration.compile auto: compiled where one model is integrated many times (a design
-    model), interpreted for a single run; $DESIGNOPT_COMPILE (set to 1 by optimize, pareto,
+    model), on the cached libraries only for a single run; $DESIGNOPT_COMPILE (set to 1 by optimize, pareto,
     sensitivity and calibrate, to 0 by this suite) decides it everywhere; true and false stand."""
     from designopt.hybrid import compiles
     monkeypatch.delenv("DESIGNOPT_COMPILE", raising=False)
-    assert compiles("auto", many=True) and not compiles("auto", many=False)
+    assert compiles("auto", many=True) is True and compiles("auto", many=False) == "cached"
     for env, want in (("1", True), ("0", False)):
         monkeypatch.setenv("DESIGNOPT_COMPILE", env)
         assert compiles("auto", many=True) is want and compiles("auto", many=False) is want

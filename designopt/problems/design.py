@@ -81,8 +81,8 @@ class DesignModel:
                                            if metrics else ()),
                               quadratures=TRACKED if metrics else (),
                               compile=compiles(integ.compile, many=True),
-                              values=(model_values(cfg, cfg_sym, exclude=paths)
-                                      if compiles(integ.compile, many=True) else None))
+                              values=model_values(cfg, cfg_sym, exclude=paths) if compiles(integ.compile, many=True)
+                              else None)
         return cls(cfg, tuple(paths), theta, model, extremes, droop if metrics else ())
 
     def metric_names(self, rounds: int, samples: int = 0) -> list[str]:
