@@ -60,11 +60,14 @@ _OUTPUT_NOISE = 10
 #: C compiler and flags for ``compile=True`` (overridden by $DESIGNOPT_CC and by $DESIGNOPT_OPT, e.g.
 #: -O0 for a quick build of code that runs slower). -O1: the coupled model's three libraries
 #: (value-independent, 2.9 MB of C each) built in 144 s and simulated the paper burst in 2.2 s
-#: warm; -O2 232 s and 2.25 s; -O0 40 s and 3.4 s (benchmarks/cold_build.py, 2-core machine, load 5-7)
+#: warm; -O2 232 s and 2.25 s; -O0 40 s and 3.4 s (README, Performance; 2-core machine, load 5-7)
 _CC = "gcc"
 _CFLAGS = ("-O1", "-fPIC", "-shared")
 #: what ``_dae_source`` generates (part of the cache key: change it when the generated code changes)
 _RECIPE = "dae + blockwise jac + fwd1, v2 (constant trailing parameters)"
+#: seconds one library of the coupled model takes to build (the estimate the first build announces:
+#: the paper burst's one library took 147 s at -O1 on the 2-core machine at load 8)
+_BUILD_ESTIMATE_S = 150
 
 
 def compiles(mode, many: bool):
@@ -94,9 +97,6 @@ def _note_once(line: str) -> None:
 def _cflags() -> tuple:
     opt = os.environ.get("DESIGNOPT_OPT")
     return _CFLAGS if not opt else (opt,) + _CFLAGS[1:]
-#: seconds one library of the coupled model takes to build (the estimate the first build announces:
-#: at -O1 three took 144 s, two at a time, on the 2-core machine at load 5-7)
-_BUILD_ESTIMATE_S = 70
 
 
 class SimulationError(RuntimeError):
@@ -421,14 +421,18 @@ class HybridSystem:
     x_scale: nominal magnitude of each state; integration runs in x / x_scale so one absolute
     tolerance serves states from 1e-6 kg to 1e8 Pa.
     compile: generate each phase's integrator DAE (with its derivatives) as C, build it with gcc
-    -O2 (cached by a content hash in $DESIGNOPT_CACHE or ~/.cache/designopt) and load it with
+    -O1 (cached by a content hash in $DESIGNOPT_CACHE or ~/.cache/designopt) and load it with
     ``casadi.external`` for cvodes / idas; falls back to the interpreted DAE, with a warning, when
-    the compiler is missing or fails. Collocation stays interpreted.
+    the compiler is missing or fails; "cached": the cached libraries only (``compiles``).
+    Collocation stays interpreted.
+    values: the numeric values c of the phases' ``rhs_values``: the libraries are then generated
+    from those (no number of the model in them, so one serves every value) and each integrator
+    call appends c (and the state scale) to its parameters.
     """
 
     def __init__(self, phases: Sequence[Phase], peaks: Sequence[Peak], x_scale, n_p: int, *,
                  method: str = "cvodes", rtol: float = 1e-8, atol: float = 1e-9, state_names=(),
-                 compile: bool = False, values=None):
+                 compile=False, values=None):
         if method not in ("cvodes", "idas", "collocation"):
             raise ValueError(f"unknown integrator method {method!r}; expected 'cvodes', 'idas' or 'collocation'")
         self.phases = {ph.name: ph for ph in phases}
@@ -584,13 +588,14 @@ class HybridSystem:
                 shared = named[id(ph.rhs_values)] = (fname, dae, _load_dae(fname, lib) if lib.exists() else None)
             fname, dae, out[ph.name] = shared
             if out[ph.name] is None:   # missing, or unreadable (e.g. truncated by a crash)
-                todo.setdefault(fname, (_dae_function(fname, dae), cache / f"{fname}.so", [], n_diff))[2].append(ph.name)
+                entry = todo.setdefault(fname, (_dae_function(fname, dae), cache / f"{fname}.so", [], n_diff))
+                entry[2].append(ph.name)
         if not todo:
             return out
         if not self._build:   # a single run: interpreted rather than minutes of gcc first
-            _note_once(f"designopt: interpreted: this model's C library is not built yet (integration.compile "
-                       f"auto builds it in optimize, pareto, sensitivity and calibrate; true builds it here, "
-                       f"minutes once, then every run of this model is ~4x faster)")
+            _note_once("designopt: interpreted: this model's C library is not built yet (integration.compile "
+                       "auto builds it in optimize, pareto, sensitivity and calibrate; true builds it here, "
+                       "minutes once, then every run of this model is ~4x faster)")
             return out
         failures = []
         exe = shutil.which(cc)

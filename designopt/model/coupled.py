@@ -208,13 +208,15 @@ def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duratio
         robot_c, weapon_c, c, c_values = values
         # the quadratures' reference (the nominal rest state) as values too, and the phase's
         # weapon rates picked by its index in ``kinds``: every phase has one right-hand side, so
-        # one library (the robot's equations, 5/6 of its code, are the same in every phase)
+        # one library (the robot's equations, nearly all of its code, are the same in every phase)
         q_ref, kind = ca.SX.sym("q_ref", n), ca.SX.sym("weapon_phase")
         c_values = np.concatenate([np.asarray(c_values, dtype=float).ravel(), q_rest])
 
+        def pick(by_kind):
+            return sum(ca.if_else(kind == i, ca.SX(v), 0) for i, v in enumerate(by_kind))
+
         def picked(X_, V_):
             parts = [wm.weapon_rates(k, t, w, X_, V_, weapon_c) for k in kinds]
-            pick = lambda vals: sum(ca.if_else(kind == i, ca.SX(v), 0) for i, v in enumerate(vals))
             return pick([dw for dw, _ in parts]), {key: pick([f[key] for _, f in parts]) for key in parts[0][1]}
 
         dx_values = ca.Function("rhs_values", [x, p, ca.vertcat(c, q_ref, kind)],

@@ -73,6 +73,7 @@ class DesignModel:
         droop = tuple(c for c, u in zip(COMPRESSIONS, (cfg.robot.suspension.front,) * 2 + (cfg.robot.suspension.rear,))
                       if u.hub_mass_kg is not None)
         integ = cfg.integration
+        compile_ = compiles(integ.compile, many=True)
         interval = cfg.firing.interval_s if cfg.firing.mode == "fixed_interval" else None
         model = coupled.build(rm, cfg_sym.weapon, p, duration_s=cfg.simulation.duration_s, method=integ.method,
                               rtol=integ.rtol, atol=integ.atol, step_scale=integ.max_step_scale, interval_s=interval,
@@ -80,9 +81,7 @@ class DesignModel:
                               extra_peaks=(extremes + WHEEL_LOADS + tuple(c for c in droop if c not in extremes)
                                            if metrics else ()),
                               quadratures=TRACKED if metrics else (),
-                              compile=compiles(integ.compile, many=True),
-                              values=model_values(cfg, cfg_sym, exclude=paths) if compiles(integ.compile, many=True)
-                              else None)
+                              compile=compile_, values=model_values(cfg, cfg_sym, exclude=paths) if compile_ else None)
         return cls(cfg, tuple(paths), theta, model, extremes, droop if metrics else ())
 
     def metric_names(self, rounds: int, samples: int = 0) -> list[str]:
