@@ -7,7 +7,7 @@ import casadi as ca
 import numpy as np
 
 from designopt.config import Config
-from designopt.hybrid import HybridFunction, OutputRows, Trajectory
+from designopt.hybrid import HybridFunction, OutputRows, Trajectory, compiles
 from designopt.model import ballistics as ib_model
 from designopt.model import rigid_mount as rm
 from designopt.symbolic import symbolic_config
@@ -54,8 +54,10 @@ class WeaponModel:
         cfg_sym, p, theta = symbolic_config(cfg, list(paths), prefix="weapon.")
         integ = cfg.integration
         interval = cfg.firing.interval_s if cfg.firing.mode == "fixed_interval" else None
+        # the weapon's libraries hold its values (rigid_mount.build): a cached one would rarely match
+        compile_ = compiles(integ.compile, many=bool(paths)) is True
         mount = rm.build(cfg_sym.weapon, p, method=integ.method, rtol=integ.rtol, atol=integ.atol,
-                         step_scale=integ.max_step_scale, interval_s=interval, compile=integ.compile)
+                         step_scale=integ.max_step_scale, interval_s=interval, compile=compile_)
         return cls(cfg, mount, tuple(paths), theta, p)
 
     def schedule(self, rounds: int):

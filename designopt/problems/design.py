@@ -28,7 +28,7 @@ import casadi as ca
 import numpy as np
 
 from designopt.config import Config
-from designopt.hybrid import ExactJacobianCallback, HybridFunction
+from designopt.hybrid import ExactJacobianCallback, HybridFunction, compiles
 from designopt.model import coupled, dispersion
 from designopt.model import robot as robot_model
 from designopt.symbolic import symbolic_config
@@ -57,7 +57,7 @@ class DesignModel:
         """The symbolic coupled model; recoil peaks when the mount is elastic, suspension peaks
         when the design limits their travel. ``metrics`` False: without the peaks and quadratures
         the design metrics need (a model for trajectories only, e.g. trace fitting)."""
-        from designopt.robot_run import build_robot_model
+        from designopt.robot_run import build_robot_model, model_values
         nominal = coupled.build(build_robot_model(cfg), cfg.weapon, ca.SX.sym("p", 0),
                                 duration_s=cfg.simulation.duration_s)  # checks that the robot stands
         cfg_sym, p, theta = symbolic_config(cfg, list(paths), file="design")
@@ -73,6 +73,7 @@ class DesignModel:
         droop = tuple(c for c, u in zip(COMPRESSIONS, (cfg.robot.suspension.front,) * 2 + (cfg.robot.suspension.rear,))
                       if u.hub_mass_kg is not None)
         integ = cfg.integration
+        compile_ = compiles(integ.compile, many=True)
         interval = cfg.firing.interval_s if cfg.firing.mode == "fixed_interval" else None
         model = coupled.build(rm, cfg_sym.weapon, p, duration_s=cfg.simulation.duration_s, method=integ.method,
                               rtol=integ.rtol, atol=integ.atol, step_scale=integ.max_step_scale, interval_s=interval,
@@ -80,7 +81,7 @@ class DesignModel:
                               extra_peaks=(extremes + WHEEL_LOADS + tuple(c for c in droop if c not in extremes)
                                            if metrics else ()),
                               quadratures=TRACKED if metrics else (),
-                              compile=integ.compile)
+                              compile=compile_, values=model_values(cfg, cfg_sym, exclude=paths) if compile_ else None)
         return cls(cfg, tuple(paths), theta, model, extremes, droop if metrics else ())
 
     def metric_names(self, rounds: int, samples: int = 0) -> list[str]:
