@@ -200,15 +200,19 @@ def _front_projections(done, front, knee, objectives, units, baseline):
 def target_plot(horizontal_m, vertical_m, range_m: float, spread_mm: float, radius_mm: float) -> dict:
     """Each round's impact on the target (designopt.model.dispersion), seen from the weapon."""
     fig, (ax,) = _figure(height=5.0)
-    h, v = [-1e3 * x for x in horizontal_m], [1e3 * x for x in vertical_m]   # + left in the model; right on the plot
+    # (left, up) as the console and summary.json give them, the left axis reversed so that a round
+    # to the left of the aim point is drawn to its left, as the shooter sees it
+    h, v = [1e3 * x for x in horizontal_m], [1e3 * x for x in vertical_m]
     ax.plot(h, v, "o", color="C3")
     for k, (x, y) in enumerate(zip(h, v)):
         ax.annotate(str(k + 1), (x, y), textcoords="offset points", xytext=(5, 5))
     ax.plot([0], [0], "+", color="k", ms=14)
     ax.set_aspect("equal", adjustable="datalim")
-    ax.set(xlabel="right of the aim point [mm]", ylabel="above the aim point [mm]",
-           title=f"Impacts at {range_m:g} m (flat fire): extreme spread {spread_mm:.1f} mm, "
-                 f"mean radius {radius_mm:.1f} mm")
+    ax.invert_xaxis()
+    group = (f"extreme spread {spread_mm:.1f} mm, mean radius {radius_mm:.1f} mm" if len(h) > 1
+             else "one round: no group spread")
+    ax.set(xlabel="left of the aim point [mm] (seen from the weapon)", ylabel="above the aim point [mm]",
+           title=f"Impacts at {range_m:g} m (flat fire): {group}")
     ax.grid(alpha=0.3)
     fig.tight_layout()
     return {"target.png": fig}

@@ -62,6 +62,9 @@ def dispersion_line(m: dict) -> str:
     """The group on the target, one line (designopt.model.dispersion)."""
     points = ", ".join(f"({1e3 * h:.2f}, {1e3 * v:.2f})" for h, v in zip(m["dispersion_impact_horizontal_m"],
                                                                          m["dispersion_impact_vertical_m"]))
-    return (f"  impacts at {m['dispersion_range_m']:g} m (left, up) [mm]: {points}; extreme spread "
-            f"{m['dispersion_extreme_spread_mm']:.2f} mm ({m['dispersion_extreme_spread_mil']:.3f} mil), mean radius "
-            f"{m['dispersion_mean_radius_mm']:.2f} mm ({m['dispersion_mean_radius_mil']:.3f} mil)")
+    head = f"  impacts at {m['dispersion_range_m']:g} m (left, up) [mm]: {points}"
+    if len(m["dispersion_impact_horizontal_m"]) < 2:   # a group needs two rounds: 0 would read as a result
+        return head + " (one round: no group spread)"
+    return (f"{head}; extreme spread {m['dispersion_extreme_spread_mm']:.2f} mm "
+            f"({m['dispersion_extreme_spread_mil']:.3f} mil), mean radius {m['dispersion_mean_radius_mm']:.2f} mm "
+            f"({m['dispersion_mean_radius_mil']:.3f} mil)")

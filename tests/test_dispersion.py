@@ -386,3 +386,25 @@ def test_target_range_and_dispersion_terms_are_checked(tmp_path):
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 2 and "target.range_m" in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "run").exists()
+
+
+def test_console_and_target_plot_give_impacts_with_one_sign_and_no_spread_for_one_round():
+    """simulate's line and target.png both read (left, up): the plot's x values are the impacts'
+    +left offsets, on an axis reversed so that left is drawn left; one round has no group spread
+    (not a spread of 0)."""
+    from designopt import plots
+    from designopt.simulate_cmd import dispersion_line
+    one = {"dispersion_range_m": 100.0, "dispersion_impact_horizontal_m": [0.004], "dispersion_impact_vertical_m":
+           [0.028], "dispersion_extreme_spread_mm": 0.0, "dispersion_extreme_spread_mil": 0.0,
+           "dispersion_mean_radius_mm": 0.0, "dispersion_mean_radius_mil": 0.0}
+    line = dispersion_line(one)
+    assert "(4.00, 28.00)" in line and "no group spread" in line and "extreme spread" not in line
+    two = dict(one, dispersion_impact_horizontal_m=[0.004, -0.002], dispersion_impact_vertical_m=[0.028, 0.1],
+               dispersion_extreme_spread_mm=72.2, dispersion_extreme_spread_mil=0.722)
+    assert "extreme spread 72.20 mm" in dispersion_line(two)
+    fig = plots.target_plot([0.004, -0.002], [0.028, 0.1], 100.0, 72.2, 36.0)["target.png"]
+    ax = fig.axes[0]
+    x, y = ax.lines[0].get_data()
+    assert list(x) == [4.0, -2.0] and list(y) == [28.0, 100.0]
+    assert ax.xaxis_inverted() and ax.get_xlabel().startswith("left of the aim point")
+    assert "no group spread" in plots.target_plot([0.004], [0.028], 100.0, 0.0, 0.0)["target.png"].axes[0].get_title()
