@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import time
+from typing import Optional
 
 import numpy as np
 
@@ -11,15 +12,22 @@ from designopt.model import rigid_mount as rm
 from designopt.model import weapon as wm
 from designopt.rundir import RunDir
 from designopt.schema import to_plain
-from designopt.weapon_run import PAPER_VALUES, WeaponModel, energy_balance, output_rows, time_history
+from designopt.weapon_run import (PAPER_MEASURED, PAPER_VALUES, WeaponModel, energy_balance, output_rows,
+                                  time_history)
 
 
-def comparison_table(metrics: dict, reference: dict, title=("quantity", "computed", "paper", "rel. error")) -> list[str]:
-    """Rows 'name  computed  reference  relative error' for the metrics that have a reference."""
-    lines = [f"{title[0]:<18} {title[1]:>14} {title[2]:>14} {title[3]:>10}"]
+def comparison_table(metrics: dict, reference: dict, title=("quantity", "computed", "paper", "rel. error"),
+                     measured: Optional[dict] = None) -> list[str]:
+    """Rows 'name  computed  reference  relative error' for the metrics that have a reference, then
+    the measured value and the error against it where ``measured`` has one."""
+    extra = "" if measured is None else f" {'measured':>14} {'rel. error':>10}"
+    lines = [f"{title[0]:<18} {title[1]:>14} {title[2]:>14} {title[3]:>10}" + extra]
     for name, ref in reference.items():
         val = metrics[name]
-        lines.append(f"{name:<18} {val:>14.6g} {ref:>14.6g} {100 * (val - ref) / ref:>9.3f}%")
+        line = f"{name:<18} {val:>14.6g} {ref:>14.6g} {100 * (val - ref) / ref:>9.3f}%"
+        if measured is not None and name in measured:
+            line += f" {measured[name]:>14.6g} {100 * (val - measured[name]) / measured[name]:>9.3f}%"
+        lines.append(line)
     return lines
 
 
@@ -66,7 +74,8 @@ def run_weapon_command(cfg: Config, plain: dict, rundir: RunDir, args, say) -> d
     plots.close(figs)
     rundir.write_json("summary.json", summary)
     say(f"designopt weapon: {rounds} round(s), {wall:.2f} s; run directory {rundir.path}",
-        *comparison_table(summary, PAPER_VALUES),
+        *comparison_table(summary, PAPER_VALUES, ("quantity", "computed", "paper model", "rel. error"),
+                          measured=PAPER_MEASURED),
         f"{'rate_rpm':<18} {summary['rate_rpm']:>14.6g} {876.0:>14.6g} {100 * (summary['rate_rpm'] - 876) / 876:>9.3f}%",
         f"{'impulse_recoil_Ns':<18} {summary['impulse_recoil_Ns']:>14.6g}   (round 1; momentum form of F_sum, "
         f"(q + beta omega) v0 = {momentum_of_shot(cfg.weapon, summary['v_muzzle_m_s']):.6g} N s)"

@@ -12,9 +12,13 @@ from designopt.model import ballistics as ib_model
 from designopt.model import rigid_mount as rm
 from designopt.symbolic import symbolic_config
 
-#: the paper's model values (shared/paper/NOTES.md, headline table) for the comparison table
+#: the paper's model values (shared/paper/NOTES.md, headline table): the calibration's targets
 PAPER_VALUES = {"p_max_Pa": 347.11e6, "v_muzzle_m_s": 865.93, "t_cycle_s": 0.0685,
                 "bolt_v_max_m_s": 6.286, "bolt_stroke_m": 0.1127}
+#: what the paper measured or quotes (same table): test-barrel pressure, manufacturer's muzzle
+#: velocity, 850 rounds/min (+-100: 0.0632-0.0800 s), the high-speed camera's carrier velocity and travel
+PAPER_MEASURED = {"p_max_Pa": 350e6, "v_muzzle_m_s": 870.0, "t_cycle_s": 60.0 / 850.0,
+                  "bolt_v_max_m_s": 6.45, "bolt_stroke_m": 0.1132}
 
 #: per-round metrics, in summary order, with units
 ROUND_METRICS = (

@@ -218,3 +218,17 @@ def test_collocation_agrees_with_cvodes_and_converges_with_the_mesh(cfg, run):
     for name in PAPER_VALUES:
         assert m1[name] == pytest.approx(m_cvodes[name], rel=1e-2), name
         assert m2[name] == pytest.approx(m1[name], rel=5e-3), name
+
+
+def test_weapon_table_sets_the_paper_model_beside_what_the_paper_measured():
+    """The calibration's targets are the paper's model values (so the model column reads ~0 %);
+    the measured column gives the error against the test barrel, the manufacturer and the camera."""
+    from designopt.weapon_cmd import comparison_table
+    from designopt.weapon_run import PAPER_MEASURED
+    metrics = dict(PAPER_VALUES)
+    rows = comparison_table(metrics, PAPER_VALUES, measured=PAPER_MEASURED)
+    assert "measured" in rows[0]
+    p_row = next(r for r in rows if r.startswith("p_max_Pa"))
+    assert p_row.split()[3] == "0.000%" and float(p_row.split()[-1].rstrip("%")) == pytest.approx(
+        100 * (347.11 / 350 - 1), abs=1e-3)
+    assert PAPER_MEASURED["bolt_v_max_m_s"] == 6.45 and PAPER_MEASURED["v_muzzle_m_s"] == 870.0
