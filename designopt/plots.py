@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import functools
 
+import numpy as np
+
 
 @functools.cache
 def _pyplot():
@@ -77,8 +79,16 @@ def close(figs: dict) -> None:
 
 
 
-def robot_plots(t, dofs: dict, rest: dict, loads: dict, force, shot_times):
-    """Every DOF vs time from the equilibrium (the paper's Figs. 12-13), wheel loads, force."""
+#: a DOF whose deviation from rest stays below this (in mm or mrad) is drawn as zero, not autoscaled
+#: (roll at 0 deg azimuth is ~1e-16 mrad of round-off, which autoscaling turned into a "signal")
+_ZERO_MM_MRAD = 1e-9
+#: the sign of each angle, on its axis
+_SIGN = {"pitch": "+ nose down", "roll": "+ right side down", "yaw": "+ nose left"}
+
+
+def robot_plots(t, dofs: dict, rest: dict, loads: dict, force, shot_times, figures_note: str = ""):
+    """Every DOF vs time from the equilibrium, wheel loads, force. ``figures_note``: the paper's
+    figures the run compares with, for the title (e.g. "cf. paper Figs. 12-13"), or ""."""
     ms = 1e3 * t
     figs = {}
     names = [n for n in dofs if n != "bolt"]
@@ -87,20 +97,27 @@ def robot_plots(t, dofs: dict, rest: dict, loads: dict, force, shot_times):
         dev = dofs[name] - rest[name]
         scale, unit = (1e3, "mm") if name in ("x", "y", "z", "recoil") or name.endswith("hub") else (1e3, "mrad")
         ax.plot(ms, scale * dev)
-        ax.set_ylabel(f"{name} [{unit}]")
+        ax.set_ylabel(f"{name} [{unit}]" + (f"\n({_SIGN[name]})" if name in _SIGN else ""))
+        if np.max(np.abs(scale * dev), initial=0.0) < _ZERO_MM_MRAD:
+            ax.set_ylim(-1.0, 1.0)
+            ax.text(0.01, 0.8, "zero (round-off only)", transform=ax.transAxes, fontsize=8, color="0.4")
         for ts in shot_times:
             ax.axvline(1e3 * ts, color="0.7", lw=0.8)
         ax.grid(alpha=0.3)
     axes[-1].plot(ms, 1e3 * dofs["bolt"])
     axes[-1].set(ylabel="bolt [mm]", xlabel="time [ms]")
     axes[-1].grid(alpha=0.3)
-    axes[0].set_title("Robot DOFs from the static equilibrium (grey: shot exits), cf. paper Figs. 12-13")
+    fig.suptitle("Robot DOFs from the static equilibrium (grey: shot exits)" + (f", {figures_note}" if figures_note
+                                                                               else ""), fontsize=10)
     fig.tight_layout()
     figs["dofs.png"] = fig
 
     fig, (ax,) = _figure()
-    for name, values in loads.items():
-        ax.plot(ms, values, label=name)
+    # wheels with equal loads (the two rear wheels share the rear beam's) are drawn over each
+    # other: a line style each keeps every one visible
+    for (name, values), style in zip(loads.items(), ("-", "--", "-.", ":")):
+        ax.plot(ms, values, style, label=name)
+    ax.axhline(0.0, color="k", lw=0.8, label="lift-off (0 N)")
     ax.set(xlabel="time [ms]", ylabel="wheel load [N]", title="Normal ground force on each wheel")
     ax.legend(); ax.grid(alpha=0.3)
     fig.tight_layout()

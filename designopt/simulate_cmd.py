@@ -25,8 +25,10 @@ def run_simulate_command(cfg: Config, plain: dict, rundir: RunDir, args, say) ->
     column = dict(zip((h.rsplit(" [", 1)[0] for h in header), table.T))
     dofs = {c: column[c] for c in rm.coordinates if not c.endswith("_hub")}
     rest = {c: model.q_rest[rm.index(c)] for c in rm.coordinates}
+    # the paper simulated 15 deg elevation and 15 deg azimuth (its Figs. 12-13; NOTES.md)
+    note = "cf. paper Figs. 12-13" if (cfg.aim.elevation_deg, cfg.aim.azimuth_deg) == (15.0, 15.0) else ""
     figs = plots.robot_plots(rows.t, dofs, rest, {w: column[f"{w}_load"] for w in robot_model.WHEELS},
-                             column["F_sum"], run.metrics["shot_exit_times_s"])
+                             column["F_sum"], run.metrics["shot_exit_times_s"], figures_note=note)
     m = run.metrics
     figs.update(plots.target_plot(m["dispersion_impact_horizontal_m"], m["dispersion_impact_vertical_m"],
                                   m["dispersion_range_m"], m["dispersion_extreme_spread_mm"],

@@ -248,3 +248,27 @@ def test_a_run_too_short_to_settle_says_so():
     assert not short["settled"] and short["settle_time_s"] == pytest.approx(DURATION_S, rel=1e-9)
     full = simulate(load_config(SINGLE)[0]).metrics
     assert full["settled"] and full["settle_time_s"] < 0.5
+
+
+def test_robot_plots_mark_zero_dofs_signs_and_equal_wheel_loads():
+    """dofs.png: a DOF that is zero to round-off is drawn as zero (not autoscaled into a signal),
+    the angles carry their sign convention, the paper's figures are named only when asked;
+    wheel_loads.png: equal loads keep distinct line styles, and the lift-off line is drawn."""
+    from designopt import plots
+    t = np.linspace(0, 0.1, 50)
+    dofs = {"x": 1e-3 * np.sin(40 * t), "roll": 1e-19 * np.cos(40 * t), "pitch": 2e-3 * np.sin(30 * t),
+            "bolt": 0.1 * t}
+    rest = {"x": 0.0, "roll": 0.0, "pitch": 0.0, "bolt": 0.0}
+    loads = {"front_left": 80 + t, "front_right": 81 + t, "rear_left": 90 + t, "rear_right": 90 + t}
+    figs = plots.robot_plots(t, dofs, rest, loads, 1e3 * t, [0.01])
+    ax_x, ax_roll, ax_pitch = figs["dofs.png"].axes[:3]
+    assert ax_roll.get_ylim() == (-1.0, 1.0) and any("round-off" in tx.get_text() for tx in ax_roll.texts)
+    assert ax_x.get_ylim() != (-1.0, 1.0) and not ax_x.texts
+    assert "nose down" in ax_pitch.get_ylabel() and "right side down" in ax_roll.get_ylabel()
+    assert "Figs. 12-13" not in figs["dofs.png"]._suptitle.get_text()
+    assert "Figs. 12-13" in plots.robot_plots(t, dofs, rest, loads, t, [], figures_note="cf. paper Figs. 12-13"
+                                              )["dofs.png"]._suptitle.get_text()
+    lines = figs["wheel_loads.png"].axes[0].get_lines()
+    styles = {ln.get_label(): ln.get_linestyle() for ln in lines}
+    assert styles["rear_left"] != styles["rear_right"] and "lift-off (0 N)" in styles
+    plots.close(figs)
