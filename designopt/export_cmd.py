@@ -26,7 +26,11 @@ from designopt.rundir import RunDir, RunDirError
 from designopt.schema import get_path
 
 FORMATS = ("yaml", "json", "csv", "md")
-CSV_HEADER = ("path", "unit", "baseline", "optimized", "change_percent", "lower", "upper")
+CSV_HEADER = ("path", "unit", "baseline", "optimized", "change_percent", "lower", "upper", "at_bound")
+#: an optimized value within this fraction of its range from a bound is flagged as at it: the
+#: optimizer was stopped by the bound (IPOPT's interior iterates end within ~1e-8 of it), so the
+#: bound, not the physics, chose the value
+AT_BOUND_FRACTION = 1e-3
 _SUFFIX_FORMAT = {".yaml": "yaml", ".yml": "yaml", ".json": "json", ".csv": "csv", ".md": "md"}
 _RUN_KINDS = "a run directory of `designopt optimize` (summary.json, optimized.yaml) or `designopt pareto` " \
              "(summary.json, front.csv, points/)"
@@ -50,12 +54,21 @@ def change_percent(baseline: float, optimized: float) -> float:
     return 100 * (optimized - baseline) / baseline if baseline else float("nan")
 
 
+def at_bound(d: dict) -> str:
+    """"lower" or "upper" when the optimized value of design row ``d`` sits at that bound
+    (``AT_BOUND_FRACTION`` of the range), else ""."""
+    tol = AT_BOUND_FRACTION * (d["upper"] - d["lower"])
+    return "lower" if d["final"] - d["lower"] <= tol else "upper" if d["upper"] - d["final"] <= tol else ""
+
+
 def design_table_md(design: dict) -> list[str]:
-    """Markdown rows of a design table: parameter, unit, baseline, optimized, change, bounds."""
-    rows = ["| parameter | unit | baseline | optimized | change | bounds |", "|---|---|---:|---:|---:|---|"]
+    """Markdown rows of a design table: parameter, unit, baseline, optimized, change, bounds, at bound."""
+    rows = ["| parameter | unit | baseline | optimized | change | bounds | at bound |",
+            "|---|---|---:|---:|---:|---|---|"]
     for p, d in design.items():
         rows.append(f"| {p} | {d['unit']} | {d['initial']:.6g} | {d['final']:.6g} "
-                    f"| {change_percent(d['initial'], d['final']):+.1f} % | [{d['lower']:g}, {d['upper']:g}] |")
+                    f"| {change_percent(d['initial'], d['final']):+.1f} % | [{d['lower']:g}, {d['upper']:g}] "
+                    f"| {at_bound(d) or '-'} |")
     return rows
 
 
@@ -260,7 +273,7 @@ def render(source: ExportSource, fmt: str) -> str:
         writer.writerow(CSV_HEADER)
         for p, d in source.design.items():
             numbers = (d["initial"], d["final"], change_percent(d["initial"], d["final"]), d["lower"], d["upper"])
-            writer.writerow([p, d["unit"], *map(repr, numbers)])
+            writer.writerow([p, d["unit"], *map(repr, numbers), at_bound(d)])
         return buffer.getvalue()
     if fmt == "md":
         return "\n".join([*_md_header(source), "", *design_table_md(source.design)]) + "\n"

@@ -42,7 +42,7 @@ UNITS = {"robot.mount.stiffness_N_m": "N/m", "robot.mount.damping_N_s_m": "N s/m
          "robot.suspension.front.stiffness_N_m": "N/m", "robot.suspension.front.damping_N_s_m": "N s/m",
          "robot.suspension.rear.stiffness_N_m": "N/m", "robot.suspension.rear.damping_N_s_m": "N s/m",
          "robot.tires.hertz_coefficient_N_m1_5": "N/m^1.5"}
-CSV_HEADER = ["path", "unit", "baseline", "optimized", "change_percent", "lower", "upper"]
+CSV_HEADER = ["path", "unit", "baseline", "optimized", "change_percent", "lower", "upper", "at_bound"]
 
 
 # --------------------------------------------------------------------------- fake run directories
@@ -167,6 +167,7 @@ def test_csv_has_a_row_per_design_parameter_with_the_percent_change(capsys, opti
         assert float(row["optimized"]) == pytest.approx(baseline[path] * factor, rel=1e-15)
         assert float(row["change_percent"]) == pytest.approx(100 * (factor - 1), rel=1e-12)
         assert (float(row["lower"]), float(row["upper"])) == bounds[path]
+        assert row["at_bound"] == ""   # every fixture value is inside its bounds
 
 
 def test_md_names_the_run_status_objective_and_tabulates_the_design(capsys, optimize_run):
@@ -175,7 +176,7 @@ def test_md_names_the_run_status_objective_and_tabulates_the_design(capsys, opti
     assert str(optimize_run) in header and "IPOPT: Solve_Succeeded" in header and "objective 2 -> 1.25" in header
     rows = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]]
             for line in text.splitlines() if line.startswith("| robot.")}
-    assert rows["robot.mount.stiffness_N_m"] == ["N/m", "50000", "75000", "+50.0 %", "[10000, 500000]"]
+    assert rows["robot.mount.stiffness_N_m"] == ["N/m", "50000", "75000", "+50.0 %", "[10000, 500000]", "-"]
     assert rows["robot.mount.damping_N_s_m"][1:4] == ["500", "400", "-20.0 %"]
     assert [r[3] for r in rows.values()] == [f"{100 * (f - 1):+.1f} %" for f in FACTORS.values()]
 
@@ -348,3 +349,13 @@ def test_bad_input_through_the_real_process(tmp_path, args, needles):
     assert result.returncode == 2 and "Traceback" not in result.stderr and result.stdout == ""
     for needle in needles:
         assert needle in result.stderr
+
+
+def test_a_value_at_a_bound_is_flagged_for_the_build_team():
+    """The bound, not the physics, chose a value that sits at it: csv and md say which bound."""
+    from designopt.export_cmd import at_bound, design_table_md
+    row = {"initial": 1.0, "lower": 0.5, "upper": 2.0, "unit": "N/m"}
+    assert at_bound(dict(row, final=0.5 + 1e-9)) == "lower" and at_bound(dict(row, final=2.0)) == "upper"
+    assert at_bound(dict(row, final=0.51)) == "" and at_bound(dict(row, final=1.99)) == ""
+    md = design_table_md({"robot.x_N_m": dict(row, final=2.0)})
+    assert md[0].endswith("| at bound |") and md[-1].endswith("| upper |")
