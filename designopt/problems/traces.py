@@ -4,7 +4,7 @@ The paper validates its model against the X and Z displacement of the robot trac
 high-speed camera (single shot, 0/0 deg, rigid mount: configs/paper_experiment_0deg.yaml).
 A trace here is a CSV file of such measurements; ``fit_traces`` fits the parameters at
 ``calibration.parameters`` (config key paths under robot., ground. or weapon.) by IPOPT on the
-Gauss-Newton Hessian (``calibration.solve_least_squares``), with residuals
+Gauss-Newton Hessian (``least_squares.solve_least_squares``), with residuals
 
     r_i = (y_model(t_i; theta) - y_i) / sigma_c,
 
@@ -39,6 +39,7 @@ import numpy as np
 
 from designopt import interrupts
 from designopt.config import Config
+from designopt.problems.least_squares import check_free_parameters, gauss_newton_statistics, solve_least_squares
 from designopt.schema import ConfigError
 
 #: time units -> factor to s
@@ -179,7 +180,6 @@ def check_trace_calibration(cfg: Config, file: str = "config") -> list[Trace]:
         raise ConfigError(file, "calibration.targets", dict(cal.targets), "no targets with traces",
                           reason="give calibration.traces (robot transient) or calibration.targets (weapon metrics), "
                                  "not both")
-    from designopt.problems.calibration import check_free_parameters
     from designopt.robot_run import require_standing
     check_free_parameters(cfg, file, ("robot.", "ground.", "weapon."))
     require_standing(cfg, file)
@@ -333,7 +333,6 @@ def fit_traces(cfg: Config, cfg_file, *, log_file=None, echo: bool = True) -> Tr
     a second fit (from the first's result) uses it. ``log_file``: IPOPT's log (a second pass
     writes ``<stem>_pass2.log`` beside it); ``echo``: also to stdout.
     """
-    from designopt.problems.calibration import gauss_newton_statistics, solve_least_squares
     from designopt.problems.design import DesignModel
     traces = check_trace_calibration(cfg, str(cfg_file))
     cal = cfg.calibration
