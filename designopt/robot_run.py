@@ -14,6 +14,7 @@ from designopt.config import Config
 from designopt.hybrid import OutputRows, Trajectory, compiles
 from designopt.model import coupled, dispersion
 from designopt.model import robot as robot_model
+from designopt.problems.parameters import TIED, model_parameters
 from designopt.schema import ConfigError
 from designopt.symbolic import symbolic_config
 
@@ -70,7 +71,6 @@ def model_values(cfg: Config, cfg_p: Optional[Config] = None, exclude=()) -> tup
     parameter (``problems.parameters.model_parameters`` and the tied twins) and the aim's azimuth
     and elevation as a symbol of c, so that a compiled library is generated from a right-hand side
     that holds none of their values."""
-    from designopt.problems.parameters import TIED, model_parameters
     twins = [t for ts in TIED.values() for t in ts]
     paths = [q for q in model_parameters(cfg) + twins if q not in exclude]
     cfg_c, c, values = symbolic_config(cfg if cfg_p is None else cfg_p, paths, file="parameters", name="c")
