@@ -65,9 +65,9 @@ _CC = "gcc"
 _CFLAGS = ("-O1", "-fPIC", "-shared")
 #: what ``_dae_source`` generates (part of the cache key: change it when the generated code changes)
 _RECIPE = "dae + blockwise jac + fwd1, v2 (constant trailing parameters)"
-#: seconds one library of the coupled model takes to build (the estimate the first build announces:
-#: the paper burst's one library took 147 s at -O1 on the 2-core machine at load 8)
-_BUILD_ESTIMATE_S = 150
+#: seconds one library of the coupled model takes to build on an idle 2-core machine (the estimate the
+#: first build announces): the flagship's two took 31 s and 26 s at -O1 idle; one took 147 s at load 8
+_BUILD_ESTIMATE_S = 30
 
 
 def compiles(mode, many: bool):
@@ -612,7 +612,8 @@ class HybridSystem:
                 # one line: what is built and for how long, completed by the time it took
                 print(f"designopt: compiling {len(todo)} right-hand side librar{'y' if len(todo) == 1 else 'ies'} "
                       f"of this model to C ({Path(exe).name} {_cflags()[0]}, {workers} at a time, roughly "
-                      f"{_BUILD_ESTIMATE_S * math.ceil(len(todo) / workers):.0f} s on a busy 2-core machine; once "
+                      f"{_BUILD_ESTIMATE_S * math.ceil(len(todo) / workers):.0f} s on an idle 2-core machine, several times "
+                      f"that when it is busy; once "
                       f"{'for its structure, whatever its values' if self.values is not None else 'for its values'}: "
                       f"cached in {cache}) ...", end="", file=sys.stderr,
                       flush=True)
