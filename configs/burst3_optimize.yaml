@@ -53,4 +53,4 @@ design:
   max_iter: 60
   tol: 1.0e-3                     # the gradient is as accurate as the integration (rtol 1e-8); see README
 integration:
-  compile: auto                   # optimize compiles the design DAE to C once per model structure (cached; minutes the first time), ~4x faster
+  compile: auto                   # optimize compiles the design DAE to C once per model structure (cached; ~30 s idle the first time), 2-4x faster
