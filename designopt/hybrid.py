@@ -576,16 +576,18 @@ class HybridSystem:
         todo: dict[str, tuple] = {}   # fname -> (DAE Function, library, phases)
         # with values, the derivatives by p and the duration only: c and the scale are constants
         n_diff = self.n_p + 1 if self.values is not None else None
-        named: dict[int, tuple] = {}   # id of a phase's rhs_values -> (fname, DAE, loaded): one hash each
+        # one hash per DAE: phases with one rhs_values share theirs, the others have their own
+        named: dict = {}   # rhs_values id or phase name -> (fname, DAE, loaded library or None)
         for ph in self.phases.values():
-            shared = named.get(id(ph.rhs_values)) if self.values is not None else None
+            which = id(ph.rhs_values) if self.values is not None else ph.name
+            shared = named.get(which)
             if shared is None:
                 dae = self._scaled_dae(ph, values=self.values is not None)[1]
                 key = hashlib.sha256("\0".join([_RECIPE, ca.__version__, platform.machine(), cc, *_cflags(),
                                                  str(n_diff), _dae_function("dae", dae).serialize()]).encode())
                 fname = f"dae_{key.hexdigest()[:20]}"   # a C identifier
                 lib = cache / f"{fname}.so"
-                shared = named[id(ph.rhs_values)] = (fname, dae, _load_dae(fname, lib) if lib.exists() else None)
+                shared = named[which] = (fname, dae, _load_dae(fname, lib) if lib.exists() else None)
             fname, dae, out[ph.name] = shared
             if out[ph.name] is None:   # missing, or unreadable (e.g. truncated by a crash)
                 entry = todo.setdefault(fname, (_dae_function(fname, dae), cache / f"{fname}.so", [], n_diff))
