@@ -32,6 +32,10 @@ def _common(p: argparse.ArgumentParser, *, out=True, json_flag=True):
         p.add_argument("--force", action="store_true", help="write into an existing non-empty --out")
     if json_flag:
         p.add_argument("--json", action="store_true", help="print summary.json to stdout and nothing else there")
+    loud = p.add_mutually_exclusive_group()
+    loud.add_argument("-q", "--quiet", action="store_true", help="no progress lines or notices on stderr")
+    loud.add_argument("-v", "--verbose", action="store_true",
+                      help="also the solver's own output on the terminal (IPOPT's iteration table)")
 
 
 def _prepare(args, check=None):

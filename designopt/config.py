@@ -394,6 +394,15 @@ class Config:
             if abs(m_robot - m_weapon) > 1e-12 * m_weapon:
                 raise ValueError("robot.bodies.bolt_carrier.mass_kg",
                                  f"the carrier mass of weapon.mechanism.carrier_mass_kg ({m_weapon} kg)")
+            mech = self.weapon.mechanism
+            sliding = sum(p.mass_kg for p in mech.driven_parts if p.motion == "translation")
+            if mech.driven_parts_momentum == "inertial" and self.robot.bodies.gun_body.mass_kg < sliding:
+                # the parts' mass is in body 4: a lighter gun body leaves the rest of it a negative
+                # mass, and the kinetic energy indefinite (designopt.model.coupled.driven_parts_energy)
+                raise ValueError("robot.bodies.gun_body.mass_kg",
+                                 f"at least the sliding driven parts' mass, {sliding:.4g} kg: with "
+                                 "weapon.mechanism.driven_parts_momentum: inertial they are part of the gun body "
+                                 "(Table 2's body 4)")
 
 
 def with_overrides(cfg: Config, overrides: dict, *, where: str, what: str, sections, file: str = "config",

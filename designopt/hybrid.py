@@ -706,6 +706,8 @@ class HybridSystem:
         for _ in range(_CHUNKS):
             xd = self._integrate(ph.name, x_left, p, h * ph.samples, search=True)
             xd = np.hstack([x_left[:, None], xd])
+            if self.method == "collocation":
+                xd = self._repair_search(ph, xd, p, h)
             g = np.asarray(ph.guard.map(xd.shape[1])(xd, p)).ravel()
             armed = (np.asarray(ph.armed.map(xd.shape[1])(xd, p)).ravel() > 0 if ph.armed is not None
                      else np.ones_like(g, dtype=bool))
@@ -728,6 +730,37 @@ class HybridSystem:
         raise SimulationError(
             f"phase '{ph.name}' did not end within {ph.max_duration_s:g} s "
             f"(guard {g[-1]:.4g} at t = {xd[0, -1]:.6g} s, state {self._describe(xd[:, -1])})")
+
+    def _repair_search(self, ph: Phase, xd, p, h):
+        """The collocation search's samples where its Newton iterations failed, integrated again.
+
+        The search integrator does not stop when Newton fails (a kink inside an element must not
+        abort it), so a stiff contact (the front stop at battery) can leave every later sample
+        wrong. Its time state shows where: dt/dtau is constant, so it is exact wherever Newton
+        converged. From the first sample off by more than 1e-6 of a sample interval, the samples
+        are integrated again one interval at a time by the strict short integrators (finer meshes
+        where Newton fails), until the phase's guard or a split falls through zero (what lies
+        beyond is discarded) or a short integration fails too.
+        """
+        expected = xd[0, 0] + h * np.arange(xd.shape[1])
+        bad = np.nonzero(np.abs(xd[0] - expected) > 1e-6 * h)[0]
+        if not bad.size:
+            return xd
+        xd = xd.copy()
+        def crossed(x_prev, x):
+            """The phase's guard (where armed) or a split's (clearly) fell through zero."""
+            g0, g1 = float(ph.guard(x_prev, p)), float(ph.guard(x, p))
+            armed = ph.armed is None or float(ph.armed(x_prev, p)) > 0 or float(ph.armed(x, p)) > 0
+            return (g0 > 0 >= g1 and armed) or any(float(s(x_prev, p)) > 1e-9 and float(s(x, p)) <= 0
+                                                   for s in ph.splits)
+        for i in range(bad[0], xd.shape[1]):
+            try:
+                xd[:, i] = self._integrate(ph.name, xd[:, i - 1], p, h, short=True)[:, -1]
+            except SimulationError:
+                break
+            if crossed(xd[:, i - 1], xd[:, i]):
+                break
+        return xd
 
     def _refine_event(self, ph: Phase, x_left, p, h, g_left, g_right, which: int = -1):
         """Safeguarded Newton on g(x(delta)) = 0 over one sample interval (d g / d delta = grad g . f).

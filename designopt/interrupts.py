@@ -218,13 +218,16 @@ class LastIterate(ca.Callback):
     the start until the first iteration) and asks IPOPT to stop (User_Requested_Stop) once a signal
     was received. Iterates IPOPT reaches after the signal are not kept: evaluations were aborted.
 
-    n_x, n_g, n_p: the NLP's sizes; ``decode``: NLP x -> the problem's parameters (``parameters``).
+    n_x, n_g, n_p: the NLP's sizes; ``decode``: NLP x -> the problem's parameters (``parameters``);
+    ``on_iteration(k, x, f, g)``: called with each kept iterate (progress lines, iteration history).
     """
 
-    def __init__(self, name: str, x0, n_g: int, n_p: int = 0, decode: Callable = lambda x: x):
+    def __init__(self, name: str, x0, n_g: int, n_p: int = 0, decode: Callable = lambda x: x,
+                 on_iteration: Optional[Callable] = None):
         ca.Callback.__init__(self)
         self.x = np.asarray(x0, dtype=float).ravel().copy()
         self.n_x, self.n_g, self.n_p, self.decode = self.x.size, int(n_g), int(n_p), decode
+        self.on_iteration = on_iteration
         self.f, self.iterations, self._calls = math.nan, 0, 0
         self.construct(name, {})
 
@@ -242,6 +245,8 @@ class LastIterate(ca.Callback):
             self.x = np.asarray(arg[0], dtype=float).ravel().copy()
             self.f = float(arg[1])
             self.iterations, self._calls = self._calls, self._calls + 1   # the first call is iteration 0
+            if self.on_iteration is not None:
+                self.on_iteration(self.iterations, self.x, self.f, np.asarray(arg[2], dtype=float).ravel())
         return [1.0 if _received is not None else 0.0]
 
     def parameters(self) -> np.ndarray:

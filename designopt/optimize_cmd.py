@@ -6,6 +6,7 @@ import numpy as np
 from designopt import __version__, interrupts, plots
 from designopt.config import Config, reference_config
 from designopt.export_cmd import design_table_md, unit_of
+from designopt.problems import progress
 from designopt.problems.optimize import optimize
 from designopt.problems.robust import check_cases, compare_designs, without_scenarios
 from designopt.robot_run import simulate, stop_warnings
@@ -47,14 +48,36 @@ def _jsonable(metrics: dict) -> dict:
 def run_optimize_command(cfg: Config, plain: dict, rundir: RunDir, args, say) -> dict:
     sha = rundir.write_provenance(plain, args.config.read_text(), args.argv)
     result = None
+    quiet, verbose = getattr(args, "quiet", False), getattr(args, "verbose", False)
+    # every iteration: history.csv (kept if the run stops) and, unless -q, a line on stderr;
+    # IPOPT's own table goes to ipopt.log, and to the terminal with -v
+    history = HistoryWriter(rundir)
+    sinks = [history] + ([] if quiet else [progress.printer()])
+    notice = (lambda line: None) if quiet else progress.notice
     try:
-        result = optimize(cfg, log_file=rundir.log_path("ipopt.log"), echo=not args.json, say=say)
-        return _write_results(cfg, rundir, args, say, sha, result)
+        notice(f"designopt optimize: building the design model and the reference ({len(cfg.design.variables)} "
+               f"design variables); IPOPT's log: {rundir.path / 'ipopt.log'}")
+        result = optimize(cfg, log_file=rundir.log_path("ipopt.log"), echo=verbose and not args.json, say=say,
+                          progress=sinks, notice=notice)
+        notice("designopt optimize: re-simulating the start and the optimum for the report")
+        return _write_results(cfg, rundir, args, say, sha, result, history.recorder)
     except (Exception, KeyboardInterrupt) as err:
         interrupt = interrupts.as_interrupt(err)
         if interrupt is None:
             raise
         raise save_last_iterate(cfg, rundir, interrupt, result) from None
+
+
+class HistoryWriter:
+    """A progress sink rewriting history.csv (atomically) with every iteration so far; ``recorder``
+    is the solve it last heard from (None before IPOPT's first iteration)."""
+
+    def __init__(self, rundir: RunDir):
+        self.rundir, self.recorder = rundir, None
+
+    def __call__(self, recorder, row) -> None:
+        self.recorder = recorder
+        self.rundir.write_csv("history.csv", recorder.columns, [[r[c] for c in recorder.columns] for r in recorder.rows])
 
 
 def save_last_iterate(cfg: Config, rundir: RunDir, err: interrupts.Interrupted, result=None) -> interrupts.Interrupted:
@@ -81,7 +104,7 @@ def save_last_iterate(cfg: Config, rundir: RunDir, err: interrupts.Interrupted, 
                             "unit": unit_of(v.path)} for i, v in enumerate(cfg.design.variables)}})
 
 
-def _write_results(cfg: Config, rundir: RunDir, args, say, sha: str, result) -> dict:
+def _write_results(cfg: Config, rundir: RunDir, args, say, sha: str, result, iterations=None) -> dict:
     """The run directory of a finished optimization: optimized config, re-simulation, summary, report, plots."""
     optimized = result.config(cfg)
     optimized_plain = to_plain(optimized)
@@ -135,6 +158,8 @@ def _write_results(cfg: Config, rundir: RunDir, args, say, sha: str, result) -> 
         summary["checks"] = check_cases(cfg, designs)
     rundir.write_json("summary.json", summary)
     figs = plots.overlay_plots(baseline_run, optimized_run)
+    if iterations is not None and iterations.rows:
+        figs.update(plots.convergence_plot(iterations.rows, iterations.paths, iterations.reference))
     for name, fig in figs.items():
         rundir.save_figure(name, fig, dpi=110)
     plots.close(figs)
@@ -166,6 +191,10 @@ def _write_results(cfg: Config, rundir: RunDir, args, say, sha: str, result) -> 
         "## Active bounds and constraints", "", *(f"- {a}" for a in result.active_bounds + result.active_constraints
                                                  or ["none"]), "",
         "![pitch and x](pitch_x.png)", "",
+        *(["## Convergence", "", "Every IPOPT iteration of the " + ("first start" if ms.starts > 1 else "run")
+           + " is a row of history.csv (objective, violation, the peak terms' epigraphs, each constraint "
+           "group's worst margin, the design in SI units).", "", "![convergence](convergence.png)", ""]
+          if iterations is not None and iterations.rows else []),
         "## Caveats", "",
         "- Exact derivatives and a quasi-Newton Hessian: a local optimum; see the multi-start line above.",
         "- The ground and tire constants are a reading of the paper's Table 1 (configs/robot_paper.yaml); a design "

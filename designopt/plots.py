@@ -150,6 +150,35 @@ def overlay_plots(baseline, optimized):
     return {"pitch_x.png": fig}
 
 
+def convergence_plot(rows: list, paths: list, reference: str = "start") -> dict:
+    """An optimization's iterations (designopt.problems.progress rows): the objective, the
+    largest constraint violation, and each design variable over its value at the start."""
+    from matplotlib.ticker import MaxNLocator
+    fig, axes = _figure(3, 1, height=2.3)
+    it = [r["iteration"] for r in rows]
+    axes[0].plot(it, [r["objective"] for r in rows], "o-", ms=3)
+    axes[0].axhline(1.0, color="0.5", lw=0.8, ls="--", label=f"1 = the {reference}")
+    axes[0].set_ylabel("objective [-]")
+    axes[0].legend(loc="upper right")
+    floor = 1e-12   # a feasible iterate (violation 0) is drawn on the floor
+    axes[1].semilogy(it, [max(r["constraint_violation"], floor) for r in rows], "o-", ms=3, color="C3")
+    axes[1].set_ylim(bottom=floor / 3)
+    axes[1].set_ylabel("violation [scaled]")
+    axes[1].text(0.01, 0.04, f"{floor:g}: feasible", transform=axes[1].transAxes, fontsize=7, color="0.4")
+    for path in paths:
+        start = rows[0][path] if rows[0][path] != 0 else 1.0
+        axes[2].plot(it, [r[path] / start for r in rows], "o-", ms=3, label=path.split(".", 1)[-1])
+    axes[2].set_ylabel("design / start [-]")
+    axes[2].set_xlabel("IPOPT iteration")
+    axes[2].legend(fontsize=7, loc="best")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    axes[0].set_title("Convergence (history.csv)")
+    fig.tight_layout()
+    return {"convergence.png": fig}
+
+
 def pareto_plots(records: dict, front: list, knee, objectives, units: dict, baseline: dict, paths, unit_of):
     """The front (non-dominated points, the dominated ones faint, the baseline and the knee
     marked) and each design variable along it, against the first objective."""

@@ -31,7 +31,7 @@ def _config(**design):
     cfg = replace_path(cfg, "robot.mount.mode", "elastic")
     cfg = replace_path(cfg, MOUNT, 2.5e4)
     spec = dict(variables=(DesignVariable(path=MOUNT, lower=1e4, upper=5e4),), weights={"pitch": 1.0, "x": 1.0},
-                constraints=DesignConstraints(recoil_travel_max_m=6.5e-3))
+                constraints=DesignConstraints(recoil_travel_max_m=7.0e-3))
     spec.update(design)
     return replace_path(cfg, "design", Design(**spec))
 
@@ -121,7 +121,7 @@ def test_jacobian_and_hessian_are_the_exact_ones(baseline):
     constraints, with every kind of block present (coarse mesh, two design variables)."""
     cfg, _, ref = baseline
     cfg = _config(weights=dict(ALL_TERMS, suspension_travel=1.0),
-                  constraints=DesignConstraints(recoil_travel_max_m=6.5e-3, suspension_travel_max_m=5e-3,
+                  constraints=DesignConstraints(recoil_travel_max_m=7.0e-3, suspension_travel_max_m=5e-3,
                                                 static_sinkage_max_m=0.02))
     cfg = replace_path(cfg, "design.collocation.element_s", 0.02)
     cfg = replace_path(cfg, "design.collocation.shot_element_s", 2e-3)
@@ -161,9 +161,11 @@ def test_collocation_optimum_is_the_shooting_optimum():
     design simulated by the full model) within 1 %, the designs within 1 % (a vertex optimum: the
     limit fixes the design, the flat objective does not have to), and the reduced model's metrics
     within 2e-3 of the full simulation at the final design. Integrated at rtol 1e-6 (atol 1e-7),
-    not the default 1e-8, which costs ~15 % less CPU (89 s against 105 s, measured) and moves
-    nothing that is asked: shooting c_m 22684 against 22686 N/m (1e-4), objective 0.996534
-    against 0.996539; collocation 22690 in 3 passes either way."""
+    not the default 1e-8, which cost ~15 % less CPU (89 s against 105 s, measured with the
+    driven parts relative) and moved nothing that is asked. With them inertial (2026-12-21):
+    shooting 22613.4 N/m, objective 0.996413; collocation 22613.5 N/m in 4 passes, 0.996406 by
+    the full model (the fourth pass's step is below refresh_tol: a fixed point, though the full
+    model's merit of it, within rtol's noise, was not lower)."""
     from designopt.problems.optimize import optimize
     cfg = replace_path(replace_path(_config(), "integration.rtol", 1e-6), "integration.atol", 1e-7)
     shooting = optimize(cfg, echo=False)
@@ -186,7 +188,7 @@ def test_collocation_optimum_is_the_shooting_optimum():
     print(f"objective: shooting {shooting.objective_final:.6f}, collocation {objective:.6f} (full model)")
     assert objective == pytest.approx(shooting.objective_final, rel=1e-2)
     assert res.final[0] == pytest.approx(shooting.final[0], rel=1e-2)
-    assert metrics["recoil_max_m"] == pytest.approx(6.5e-3, rel=1e-3)
+    assert metrics["recoil_max_m"] == pytest.approx(cfg.design.constraints.recoil_travel_max_m, rel=1e-3)
     for name, err in res.collocation["reduction_error"].items():
         print(f"  reduction error {name}: {err['relative']:.2e}")
         assert err["relative"] < 2e-3, name

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -58,7 +59,8 @@ def _momentum_change_and_impulse(cfg):
     end = traj.x_final
     dp = float(momentum(end[q_rows], end[v_rows])) - float(momentum(x0[q_rows], x0[v_rows]))
     assert end[model.index("impulse_ground_x")] == 0.0
-    return dp, end[model.index("impulse_gas_x")] + end[model.index("impulse_ground_x")]
+    v0 = traj.x_ends()[model.index("projectile_velocity"), traj.phase_ends("bore_open")[0]]
+    return dp, end[model.index("impulse_gas_x")] + end[model.index("impulse_ground_x")], v0
 
 
 @pytest.mark.slow
@@ -68,10 +70,14 @@ def test_momentum_balance_over_a_shot_without_horizontal_ground():
     The firing forces between gun and carrier (piston, spring, buffer, stops) are internal pairs;
     the gas force on the barrel is the only external force along X0 (gravity and the wheels'
     normal forces are vertical)."""
-    dp, impulse = _momentum_change_and_impulse(
-        _cfg(SINGLE, ground__k_x_N_m=0.0, ground__c_x_N_s_m=0.0, simulation__duration_s=0.08))
-    assert abs(impulse) > 3.0  # about q v0 + beta omega v0 times cos(15 deg)^2, a real impulse
+    cfg = _cfg(SINGLE, ground__k_x_N_m=0.0, ground__c_x_N_s_m=0.0, simulation__duration_s=0.08)
+    assert cfg.weapon.mechanism.driven_parts_momentum == "inertial"     # the default
+    dp, impulse, v0 = _momentum_change_and_impulse(cfg)
     assert dp == pytest.approx(impulse, rel=5e-3)
+    # the closed cycle's gas momentum, along the bore at rest (issue 17's acceptance: 0.1 %)
+    ib, beta = cfg.weapon.ballistics, cfg.weapon.after_effect.gas_velocity_coefficient
+    aim = math.cos(math.radians(cfg.aim.elevation_deg)) * math.cos(math.radians(cfg.aim.azimuth_deg))
+    assert -dp == pytest.approx((ib.projectile_mass_kg + beta * ib.charge_mass_kg) * v0 * aim, rel=1e-3)
 
 
 @pytest.mark.slow
@@ -81,7 +87,6 @@ def test_reported_recoil_impulse_is_the_momentum_the_robot_gains(rounds, duratio
     the reported impulse of F_sum (every round's, `simulate`'s quadrature) times cos(el) cos(az),
     within 0.5 %. Eq. 23 summed with the reduced-mass reaction reported 3.7 % more (6.270 against
     6.04 N s per round) than the momentum the robot takes."""
-    import math
     cfg = _cfg(SINGLE, ground__k_x_N_m=0.0, ground__c_x_N_s_m=0.0, simulation__duration_s=duration_s,
                firing__rounds=rounds)
     run = simulate(cfg)
@@ -103,7 +108,7 @@ def test_reported_recoil_impulse_is_the_momentum_the_robot_gains(rounds, duratio
 def test_firing_forces_are_internal_except_the_gas_force():
     """A weaker return spring changes the carrier's motion but not the momentum balance:
     internal forces cannot move the system's momentum."""
-    dp, impulse = _momentum_change_and_impulse(
+    dp, impulse, _ = _momentum_change_and_impulse(
         _cfg(SINGLE, ground__k_x_N_m=0.0, ground__c_x_N_s_m=0.0, simulation__duration_s=0.08,
              weapon__mechanism__spring_preload_N=30.0))
     assert dp == pytest.approx(impulse, rel=5e-3)
@@ -137,11 +142,63 @@ def test_momentum_balance_holds_during_the_stroke_with_the_driven_parts():
     np.testing.assert_allclose(total - total[0], impulse, atol=1e-3 * np.max(np.abs(impulse)))
 
 
+@pytest.mark.parametrize("momentum", ["inertial", "relative"])
+def test_with_the_robot_locked_the_carrier_row_is_the_rigid_mounts_blagonravov_equation(momentum):
+    """Every robot coordinate held at rest (velocities and accelerations zero): the bolt row of
+    the coupled Lagrange equations is the rigid mount's M(X) dV/dt + M'(X) V^2 / 2 = F
+    (designopt.model.mechanism.blagonravov_acceleration), at carrier travels across every
+    driven part's engagement window, with the driven parts in either frame: so the weapon's
+    rigid-mount cycle, and its calibration, hold as they are. The inertial parts couple the
+    carrier to the robot's rows (their momentum's cross term), the relative ones do not beyond
+    the carrier's own mass."""
+    from designopt.model import mechanism as mech_model
+    from designopt.model.coupled import driven_parts_energy
+    from designopt.robot_run import build_robot_model
+    cfg = _cfg(SINGLE, weapon__mechanism__driven_parts_momentum=momentum)
+    mech = cfg.weapon.mechanism
+    rm = build_robot_model(cfg)
+    F_carrier = ca.SX.sym("F_carrier")
+    eom = rm.eom(rm.generalized_force(0, F_carrier), T_extra=driven_parts_energy(rm, mech))
+    b = rm.index("bolt")
+    # at rest but for the carrier: the bolt row less gravity (the bench's carrier equation has none)
+    row = ca.Function("row", [rm.q, rm.qdot, F_carrier],
+                      [eom.M[b, b], eom.C_times_qdot[b] + eom.damping[b], ca.jacobian(eom.Q[b], F_carrier),
+                       eom.M[b, :]])
+    X, V = ca.SX.sym("X"), ca.SX.sym("V")
+    bench = ca.Function("bench", [X, V], [mech_model.reduced_mass(X, mech),
+                                          0.5 * mech_model.reduced_mass_slope(X, mech) * V ** 2])
+    q0 = np.zeros(rm.n)
+    coupled_rows = []
+    for travel in np.linspace(-1e-4, 0.11, 23):
+        for speed in (-5.0, 0.7, 6.3):
+            q, qdot = q0.copy(), np.zeros(rm.n)
+            q[b], qdot[b] = travel, speed
+            M_bb, bias, dQ_dF, M_row = (np.asarray(v, dtype=float).ravel() for v in row(q, qdot, 1.0))
+            M_ref, bias_ref = (float(v) for v in bench(travel, speed))
+            assert M_bb[0] == pytest.approx(M_ref, rel=1e-12), travel
+            assert bias[0] == pytest.approx(bias_ref, rel=1e-9, abs=1e-12), (travel, speed)
+            assert dQ_dF[0] == pytest.approx(1.0, rel=1e-12)
+            coupled_rows.append(np.delete(M_row, b))
+    # the robot rows' coupling to the carrier: the carrier alone (relative) or with the sliding parts
+    ratio = np.array([float(mech_model.driven_momentum_ratio(t, mech)) for t in np.linspace(-1e-4, 0.11, 23)])
+    coupling = np.array([np.max(np.abs(r)) for r in coupled_rows]).reshape(23, 3)[:, 0]
+    if momentum == "inertial":
+        assert np.ptp(coupling) > 0.5 * np.ptp(ratio) > 0.01   # follows the engaged parts' m K
+    else:
+        assert np.ptp(coupling) < 1e-12 * np.max(coupling)      # the carrier's mass only
+
+
 @pytest.mark.slow
 def test_idas_and_collocation_agree_with_cvodes_on_the_burst(burst_cvodes):
-    """Acceptance: IDAS and collocation give the same peaks within 1 % for the paper burst."""
+    """Acceptance: IDAS and collocation give the same peaks within 1 % for the paper burst. Each
+    segment ends where the next begins in the time state too: the collocation search once carried
+    states of failed Newton iterations through the front-stop impact, and the lock phase lasted
+    3.37 ms of integration for 3 ms of time (roll 1.3 % off in round 3)."""
     for method in ("idas", "collocation"):
         other = simulate(_cfg(BURST, simulation__duration_s=0.3, integration__method=method))
+        segments = other.traj.segments
+        for seg, nxt in zip(segments[:-1], segments[1:]):
+            assert nxt.t_start - seg.t_start == pytest.approx(seg.duration, rel=1e-9, abs=1e-12), (method, seg.phase)
         for name in PEAKS:
             assert other.metrics[name] == pytest.approx(burst_cvodes.metrics[name], rel=1e-2), (method, name)
         np.testing.assert_allclose(other.metrics["muzzle_elevation_error_rad"],

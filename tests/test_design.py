@@ -101,6 +101,25 @@ def test_optimize_command_reports_a_non_converged_run_and_keeps_the_last_iterate
     last = load_config(out / "optimized.yaml")[0]
     assert last.robot.mount.damping_N_s_m == pytest.approx(summary["design"]["robot.mount.damping_N_s_m"]["final"])
     assert (out / "report.md").exists() and (out / "pitch_x.png").read_bytes()[:4] == b"\x89PNG"
+    # --json: stdout is the summary and nothing else; progress in physical terms went to stderr
+    assert json.loads(r.stdout)["objective_final"] == summary["objective_final"]
+    assert "iter   0  objective 1.00000 (1 = start)" in r.stderr and "iter   1  objective" in r.stderr
+    assert "mount.damping_N_s_m 500" in r.stderr and "Ipopt" not in r.stderr + r.stdout
+    assert "This is Ipopt" in (out / "ipopt.log").read_text()
+    # history.csv: a row per iteration (0 is the start), the design in SI at each
+    import csv
+    with open(out / "history.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [float(r["iteration"]) for r in rows] == [0.0, 1.0]
+    assert float(rows[0]["objective"]) == pytest.approx(summary["objective_initial"], rel=1e-9)
+    assert float(rows[0]["robot.mount.damping_N_s_m"]) == 500.0
+    assert float(rows[-1]["robot.mount.damping_N_s_m"]) == pytest.approx(
+        summary["design"]["robot.mount.damping_N_s_m"]["final"], rel=1e-12)
+    assert float(rows[0]["pitch_over_reference"]) == pytest.approx(1.0, rel=1e-9)
+    # the wheel-load margin is the scaled lowest load above the required margin
+    margin = float(rows[0]["margin_wheel_load"])
+    assert 0 < margin < 1 and "margin_droop_stop" in rows[0]
+    assert (out / "convergence.png").read_bytes()[:4] == b"\x89PNG"
     # round trip: `designopt simulate optimized.yaml` reproduces every optimized metric to 0.1 %
     assert main(["simulate", str(out / "optimized.yaml"), "--out", str(tmp_path / "again"), "--json"]) == 0
     again = json.loads((tmp_path / "again" / "summary.json").read_text())

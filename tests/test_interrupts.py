@@ -43,7 +43,8 @@ SMALL_DESIGN = (SMALL.replace("robot: {{", "robot: {{suspension: {{front: {{hub_
                 + "  weights: {{pitch: 1.0, x: 1.0}}\n  max_iter: 200\n  tol: 1.0e-12\n")
 assert SMALL_DESIGN.count("hub_mass_kg: null") == 2 and SMALL_DESIGN.count("integration:") == 1, SMALL_DESIGN
 #: an IPOPT iteration line after the start's (iteration 1 or later): IPOPT is iterating
-ITERATING = re.compile(r"^\s*[1-9]\d*\s+-?\d\.\d+e[-+]\d+\s")
+#: designopt's progress line of an IPOPT iteration after the start (stderr)
+ITERATING = re.compile(r"^iter\s+[1-9]\d*\s+objective ")
 #: seconds a signalled run may take to exit (the brief: a second or two; a loaded 2-core machine)
 STOP_S = 6.0
 #: the cheapest Pareto study whose points run in worker processes: test_pareto's damper trade-off
@@ -110,16 +111,17 @@ def test_ctrl_c_while_ipopt_iterates_stops_at_once_and_saves_the_last_iterate(tm
     out = tmp_path / "run"
     proc = start("optimize", cfg, "--out", out, cwd=tmp_path)
     seen = []
-    for line in proc.stdout:   # IPOPT's log (echoed without --json)
+    for line in proc.stderr:   # designopt's progress, a line per IPOPT iteration
         seen.append(line)
         if ITERATING.match(line):
             break
     else:
-        pytest.fail(f"IPOPT never iterated: exit {proc.wait()}\n{''.join(seen)}\n{proc.stderr.read()}")
+        pytest.fail(f"IPOPT never iterated: exit {proc.wait()}\n{''.join(seen)}\n{proc.stdout.read()}")
     status, seconds, _, stderr = stop(proc, signal.SIGINT)
     assert status == 130, stderr
     assert seconds < STOP_S
-    line = assert_one_line(stderr)
+    # an iteration that ended before the signal may still print its progress line
+    line = assert_one_line("\n".join(x for x in stderr.splitlines() if not x.startswith("iter ")))
     resume = out / "last_iterate.yaml"
     assert "SIGINT" in line and f"designopt optimize {resume}" in line
     summary = assert_complete(out)

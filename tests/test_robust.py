@@ -211,8 +211,13 @@ def test_wheel_load_minimum_derivatives_match_differences(nlp_differences):
     names, _, J, central, forward, backward = nlp_differences
     scale = np.max(np.abs(central))
     rows = [i for i, n in enumerate(names) if "_load_min_N" in n]
+    # a least load is a minimum over time: where its time moves to another local minimum within
+    # +-h, the central difference mixes two branches, and the exact derivative is the active
+    # branch's, which the one-sided difference on that side measures. With the driven parts
+    # inertial the stiff ground's front-left and rear loads sit at such a switch (2026-12-21: AD
+    # -0.0238, backward -0.0233, forward -0.0214; rear AD 0.00343, backward 0.00358, forward 0.00505)
     bad = [(names[i], J[i], central[i], forward[i], backward[i]) for i in rows
-           if not _close(J[i], central[i], scale)]
+           if not any(_close(J[i], fd[i], scale) for fd in (central, forward, backward))]
     assert not bad, bad
 
 

@@ -115,6 +115,16 @@ def test_hubs_heavier_than_the_platform_are_refused(capsys):
     refused(status, err, "robot.bodies.platform.mass_kg", "hub masses")
 
 
+def test_a_gun_body_lighter_than_its_inertial_driven_parts_is_refused(capsys):
+    """Their mass is part of body 4: a lighter gun body would make the kinetic energy indefinite
+    (the fuzz found a 3 g gun body failing in the mass matrix's Cholesky factorization)."""
+    status, _, err = run(capsys, "check", SINGLE, "--set", "robot.bodies.gun_body.mass_kg=0.1")
+    refused(status, err, "robot.bodies.gun_body.mass_kg", "0.152 kg")
+    status, _, err = run(capsys, "check", SINGLE, "--set", "robot.bodies.gun_body.mass_kg=0.1",
+                         "--set", "weapon.mechanism.driven_parts_momentum=relative")
+    assert status == 0, err
+
+
 # ----------------------------------------------------------------------------- YAML bombs, output directories
 
 

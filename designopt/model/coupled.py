@@ -14,7 +14,9 @@ so the force on the robot, F_sum of eq. 23, emerges from the coupled equations r
 imposed. The driven parts' reduced masses enter as the kinetic energy (M(X) - m_5) V^2 / 2 on
 ``bolt`` (Blagonravov's reduced mass, relative to the gun) plus their momentum's cross term with
 the gun's motion, v_G . v_rel sum m_i K_i (designopt.model.mechanism.driven_momentum_ratio), so
-that they move with the robot in the inertial frame; the carrier itself is body 5 of the robot. Lagrange's equations (eq. 1) of T, Pi, D and Q are formed symbolically by
+that they move with the robot in the inertial frame (``driven_parts_momentum: inertial``, the
+default; ``relative`` drops the cross term, the paper's form); the carrier itself is body 5 of
+the robot. Lagrange's equations (eq. 1) of T, Pi, D and Q are formed symbolically by
 designopt.model.lagrange; qddot = M^-1 (Q - bias) (eq. 11).
 
 State x = [t, w (weapon), q, qdot, impulse of the external gas force along X0 (N s),

@@ -70,10 +70,11 @@ class Mechanism:
     friction_speed_m_s: float = param(unit="m/s", doc="speed over which friction is smoothed", default=0.05, gt=0, le=10)
     smoothing_m: float = param(unit="m", doc="travel over which a driven part engages", default=5e-4, gt=0, le=0.01)
     driven_parts_momentum: Literal["inertial", "relative"] = param(
-        doc="relative: only the driven parts' kinetic energy relative to the gun (Blagonravov's reduced mass "
-            "alone, the paper's Section 2.1 form: the parts neither feel nor pass on the robot's motion); "
-            "inertial: they move with the robot in the inertial frame (their momentum's cross term with the gun's "
-            "motion, driven_momentum_ratio; shooting transcription only)", default="relative")
+        doc="inertial: the driven parts move with the robot in the inertial frame (their momentum's cross term "
+            "with the gun's motion, driven_momentum_ratio); relative: only their kinetic energy relative to the "
+            "gun (Blagonravov's reduced mass alone, the paper's Section 2.1 form: on a moving robot the parts "
+            "neither feel nor pass on its motion). Both give the same cycle on a rigid mount",
+        default="inertial")
     lock_time_s: float = param(unit="s", doc="automatic fire: from the carrier in battery to the next ignition "
                                              "(locking, hammer fall, primer)", gt=0, le=0.05)
 

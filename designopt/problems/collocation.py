@@ -35,13 +35,19 @@ mount.travel_m (or design.constraints.mount_travel_max_m, if smaller). A design 
 There the stop terms vanish identically, but their second derivatives are 0 * inf = NaN, so NaN
 is read as 0 in the Hessian.
 
+The driven parts' energy is the coupled model's (designopt.model.coupled.driven_parts_energy):
+with ``driven_parts_momentum: inertial`` their momentum m_i K_i V enters ``M_rb`` while each part
+is engaged, so ``v_r`` also changes where the carrier crosses an engagement window's edge.
+
 The transcription
 -----------------
 Radau collocation of ``design.collocation.degree`` points. Element boundaries sit at every event
 of the reference. Elements are ``shot_element_s`` long from each ignition until the gas force has
-fallen to 1e-3 of its value at the muzzle (Bravin's law, ln(1e3) / b after exit), and inside the
-carrier's impacts (the buffer contact; battery to the end of the lock time). They are
-``element_s`` long elsewhere. The prescribed signals at the collocation times come from
+fallen to 1e-3 of its value at the muzzle (Bravin's law, ln(1e3) / b after exit), inside the
+carrier's impacts (the buffer contact; battery to the end of the lock time) and, with inertial
+driven parts, while the carrier is within 3 smoothing widths of a sliding part's engagement edge
+(on the single-shot test case this took the reduced model's largest metric error from 8e-4 to
+1.7e-4). They are ``element_s`` long elsewhere. The prescribed signals at the collocation times come from
 integrating each reference segment again from its start state with CVODES at tight tolerances
 (rtol 1e-10, the phase's step bound), not from interpolating samples.
 
@@ -79,7 +85,9 @@ counts.
 
 Outer passes: solve, simulate the full coupled model at the optimum, rebuild the forcing and the
 mesh from it, and solve again from the new reference. Stop after refresh_max passes, or once no
-design variable moves more than refresh_tol relative to its scale. A pass moves each variable at
+design variable moves more than refresh_tol relative to its scale (a fixed point, whether or not
+the full model's merit of that small a step improved: at that scale it changes by the
+integration's noise, about rtol; the current design is kept). A pass moves each variable at
 most a trust radius: a positive one by a factor 1 + r, another by r times its scale, with
 r = 0.25 to begin with. A step is kept only if the full model's merit (its objective plus 10
 times its largest relative constraint violation) did not get worse. Otherwise the pass is undone
@@ -267,12 +275,24 @@ def mesh(run, cfg: Config) -> np.ndarray:
     for k in traj.phase_ends("return"):
         t_batt = segments[k].t_start + segments[k].duration
         windows.append((t_batt, t_batt + lock))
-    # the rear buffer: from the sample before the carrier reaches it to the one after it leaves
+    mech = cfg.weapon.mechanism
     bolt = traj.x[model.index("bolt")]
-    inside = np.nonzero(bolt > cfg.weapon.mechanism.buffer_travel_m)[0]
-    if inside.size:
+
+    def while_true(mask):
+        """From the sample before each run of ``mask`` to the one after it."""
+        inside = np.nonzero(mask)[0]
+        if not inside.size:
+            return []
         runs = np.split(inside, np.nonzero(np.diff(inside) > 1)[0] + 1)
-        windows += [(traj.t[max(r[0] - 1, 0)], traj.t[min(r[-1] + 1, traj.t.size - 1)]) for r in runs]
+        return [(traj.t[max(r[0] - 1, 0)], traj.t[min(r[-1] + 1, traj.t.size - 1)]) for r in runs]
+    windows += while_true(bolt > mech.buffer_travel_m)     # the rear buffer
+    if mech.driven_parts_momentum == "inertial":
+        # a sliding part's momentum m K V engages over a few smoothing widths of travel, at the
+        # carrier's full speed: the robot's velocities change there within about 0.1 ms
+        for part in mech.driven_parts:
+            if part.motion == "translation":
+                for edge in (part.engaged_from_m, part.engaged_to_m):
+                    windows += while_true(np.abs(bolt - edge) < 3 * mech.smoothing_m)
     h_fine, h_coarse = opts.shot_element_s, opts.element_s
     cuts = {e for w in windows for e in w
             if 0 < e < duration and min(abs(e - b) for b in breaks) > 0.25 * h_fine}
@@ -757,8 +777,13 @@ def point_functions(red: ReducedRobot, sc: Scales, scale, *, travel=None, sinkag
 
 
 def solve_collocation(cfg: Config, paths, *, theta0, scale, lower, upper, norm: dict, weights: dict,
-                      echo=True, log_file=None) -> CollocationResult:
-    """Design optimization by direct collocation of the reduced robot, refreshed from the full model."""
+                      echo=True, log_file=None, notice=None) -> CollocationResult:
+    """Design optimization by direct collocation of the reduced robot, refreshed from the full model.
+
+    ``echo``: IPOPT's tables on stdout; ``notice``: where each pass's line goes (default: stdout
+    if ``echo``)."""
+    if notice is None:
+        notice = print if echo else (lambda line: None)
     design = cfg.design
     cons = design.constraints
     if cons.natural_frequency_min_Hz is not None or cons.natural_frequency_max_Hz is not None:
@@ -841,12 +866,17 @@ def solve_collocation(cfg: Config, paths, *, theta0, scale, lower, upper, norm: 
                         "violation_full": violation_new, "status": stats["return_status"],
                         "iterations": int(stats["iter_count"]), "n_variables": tr.n_z, "move": move,
                         "trust_radius": trust, "kept": bool(keep)})
-        if echo:
-            print(f"collocation pass {k}: {tr.n_z} variables, {tr.nlp.n_g} constraints, {stats['return_status']} "
-                  f"after {stats['iter_count']} iterations; objective {J_reduced:.6g} (full model {J_new:.6g}), "
-                  f"design moved {move:.3g} (trust radius {trust:.3g}){'' if keep else ', step rejected'}")
+        notice(f"collocation pass {k}: {tr.n_z} variables, {tr.nlp.n_g} constraints, {stats['return_status']} "
+               f"after {stats['iter_count']} iterations; objective {J_reduced:.6g} (full model {J_new:.6g}), "
+               f"design moved {move:.3g} (trust radius {trust:.3g}){'' if keep else ', step rejected'}")
         # the trust radius follows how well the reduced model predicted the full one's change
         predicted, mismatch = abs(J - J_reduced), abs(J_reduced - J_new)
+        if not keep and accepted is not None and move <= opts.refresh_tol and not bound:
+            # a fixed point: with the current design's forcing the reduced model stays within
+            # refresh_tol of it; the full merit of so small a step differs by the integration's
+            # noise (about rtol), which must not reject it pass after pass. The current design stays
+            converged = True
+            break
         if not keep:
             trust *= 0.25
             continue

@@ -62,6 +62,7 @@ from designopt.model import dispersion
 from designopt.model import robot as robot_model
 from designopt.problems.design import COMPRESSIONS, TRACKED, WHEEL_LOADS, DesignModel
 from designopt.problems.parameters import MODEL_SECTIONS, NOT_DIFFERENTIABLE, NUMERICAL
+from designopt.problems.progress import IterationRecorder
 from designopt.robot_run import require_standing
 from designopt.schema import ConfigError, get_path, out_of_range, replace_path
 from designopt.workers import watch_args
@@ -132,10 +133,6 @@ def check_design(cfg: Config, file: str) -> None:
         raise ConfigError(file, "design.constraints.mount_return_max_m", limits.mount_return_max_m,
                           "null with collocation", reason="the mount's return before each round is constrained in "
                                                           "the shooting transcription only")
-    if cfg.design.transcription == "collocation" and cfg.weapon.mechanism.driven_parts_momentum == "inertial":
-        raise ConfigError(file, "weapon.mechanism.driven_parts_momentum", "inertial", "relative with collocation",
-                          reason="the collocation's reduced model prescribes the carrier's travel and does not "
-                                 "transcribe the driven parts' momentum yet; use design.transcription: shooting")
     if cfg.design.scenarios:
         from designopt.problems.robust import check_scenarios
         check_scenarios(cfg, file)
@@ -495,10 +492,11 @@ class DesignProblem:
         theta = s * self.scale
         m = self.F(theta)
         idx = {n: i for i, n in enumerate(self.names)}
-        g, lbg, ubg = [], [], []
+        g, lbg, ubg, labels = [], [], [], []
 
-        def add(expr, lo, hi):
-            g.append(expr); lbg.append(lo); ubg.append(hi)
+        def add(expr, lo, hi, label=None):
+            """Rows ``lo <= expr <= hi``; ``label`` names a constraint group (None: an objective epigraph)."""
+            g.append(expr); lbg.append(lo); ubg.append(hi); labels.append(label)
 
         term = {}
         for k, t in enumerate(peak_terms):
@@ -527,47 +525,57 @@ class DesignProblem:
             term["dispersion_mean_radius"] = (1e3 * m[idx["dispersion_mean_radius_m"]]
                                               / self.norm["dispersion_mean_radius"])
         for w in WHEEL_LOADS:
-            add(m[idx[f"{w}_min_N"]] / self.load_scale, design.wheel_load_margin_N / self.load_scale, np.inf)
+            add(m[idx[f"{w}_min_N"]] / self.load_scale, design.wheel_load_margin_N / self.load_scale, np.inf,
+                "wheel_load")
         for c in self.dm.droop:   # no droop stop contact: every unit stays compressed (scaled by 1 mm)
-            add(m[idx[f"{c}_min_m"]] / _DROOP_SCALE_M, 0.0, np.inf)
+            add(m[idx[f"{c}_min_m"]] / _DROOP_SCALE_M, 0.0, np.inf, "droop_stop")
         if limits.recoil_travel_max_m is not None:
             for side in ("above", "below"):
-                add(m[idx[f"recoil_{side}"]] / limits.recoil_travel_max_m, -np.inf, 1.0)
+                add(m[idx[f"recoil_{side}"]] / limits.recoil_travel_max_m, -np.inf, 1.0, "recoil_travel")
         mount_limit = self.mount_travel_limit()
         if mount_limit is not None:   # from the free position both ways, on the located extrema (exact)
             rest = m[idx["recoil_rest_m"]]
-            add((rest + m[idx["recoil_above"]]) / mount_limit, -np.inf, 1.0)
-            add((m[idx["recoil_below"]] - rest) / mount_limit, -np.inf, 1.0)
+            add((rest + m[idx["recoil_above"]]) / mount_limit, -np.inf, 1.0, "mount_travel")
+            add((m[idx["recoil_below"]] - rest) / mount_limit, -np.inf, 1.0, "mount_travel")
         if limits.mount_return_max_m is not None and self.rounds > 1:
             back = ca.vertcat(*[m[idx[f"recoil_at_next_round_m_{k}"]] for k in range(self.rounds - 1)])
-            add(back / limits.mount_return_max_m, -1.0, 1.0)
+            add(back / limits.mount_return_max_m, -1.0, 1.0, "mount_return")
         if limits.suspension_travel_max_m is not None:
             for c in COMPRESSIONS:
                 for side in ("above", "below"):
-                    add(m[idx[f"{c}_{side}"]] / limits.suspension_travel_max_m, -np.inf, 1.0)
+                    add(m[idx[f"{c}_{side}"]] / limits.suspension_travel_max_m, -np.inf, 1.0, "suspension_travel")
         if limits.static_sinkage_max_m is not None:
             for w in robot_model.WHEELS:
-                add(m[idx[f"{w}_sinkage_m"]] / limits.static_sinkage_max_m, -np.inf, 1.0)
+                add(m[idx[f"{w}_sinkage_m"]] / limits.static_sinkage_max_m, -np.inf, 1.0, "static_sinkage")
         if self.freq is not None:
             f_lo, f_hi = limits.natural_frequency_min_Hz, limits.natural_frequency_max_Hz
             ref = f_lo if f_lo is not None else f_hi
-            add(self.freq(theta) / ref, (f_lo or 0.0) / ref, (f_hi or np.inf) / ref)
+            add(self.freq(theta) / ref, (f_lo or 0.0) / ref, (f_hi or np.inf) / ref, "natural_frequency")
         # epsilon constraints (Pareto studies): a term's value at most a given one
         for t, limit in term_limits.items():
-            add(term[t] * self.norm[t] / limit, -np.inf, 1.0)
+            add(term[t] * self.norm[t] / limit, -np.inf, 1.0, f"{t}_limit")
         f = sum(w * term[t] for t, w in self.weights.items())
         lbg = np.concatenate([np.atleast_1d(np.broadcast_to(v, (e.numel(),))) for v, e in zip(lbg, g)])
         ubg = np.concatenate([np.atleast_1d(np.broadcast_to(v, (e.numel(),))) for v, e in zip(ubg, g)])
+        rows = np.cumsum([0] + [e.numel() for e in g])
+        groups = {}
+        for k, label in enumerate(labels):
+            if label is not None:
+                groups.setdefault(label, []).extend(range(rows[k], rows[k + 1]))
+        self.constraint_groups = {name: np.array(r) for name, r in groups.items()}
         return {"x": ca.vertcat(s, tau), "f": f, "g": ca.vertcat(*g)}, lbg, ubg, peak_terms
 
     def _tau_start(self, start: dict, peak_terms) -> np.ndarray:
         """Starting values of the epigraph variables: each peak term's value at the start."""
         return np.array([term_value(start, t) / self.norm[t] for t in peak_terms])
 
-    def solve(self, theta_start=None, *, term_limits=None, echo=True, log_file=None) -> StartResult:
+    def solve(self, theta_start=None, *, term_limits=None, echo=True, log_file=None, progress=()) -> StartResult:
         """One IPOPT run of the shooting NLP from ``theta_start`` (default: the configured start).
 
         ``term_limits``: term -> largest value (the term's own unit), for epsilon-constraint studies.
+        ``echo``: IPOPT's own table on stdout (its log file gets it anyway); ``progress``: sinks of
+        each iteration's row in physical terms (designopt.problems.progress); ``self.iteration_log``
+        holds the recorder of the last solve.
         """
         design = self.cfg.design
         term_limits = dict(term_limits or {})
@@ -587,8 +595,13 @@ class DesignProblem:
         tau0 = self._tau_start(start, peak_terms)
         x0, n = np.concatenate([theta_start / self.scale, tau0]), len(self.paths)
         # the last iterate, for an interrupted solve to be continued from (interrupts.RunInterrupted)
-        last = interrupts.LastIterate("design_iterate", x0, lbg.size,
-                                      decode=lambda x: np.clip(x[:n] * self.scale, self.lower, self.upper))
+        decode = lambda x: np.clip(x[:n] * self.scale, self.lower, self.upper)   # noqa: E731
+        labels = [t if isinstance(t, str) else (f"{t[0]}.{t[1]}" if t[0] is not None else t[1]) for t in peak_terms]
+        self.iteration_log = IterationRecorder(
+            self.paths, decode, lbg, ubg, self.constraint_groups, {t: n + k for k, t in enumerate(labels)},
+            design.max_iter, reference="reference design" if design.reference is not None else "start",
+            sinks=list(progress))
+        last = interrupts.LastIterate("design_iterate", x0, lbg.size, decode=decode, on_iteration=self.iteration_log)
         solver = ca.nlpsol("design", "ipopt", nlp, {"ipopt": opts, "print_time": False, "iteration_callback": last})
         t0 = time.perf_counter()
         sol = interrupts.solve_or_interrupt(
@@ -662,9 +675,9 @@ def _solve_in_worker(cfg: Config, norm: dict, theta_start, log_file) -> StartRes
                            feasible=False, error=f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}")
 
 
-def _run_starts(problem: DesignProblem, points: np.ndarray, *, echo, log_dir, say) -> list[StartResult]:
-    """The multi-start runs: the first in this process (IPOPT's log on the terminal if ``echo``),
-    the rest in worker processes."""
+def _run_starts(problem: DesignProblem, points: np.ndarray, *, echo, log_dir, say, progress=()) -> list[StartResult]:
+    """The multi-start runs: the first in this process (IPOPT's log on the terminal if ``echo``,
+    its iterations to the ``progress`` sinks), the rest in worker processes."""
     ms = problem.cfg.design.multistart
     workers = ms.workers or os.cpu_count() or 1
     log = (lambda k: None) if log_dir is None else (
@@ -673,7 +686,8 @@ def _run_starts(problem: DesignProblem, points: np.ndarray, *, echo, log_dir, sa
     if len(points) == 1 or workers == 1:
         try:
             for k, pt in enumerate(points):
-                results[k] = problem.solve(pt, echo=echo and k == 0, log_file=log(k))
+                results[k] = problem.solve(pt, echo=echo and k == 0, log_file=log(k),
+                                           progress=progress if k == 0 else ())
                 say(f"start {k + 1}/{len(points)}: {results[k].status}, objective {results[k].objective:.5g}")
         except KeyboardInterrupt as err:
             raise _interrupted_starts(err, {}, results, points) from None
@@ -726,9 +740,11 @@ def _interrupted_starts(err, futures: dict, results: list, points: np.ndarray) -
     return interrupts.RunInterrupted(err.signum, theta, iterations, objective)
 
 
-def optimize(cfg: Config, *, log_file=None, echo=True, say=print) -> DesignResult:
+def optimize(cfg: Config, *, log_file=None, echo=True, say=print, progress=(), notice=None) -> DesignResult:
     """Solve the design problem of ``cfg`` (its transcription, its starts); the best start wins:
-    lowest objective among converged feasible starts, else among feasible ones, else all."""
+    lowest objective among converged feasible starts, else among feasible ones, else all.
+    ``progress``: sinks of the first start's iterations (shooting; designopt.problems.progress);
+    ``notice``: where the collocation's pass lines go (default: stdout if ``echo``)."""
     problem = design_problem(cfg)
     design = cfg.design
     t0 = time.perf_counter()
@@ -737,7 +753,7 @@ def optimize(cfg: Config, *, log_file=None, echo=True, say=print) -> DesignResul
         from designopt.problems.collocation import solve_collocation
         col = solve_collocation(cfg, problem.paths, theta0=problem.theta0, scale=problem.scale, lower=problem.lower,
                                 upper=problem.upper, norm=problem.norm, weights=problem.weights, echo=echo,
-                                log_file=log_file)
+                                log_file=log_file, notice=notice)
         final = problem.evaluate(col.theta)
         best = StartResult(start=problem.theta0, theta=col.theta, objective=problem.objective(final),
                            status=col.status, success=col.success, iterations=col.iterations,
@@ -751,7 +767,7 @@ def optimize(cfg: Config, *, log_file=None, echo=True, say=print) -> DesignResul
             if design.multistart.starts > 1 else problem.theta0[None, :]
         log_dir = None if log_file is None else log_file.parent
         starts = _run_starts(problem, points, echo=echo, log_dir=log_dir,
-                             say=say if design.multistart.starts > 1 else (lambda *_: None))
+                             say=say if design.multistart.starts > 1 else (lambda *_: None), progress=progress)
         ranked = ([r for r in starts if r.success and r.feasible] or [r for r in starts if r.feasible]
                   or [r for r in starts if np.isfinite(r.objective)] or starts)
         best = min(ranked, key=lambda r: r.objective if np.isfinite(r.objective) else np.inf)

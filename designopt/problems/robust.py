@@ -129,12 +129,15 @@ class RobustDesignProblem(DesignProblem):
             raise ValueError("term limits (epsilon-constraint studies) are not supported with design.scenarios")
         s = ca.MX.sym("s", len(self.paths))
         x, objectives, g, lbg, ubg, extra = [s], [], [], [], [], []
+        self.constraint_groups, offset = {}, 0
         for name, p in self.scenarios.items():
             nlp, lb, ub, peak_terms = p._nlp({})
             tau = ca.MX.sym(f"tau_{name}", len(peak_terms))
             f_s, g_s = ca.Function(f"nlp_{name}", [nlp["x"]], [nlp["f"], nlp["g"]])(ca.vertcat(s, tau))
             x.append(tau); objectives.append(f_s); g.append(g_s); lbg.append(lb); ubg.append(ub)
             extra += [(name, t) for t in peak_terms]
+            self.constraint_groups.update({f"{name}.{k}": rows + offset for k, rows in p.constraint_groups.items()})
+            offset += lb.size
         if self.mode == "worst":
             t = ca.MX.sym("t")
             x.append(t); extra.append((None, "worst"))

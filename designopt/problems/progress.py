@@ -1,0 +1,94 @@
+"""IPOPT's iterations in physical terms: one row per iteration, a progress line, and what to plot.
+
+An ``IterationRecorder`` is the nlpsol iteration callback's listener
+(designopt.interrupts.LastIterate ``on_iteration``). From IPOPT's iterate (x, f, g) alone, no
+extra model evaluation, it makes a row: the iteration, the elapsed time, the objective (the
+weights' mean of each term over its reference value, so 1 is the reference design or the start),
+the largest constraint violation, each peak term's epigraph value (over its reference value: at a
+converged point the term itself, before that an upper bound of it), the worst margin of every
+constraint group (in the group's scaled units: 0.1 is 10 % of a limit away from it, negative is
+violated) and every design variable in SI units (its key path). The rows go to ``sinks``
+(history.csv, the progress line on stderr); a sink that fails is dropped with one warning, so a
+full disk never stops an optimization.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+
+@dataclass
+class IterationRecorder:
+    paths: list                      # design variable key paths
+    decode: Callable                 # NLP x -> design values (SI)
+    lbg: np.ndarray
+    ubg: np.ndarray
+    groups: dict                     # constraint group name -> its rows of g
+    epigraphs: dict                  # peak term -> its index in x
+    max_iter: int
+    reference: str = "start"         # what objective 1 is
+    sinks: list = field(default_factory=list)   # callables (recorder, row)
+    rows: list = field(default_factory=list)
+    t0: float = field(default_factory=time.perf_counter)
+
+    @property
+    def columns(self) -> list[str]:
+        return (["iteration", "elapsed_s", "objective", "constraint_violation"]
+                + [f"{t}_over_reference" for t in self.epigraphs]
+                + [f"margin_{g}" for g in self.groups] + list(self.paths))
+
+    def __call__(self, k: int, x, f: float, g) -> None:
+        x, g = np.asarray(x, dtype=float), np.asarray(g, dtype=float)
+        below, above = self.lbg - g, g - self.ubg
+        violation = float(np.max(np.maximum(np.maximum(below, above), 0.0), initial=0.0))
+        margin = np.minimum(g - self.lbg, self.ubg - g)     # +inf for a free side
+        row = {"iteration": int(k), "elapsed_s": time.perf_counter() - self.t0, "objective": float(f),
+               "constraint_violation": violation}
+        row.update({f"{t}_over_reference": float(x[i]) for t, i in self.epigraphs.items()})
+        row.update({f"margin_{name}": float(np.min(margin[rows])) for name, rows in self.groups.items()})
+        row.update(zip(self.paths, (float(v) for v in np.asarray(self.decode(x)).ravel())))
+        self.rows.append(row)
+        for sink in list(self.sinks):
+            try:
+                sink(self, row)
+            except Exception as err:   # noqa: BLE001 - a report must not stop the solve
+                self.sinks.remove(sink)
+                print(f"designopt: warning: iteration output stopped ({type(err).__name__}: {err})", file=sys.stderr)
+
+    def line(self, row: dict) -> str:
+        """One line: iteration, objective, violation, the design values, elapsed and ETA."""
+        k, elapsed = row["iteration"], row["elapsed_s"]
+        design = "  ".join(f"{_short(p)} {_sig(row[p])}" for p in self.paths)
+        eta = "" if k == 0 else f", at most {_duration(elapsed / k * (self.max_iter - k))} more (max_iter {self.max_iter})"
+        return (f"iter {k:3d}  objective {row['objective']:.5f} (1 = {self.reference})  "
+                f"violation {row['constraint_violation']:.1e}  {design}  [{_duration(elapsed)}{eta}]")
+
+
+def _short(path: str) -> str:
+    """The last two parts of a key path (``front.stiffness_N_m``)."""
+    return ".".join(path.split(".")[-2:])
+
+
+def _sig(value: float, digits: int = 4) -> str:
+    return f"{value:.{digits}g}" if math.isfinite(value) else str(value)
+
+
+def _duration(seconds: float) -> str:
+    return f"{seconds:.0f} s" if seconds < 120 else f"{seconds / 60:.1f} min"
+
+
+def printer(stream=None) -> Callable:
+    """A sink printing the progress line of each iteration to ``stream`` (stderr)."""
+    def sink(recorder: IterationRecorder, row: dict) -> None:
+        print(recorder.line(row), file=stream or sys.stderr, flush=True)
+    return sink
+
+
+def notice(line: str) -> None:
+    """A one-line notice of what a long job is doing (stderr: --json stdout stays clean)."""
+    print(line, file=sys.stderr, flush=True)
