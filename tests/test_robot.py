@@ -275,6 +275,35 @@ def test_hub_masses_are_carved_out_of_the_platform(paper):
     np.testing.assert_allclose(mass["hubs"], mass["bare"], rtol=1e-12, atol=1e-12)
 
 
+def test_platform_plus_hubs_is_table_2s_body_1_about_o1(paper):
+    """Issue 17's acceptance: the carved-out platform (designopt.model.robot.sprung_platform)
+    plus its hubs as point masses at their stations has Table 2's mass, first moment and inertia
+    tensor about O1, to 1e-12 (parallel-axis theorem both ways)."""
+    from designopt.model.robot import UNITS, hub_positions, sprung_platform
+    robot, _ = paper
+    table = robot.bodies.platform
+
+    def about_o1(mass, r, inertia_cg):
+        r = np.asarray(r, dtype=float).ravel()
+        return np.asarray(inertia_cg, dtype=float) + mass * (r @ r * np.eye(3) - np.outer(r, r))
+    m_p, cg_p, J_p = (np.asarray(ca.evalf(v), dtype=float) for v in sprung_platform(robot))
+    m_p = m_p.item()
+    units = {"front_left": robot.suspension.front, "front_right": robot.suspension.front,
+             "rear": robot.suspension.rear}
+    at = hub_positions(robot.geometry)
+    hubs = [(units[u].hub_mass_kg, np.asarray(ca.evalf(at[u]), dtype=float).ravel()) for u in UNITS]
+    assert all(m > 0 for m, _ in hubs)   # the paper config's hubs are real masses
+    mass = m_p + sum(m for m, _ in hubs)
+    first = m_p * cg_p.ravel() + sum(m * r for m, r in hubs)
+    inertia = about_o1(m_p, cg_p, J_p) + sum(about_o1(m, r, np.zeros((3, 3))) for m, r in hubs)
+    cg = np.array(table.cg_m)
+    table_inertia = about_o1(table.mass_kg, cg, np.diag([table.Jx_kg_m2, table.Jy_kg_m2, table.Jz_kg_m2]))
+    assert mass == pytest.approx(table.mass_kg, rel=1e-12)
+    np.testing.assert_allclose(first, table.mass_kg * cg, rtol=1e-12, atol=1e-12 * table.mass_kg)
+    np.testing.assert_allclose(inertia, table_inertia, rtol=1e-12, atol=1e-12 * np.max(table_inertia))
+    assert m_p < table.mass_kg - 10   # the 13 kg of hubs left the platform
+
+
 def test_massless_and_massive_hubs_agree_in_stiffness(paper):
     """Light hubs (10 g a wheel) give the same statics and rigid-body frequencies as the massless split."""
     robot, ground = paper
