@@ -452,7 +452,16 @@ def load_config(path, overrides=()) -> tuple[Config, dict]:
     data = load_yaml(path)
     if overrides:
         data = apply_overrides(data, list(overrides))
-    cfg = bind(Config, data, file=str(path))
+    try:
+        cfg = bind(Config, data, file=str(path))
+    except ConfigError as err:
+        # a value an override set (or one under it, or the section it names) is the override's
+        # mistake, not the file's
+        for text in reversed(list(overrides)):
+            key = text.partition("=")[0].strip()
+            if err.key and (err.key == key or err.key.startswith(key + ".") or key.startswith(err.key + ".")):
+                raise ConfigError(f"{path} with --set {text}", err.key, err.value, err.expected, err.reason) from None
+        raise
     return cfg, to_plain(cfg)
 
 

@@ -281,7 +281,9 @@ def test_bad_config_file_is_rejected(mode, tmp_path, mutate, needles):
 @pytest.mark.parametrize("mode, args, needles", case_params(SET_CASES))
 def test_bad_override_is_rejected(mode, tmp_path, args, needles):
     copy_with_bases(WEAPON_CFG, tmp_path)
-    file = "--set: " if needles[0] == "--set" else f"{WEAPON_CFG.name}: "
+    # a value the override set is the override's mistake: the message names it beside the file
+    override = f"firing.rounds={args[1]}" if args[0] == "--rounds" else args[-1]   # --rounds N is that --set
+    file = "--set: " if needles[0] == "--set" else f"{WEAPON_CFG.name} with --set {override}: "
     check_rejected(run_bad(mode, tmp_path, "weapon", WEAPON_CFG.name, *args), file, needles)
 
 
@@ -289,8 +291,8 @@ def test_bad_override_on_an_extending_config_is_rejected(mode, tmp_path):
     copy_with_bases(CALIB_CFG, tmp_path)
     assert "extends" in CALIB_CFG.read_text() and len(listing(tmp_path)) >= 2  # the base was copied alongside
     result = run_bad(mode, tmp_path, "calibrate", CALIB_CFG.name, "--set", "calibration.parameters[0].upper=1.0e+5")
-    check_rejected(result, f"{CALIB_CFG.name}: ", ["calibration.parameters[0].upper", "got 100000.0",
-                                                    "expected a bound greater than lower"])
+    check_rejected(result, f"{CALIB_CFG.name} with --set calibration.parameters[0].upper=1.0e+5: ",
+                   ["calibration.parameters[0].upper", "got 100000.0", "expected a bound greater than lower"])
 
 
 def test_yaml_syntax_error_is_rejected_with_its_line(mode, tmp_path):
@@ -323,13 +325,14 @@ def test_missing_extends_base_is_rejected(mode, tmp_path):
 
 # Cross-field and command-specific checks name the offending key and write nothing.
 
-@pytest.mark.parametrize("override, needle", [
-    ("weapon.gas_system.port_travel_m=0.3", "weapon.gas_system.port_travel_m: got 0.3;"),
-    ("weapon.mechanism.buffer_travel_m=0.005", "weapon.gas_system.piston_stroke_m: got 0.008;"),
+@pytest.mark.parametrize("override, needle, blamed", [
+    ("weapon.gas_system.port_travel_m=0.3", "weapon.gas_system.port_travel_m: got 0.3;", True),
+    # the key at fault is the file's (the stroke no longer fits the shorter buffer travel)
+    ("weapon.mechanism.buffer_travel_m=0.005", "weapon.gas_system.piston_stroke_m: got 0.008;", False),
 ], ids=["port-travel", "piston-stroke"])
-def test_cross_field_error_names_the_offending_key_and_value(tmp_path, override, needle):
+def test_cross_field_error_names_the_offending_key_and_value(tmp_path, override, needle, blamed):
     result = run_cli("weapon", WEAPON_CFG, "--set", override, "--out", tmp_path / "run")
-    check_rejected(result, f"{WEAPON_CFG}: ", [needle])
+    check_rejected(result, f"{WEAPON_CFG} with --set {override}: " if blamed else f"{WEAPON_CFG}: ", [needle])
 
 
 @pytest.mark.parametrize("config, args, needles", [
