@@ -51,33 +51,21 @@ def run_optimize_command(cfg: Config, plain: dict, rundir: RunDir, args, say) ->
     quiet, verbose = getattr(args, "quiet", False), getattr(args, "verbose", False)
     # every iteration: history.csv (kept if the run stops) and, unless -q, a line on stderr;
     # IPOPT's own table goes to ipopt.log, and to the terminal with -v
-    history = HistoryWriter(rundir)
-    sinks = [history] + ([] if quiet else [progress.printer()])
+    sinks = [progress.HistoryCSV(rundir.path / "history.csv")] + ([] if quiet else [progress.printer()])
+    in_workers = progress.WorkerProgress(lines=not quiet, history_dir=rundir.path)
     notice = (lambda line: None) if quiet else progress.notice
     try:
         notice(f"designopt optimize: building the design model and the reference ({len(cfg.design.variables)} "
                f"design variables); IPOPT's log: {rundir.path / 'ipopt.log'}")
         result = optimize(cfg, log_file=rundir.log_path("ipopt.log"), echo=verbose and not args.json, say=say,
-                          progress=sinks, notice=notice)
+                          progress=sinks, notice=notice, worker_progress=in_workers)
         notice("designopt optimize: re-simulating the start and the optimum for the report")
-        return _write_results(cfg, rundir, args, say, sha, result, history.recorder)
+        return _write_results(cfg, rundir, args, say, sha, result)
     except (Exception, KeyboardInterrupt) as err:
         interrupt = interrupts.as_interrupt(err)
         if interrupt is None:
             raise
         raise save_last_iterate(cfg, rundir, interrupt, result) from None
-
-
-class HistoryWriter:
-    """A progress sink rewriting history.csv (atomically) with every iteration so far; ``recorder``
-    is the solve it last heard from (None before IPOPT's first iteration)."""
-
-    def __init__(self, rundir: RunDir):
-        self.rundir, self.recorder = rundir, None
-
-    def __call__(self, recorder, row) -> None:
-        self.recorder = recorder
-        self.rundir.write_csv("history.csv", recorder.columns, [[r[c] for c in recorder.columns] for r in recorder.rows])
 
 
 def save_last_iterate(cfg: Config, rundir: RunDir, err: interrupts.Interrupted, result=None) -> interrupts.Interrupted:
@@ -104,7 +92,7 @@ def save_last_iterate(cfg: Config, rundir: RunDir, err: interrupts.Interrupted, 
                             "unit": unit_of(v.path)} for i, v in enumerate(cfg.design.variables)}})
 
 
-def _write_results(cfg: Config, rundir: RunDir, args, say, sha: str, result, iterations=None) -> dict:
+def _write_results(cfg: Config, rundir: RunDir, args, say, sha: str, result) -> dict:
     """The run directory of a finished optimization: optimized config, re-simulation, summary, report, plots."""
     optimized = result.config(cfg)
     optimized_plain = to_plain(optimized)
@@ -158,8 +146,10 @@ def _write_results(cfg: Config, rundir: RunDir, args, say, sha: str, result, ite
         summary["checks"] = check_cases(cfg, designs)
     rundir.write_json("summary.json", summary)
     figs = plots.overlay_plots(baseline_run, optimized_run)
-    if iterations is not None and iterations.rows:
-        figs.update(plots.convergence_plot(iterations.rows, iterations.paths, iterations.reference))
+    if result.history:   # the best start's iterations (history_start_NN.csv: each start's, from workers)
+        progress.write_rows(rundir.path / "history.csv", result.history)
+        figs.update(plots.convergence_plot(result.history, result.paths,
+                                           "reference design" if cfg.design.reference is not None else "start"))
     for name, fig in figs.items():
         rundir.save_figure(name, fig, dpi=110)
     plots.close(figs)
@@ -191,10 +181,12 @@ def _write_results(cfg: Config, rundir: RunDir, args, say, sha: str, result, ite
         "## Active bounds and constraints", "", *(f"- {a}" for a in result.active_bounds + result.active_constraints
                                                  or ["none"]), "",
         "![pitch and x](pitch_x.png)", "",
-        *(["## Convergence", "", "Every IPOPT iteration of the " + ("first start" if ms.starts > 1 else "run")
+        *(["## Convergence", "", "Every IPOPT iteration of the " + (f"best start ({result.best_start + 1})"
+                                                                    if ms.starts > 1 else "run")
            + " is a row of history.csv (objective, violation, the peak terms' epigraphs, each constraint "
-           "group's worst margin, the design in SI units).", "", "![convergence](convergence.png)", ""]
-          if iterations is not None and iterations.rows else []),
+           "group's worst margin, the design in SI units)" + ("; each start's is history_start_NN.csv"
+                                                             if ms.starts > 1 else "") + ".", "",
+           "![convergence](convergence.png)", ""] if result.history else []),
         "## Caveats", "",
         "- Exact derivatives and a quasi-Newton Hessian: a local optimum; see the multi-start line above.",
         "- The ground and tire constants are a reading of the paper's Table 1 (configs/robot_paper.yaml); a design "

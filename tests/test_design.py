@@ -164,6 +164,19 @@ def test_multistart_runs_every_start_in_parallel_and_reports_them(tmp_path):
     assert 1 <= summary["multistart"]["reached_best"] <= 3
     assert (out / "ipopt_start_01.log").exists() and (out / "ipopt_start_02.log").exists()
     assert "start 3/3" in r.stderr or "start 2/3" in r.stderr
+    # each worker's iterations: progress lines named by start, and a history file of its own;
+    # history.csv is the best start's
+    import csv
+    for k in (1, 2, 3):
+        assert f"start {k}/3: iter   1  objective" in r.stderr
+        with open(out / f"history_start_{k:02d}.csv", newline="") as f:
+            rows = list(csv.DictReader(f))
+        assert [float(row["iteration"]) for row in rows] == [0.0, 1.0]
+        assert float(rows[0]["robot.mount.damping_N_s_m"]) == pytest.approx(starts[k - 1], rel=1e-9)
+    with open(out / "history.csv", newline="") as f:
+        last = list(csv.DictReader(f))[-1]
+    assert float(last["robot.mount.damping_N_s_m"]) == pytest.approx(
+        summary["design"]["robot.mount.damping_N_s_m"]["final"], rel=1e-12)
 
 
 @pytest.mark.slow

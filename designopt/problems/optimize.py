@@ -62,7 +62,7 @@ from designopt.model import dispersion
 from designopt.model import robot as robot_model
 from designopt.problems.design import COMPRESSIONS, TRACKED, WHEEL_LOADS, DesignModel
 from designopt.problems.parameters import MODEL_SECTIONS, NOT_DIFFERENTIABLE, NUMERICAL
-from designopt.problems.progress import IterationRecorder
+from designopt.problems.progress import IterationRecorder, WorkerProgress
 from designopt.robot_run import require_standing
 from designopt.schema import ConfigError, get_path, out_of_range, replace_path
 from designopt.workers import watch_args
@@ -319,6 +319,7 @@ class StartResult:
     wall_time_s: float
     feasible: bool
     error: Optional[str] = None
+    history: list = field(default_factory=list)   # progress rows of its IPOPT iterations (not in to_dict)
 
     def to_dict(self) -> dict:
         return {"start": self.start.tolist(), "final": self.theta.tolist(), "objective": self.objective,
@@ -617,7 +618,8 @@ class DesignProblem:
             term_value(final, t) <= limit * (1 + 1e-4) for t, limit in term_limits.items())
         return StartResult(start=theta_start, theta=theta, objective=self.objective(final),
                            status=stats["return_status"], success=bool(stats["success"]),
-                           iterations=int(stats["iter_count"]), wall_time_s=wall, feasible=feasible)
+                           iterations=int(stats["iter_count"]), wall_time_s=wall, feasible=feasible,
+                           history=list(self.iteration_log.rows))
 
 
 @dataclass
@@ -647,6 +649,8 @@ class DesignResult:
     violated: dict = field(default_factory=dict)      # constraint -> violation (its unit) at the final design
     reference: Optional[dict] = None                  # design.reference: name, set, `simulate` metrics, objective
     scenario_normalization: Optional[dict] = None     # robust: scenario -> term -> normalization
+    history: list = field(default_factory=list)       # the best start's progress rows (designopt.problems.progress)
+    best_start: int = 0                               # its index (0: the configured start)
 
     def config(self, cfg: Config, theta=None) -> Config:
         theta = self.final if theta is None else theta
@@ -664,20 +668,25 @@ def design_problem(cfg: Config, norm: Optional[dict] = None) -> DesignProblem:
     return DesignProblem(cfg, norm)
 
 
-def _solve_in_worker(cfg: Config, norm: dict, theta_start, log_file) -> StartResult:
-    """A worker process's start: its own model (CasADi objects do not cross processes)."""
+def _solve_in_worker(cfg: Config, norm: dict, theta_start, log_file, report: Optional[WorkerProgress] = None,
+                     k: int = 0, n: int = 1) -> StartResult:
+    """A worker process's start k of n: its own model (CasADi objects do not cross processes), its
+    progress sinks built here from ``report``."""
     interrupts.check()   # a start queued to a worker the interrupt already reached is not begun
     try:
-        return design_problem(cfg, norm).solve(theta_start, echo=False, log_file=log_file)
+        return design_problem(cfg, norm).solve(theta_start, echo=False, log_file=log_file,
+                                               progress=report.sinks(k, n) if report else ())
     except Exception as err:  # a start that fails is reported, the others go on
         return StartResult(start=np.asarray(theta_start, float), theta=np.asarray(theta_start, float),
                            objective=float("nan"), status="Error", success=False, iterations=0, wall_time_s=0.0,
                            feasible=False, error=f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}")
 
 
-def _run_starts(problem: DesignProblem, points: np.ndarray, *, echo, log_dir, say, progress=()) -> list[StartResult]:
-    """The multi-start runs: the first in this process (IPOPT's log on the terminal if ``echo``,
-    its iterations to the ``progress`` sinks), the rest in worker processes."""
+def _run_starts(problem: DesignProblem, points: np.ndarray, *, echo, log_dir, say, progress=(),
+                worker_progress: Optional[WorkerProgress] = None) -> list[StartResult]:
+    """The multi-start runs: in this process (the first's IPOPT log on the terminal if ``echo``, its
+    iterations to the ``progress`` sinks) or in worker processes (each reporting as
+    ``worker_progress`` says)."""
     ms = problem.cfg.design.multistart
     workers = ms.workers or os.cpu_count() or 1
     log = (lambda k: None) if log_dir is None else (
@@ -695,7 +704,8 @@ def _run_starts(problem: DesignProblem, points: np.ndarray, *, echo, log_dir, sa
     # spawn: a fresh interpreter per worker (fork would copy CasADi and SUNDIALS state)
     with ProcessPoolExecutor(max_workers=min(workers, len(points)), mp_context=get_context("spawn"),
                              initializer=interrupts.start_worker, initargs=watch_args()) as pool:
-        futures = {pool.submit(_solve_in_worker, problem.cfg, problem.norm, pt, log(k)): k
+        futures = {pool.submit(_solve_in_worker, problem.cfg, problem.norm, pt, log(k), worker_progress, k,
+                               len(points)): k
                    for k, pt in enumerate(points)}
         try:
             for fut in as_completed(futures):
@@ -740,10 +750,12 @@ def _interrupted_starts(err, futures: dict, results: list, points: np.ndarray) -
     return interrupts.RunInterrupted(err.signum, theta, iterations, objective)
 
 
-def optimize(cfg: Config, *, log_file=None, echo=True, say=print, progress=(), notice=None) -> DesignResult:
+def optimize(cfg: Config, *, log_file=None, echo=True, say=print, progress=(), notice=None,
+             worker_progress: Optional[WorkerProgress] = None) -> DesignResult:
     """Solve the design problem of ``cfg`` (its transcription, its starts); the best start wins:
     lowest objective among converged feasible starts, else among feasible ones, else all.
-    ``progress``: sinks of the first start's iterations (shooting; designopt.problems.progress);
+    ``progress``: sinks of the first start's iterations when it runs in this process (shooting;
+    designopt.problems.progress); ``worker_progress``: the same for starts in worker processes;
     ``notice``: where the collocation's pass lines go (default: stdout if ``echo``)."""
     problem = design_problem(cfg)
     design = cfg.design
@@ -767,7 +779,8 @@ def optimize(cfg: Config, *, log_file=None, echo=True, say=print, progress=(), n
             if design.multistart.starts > 1 else problem.theta0[None, :]
         log_dir = None if log_file is None else log_file.parent
         starts = _run_starts(problem, points, echo=echo, log_dir=log_dir,
-                             say=say if design.multistart.starts > 1 else (lambda *_: None), progress=progress)
+                             say=say if design.multistart.starts > 1 else (lambda *_: None), progress=progress,
+                             worker_progress=worker_progress)
         ranked = ([r for r in starts if r.success and r.feasible] or [r for r in starts if r.feasible]
                   or [r for r in starts if np.isfinite(r.objective)] or starts)
         best = min(ranked, key=lambda r: r.objective if np.isfinite(r.objective) else np.inf)
@@ -793,4 +806,5 @@ def optimize(cfg: Config, *, log_file=None, echo=True, say=print, progress=(), n
             "name": design.reference.name, "set": dict(design.reference.set), "metrics": problem.reference,
             "objective": simulated_objective(problem.reference, problem.weights, problem.norm)},
         scenario_normalization=({name: {t: p.norm[t] for t in problem.weights} for name, p in problem.scenarios.items()}
-                                if design.scenarios else None))
+                                if design.scenarios else None),
+        history=best.history, best_start=next(k for k, r in enumerate(starts) if r is best))

@@ -17,7 +17,8 @@ import math
 import sys
 import time
 from dataclasses import dataclass, field
-from typing import Callable
+from pathlib import Path
+from typing import Callable, Optional
 
 import numpy as np
 
@@ -82,11 +83,42 @@ def _duration(seconds: float) -> str:
     return f"{seconds:.0f} s" if seconds < 120 else f"{seconds / 60:.1f} min"
 
 
-def printer(stream=None) -> Callable:
+def printer(stream=None, prefix: str = "") -> Callable:
     """A sink printing the progress line of each iteration to ``stream`` (stderr)."""
     def sink(recorder: IterationRecorder, row: dict) -> None:
-        print(recorder.line(row), file=stream or sys.stderr, flush=True)
+        print(prefix + recorder.line(row), file=stream or sys.stderr, flush=True)
     return sink
+
+
+class HistoryCSV:
+    """A sink rewriting a CSV file (atomically, designopt.rundir) with every iteration so far."""
+
+    def __init__(self, path):
+        self.path = Path(path)
+
+    def __call__(self, recorder: IterationRecorder, row: dict) -> None:
+        write_rows(self.path, recorder.rows)
+
+
+def write_rows(path, rows: list) -> None:
+    """Progress rows as a CSV table (columns in the rows' order)."""
+    from designopt.rundir import RunDir
+    columns = list(rows[0])
+    RunDir(Path(path).parent).write_csv(Path(path).name, columns, [[r[c] for c in columns] for r in rows])
+
+
+@dataclass(frozen=True)
+class WorkerProgress:
+    """What a start in a worker process reports (picklable: its sinks are built there): progress
+    lines on stderr prefixed ``start k/n``, and its own history_start_NN.csv in ``history_dir``."""
+    lines: bool = True
+    history_dir: Optional[Path] = None
+
+    def sinks(self, k: int, n: int) -> list:
+        out = [printer(prefix=f"start {k + 1}/{n}: ")] if self.lines else []
+        if self.history_dir is not None:
+            out.append(HistoryCSV(Path(self.history_dir) / f"history_start_{k + 1:02d}.csv"))
+        return out
 
 
 def notice(line: str) -> None:
