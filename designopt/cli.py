@@ -157,6 +157,14 @@ def cmd_check(args) -> int:
     return 0
 
 
+def cmd_schema(args) -> int:
+    """A JSON Schema of the config files, for editors' completion and validation."""
+    from designopt.config import Config
+    from designopt.schema import json_schema
+    print(json.dumps(json_schema(Config, strict=args.strict, title="designopt config"), indent=1))
+    return 0
+
+
 def cmd_keys(args) -> int:
     """The config reference: every key with its type and range, unit, default and doc (from the
     declarations the configs are validated against, so it cannot drift from them)."""
@@ -199,6 +207,8 @@ COMMANDS = {
     "export": (cmd_export, "a run's optimized parameter set as a config (yaml, json) or a table (csv, md)"),
     "keys": (cmd_keys, "the config reference: every key (or those containing PATTERN) with its type, physical "
                        "range, unit, default and doc"),
+    "schema": (cmd_schema, "a JSON Schema of the config files on stdout (editor completion and validation: "
+                           "designopt schema > designopt.schema.json)"),
 }
 
 
@@ -225,6 +235,11 @@ def build_parser() -> argparse.ArgumentParser:
         if name == "keys":  # takes no config
             p.add_argument("pattern", nargs="?", default=None, help="show only key paths containing this")
             p.add_argument("--json", action="store_true", help="the reference as JSON")
+            continue
+        if name == "schema":
+            p.add_argument("--strict", action="store_true",
+                           help="require the required keys (a complete config; without it a file may be an "
+                                "overlay on its `extends:` base)")
             continue
         _common(p, out=name != "check")
         if name in ("weapon", "simulate"):

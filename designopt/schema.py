@@ -418,6 +418,77 @@ def _default_of(f: _Field):
     return to_plain(dc.default if dc.default is not MISSING else dc.default_factory())
 
 
+# --------------------------------------------------------------------------- JSON Schema
+
+#: a number PyYAML reads as a string (``1e6``: YAML 1.1 wants a dot and a sign), accepted by bind
+_NUMERIC_TEXT = r"^\s*[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?\s*$"
+
+
+def json_schema(cls, *, strict: bool = False, title: str = "") -> dict:
+    """A JSON Schema (draft 2020-12) of section ``cls``, from the declarations bind validates
+    against: every key with its type, range, choices, default, unit and doc; unknown keys are
+    refused. ``strict``: required keys required (a complete, merged config); without it a file
+    may be a partial overlay (``extends:``), so nothing is required. Cross-field checks (the
+    sections' ``check``) are not expressible and stay with ``designopt check``."""
+    out = {"$schema": "https://json-schema.org/draft/2020-12/schema", **({"title": title} if title else {}),
+           **_section_schema(cls, strict)}
+    out["properties"] = {"extends": {"description": "a YAML file (or a list of them) this one is merged onto, "
+                                                    "relative to this file",
+                                     "anyOf": [{"type": "string"}, {"type": "array", "items": {"type": "string"}}]},
+                         **out["properties"]}
+    return out
+
+
+def _section_schema(cls, strict: bool) -> dict:
+    props, required = {}, []
+    for f in _fields_of(cls):
+        node = _type_schema(f.type, f.meta, strict)
+        doc = f.meta.doc + (f" [{f.meta.unit}]" if f.meta.unit not in (None, "", "-") else "")
+        if doc:
+            node["description"] = doc
+        if not f.required:
+            node["default"] = _default_of(f)
+        elif strict:
+            required.append(f.name)
+        props[f.name] = node
+    out = {"type": "object", "properties": props, "additionalProperties": False}
+    if required:
+        out["required"] = required
+    return out
+
+
+def _type_schema(t: _Type, meta: _Meta, strict: bool) -> dict:
+    if t.kind == "section":
+        node = _section_schema(t.cls, strict)
+    elif t.kind == "tuple":
+        node = {"type": "array", "items": _type_schema(t.item, meta, strict)}
+    elif t.kind == "dict":
+        node = {"type": "object", "additionalProperties": (_type_schema(t.item, meta, strict)
+                                                           if t.item.kind == "float" else True)}
+    elif t.kind == "literal" or meta.choices is not None:
+        node = {"enum": list(t.choices if t.kind == "literal" else meta.choices)}
+    elif t.kind in ("float", "int"):
+        node = {"type": "number" if t.kind == "float" else "integer"}
+        for bound, key in ((meta.gt, "exclusiveMinimum"), (meta.ge, "minimum"), (meta.lt, "exclusiveMaximum"),
+                           (meta.le, "maximum")):
+            if bound is not None:
+                node[key] = bound
+        if t.kind == "float":   # `1e6` reaches bind as text; its range is checked there
+            node = {"anyOf": [node, {"type": "string", "pattern": _NUMERIC_TEXT}]}
+    elif t.kind == "scalar":
+        node = {"type": ["string", "number", "boolean", "null"]}
+    else:
+        node = {"type": {"bool": "boolean", "str": "string"}[t.kind]}
+    if t.optional:   # null allowed in place (not an anyOf around a section: errors stay at their key)
+        if "enum" in node:
+            node["enum"].append(None)
+        elif "anyOf" in node:
+            node["anyOf"].append({"type": "null"})
+        else:
+            node["type"] = [*([node["type"]] if isinstance(node["type"], str) else node["type"]), "null"]
+    return node
+
+
 # --------------------------------------------------------------------------- key paths
 
 _SEGMENT = re.compile(r"([^.\[\]]+)((?:\[\d+\])*)")
