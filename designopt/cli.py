@@ -33,7 +33,8 @@ def _common(p: argparse.ArgumentParser, *, out=True, json_flag=True):
     if json_flag:
         p.add_argument("--json", action="store_true", help="print summary.json to stdout and nothing else there")
     loud = p.add_mutually_exclusive_group()
-    loud.add_argument("-q", "--quiet", action="store_true", help="no progress lines or notices on stderr")
+    loud.add_argument("-q", "--quiet", action="store_true",
+                      help="no progress lines, progress bar, solver tables or notices (warnings and errors stay)")
     loud.add_argument("-v", "--verbose", action="store_true",
                       help="also the solver's own output on the terminal (IPOPT's iteration table)")
 
@@ -275,6 +276,20 @@ def main(argv=None) -> int:
     args.argv = ["designopt", *argv]
     if args.command in MANY_SIMULATIONS:   # integration.compile auto: compiled (and inherited by workers)
         os.environ.setdefault("DESIGNOPT_COMPILE", "1")
+    quiet_before = os.environ.get("DESIGNOPT_QUIET")
+    if getattr(args, "quiet", False):      # notices off here and in worker processes
+        os.environ["DESIGNOPT_QUIET"] = "1"
+    try:
+        return _run_main(args)
+    finally:   # a command run in process (tests, notebooks) leaves the environment as it found it
+        if quiet_before is None:
+            os.environ.pop("DESIGNOPT_QUIET", None)
+        else:
+            os.environ["DESIGNOPT_QUIET"] = quiet_before
+
+
+def _run_main(args) -> int:
+    """The command of ``args``, its anticipated failures turned into their exit status and one line."""
     try:
         # SIGINT and SIGTERM stop the command wherever it is (designopt.interrupts)
         return _report_bugs(interrupts.guarded(COMMANDS[args.command][0]), args)

@@ -28,6 +28,7 @@ and every phase also bounds the step (``max_step_s``), see shared/reference/casa
 from __future__ import annotations
 
 import hashlib
+import io
 import math
 import os
 import platform
@@ -87,9 +88,14 @@ def compiles(mode, many: bool):
 _NOTED: set = set()
 
 
+def _quiet() -> bool:
+    """``designopt -q``: notices off (warnings stay); inherited by worker processes."""
+    return os.environ.get("DESIGNOPT_QUIET") == "1"
+
+
 def _note_once(line: str) -> None:
-    """``line`` on stderr, once per process."""
-    if line not in _NOTED:
+    """``line`` on stderr, once per process (not with -q)."""
+    if line not in _NOTED and not _quiet():
         _NOTED.add(line)
         print(line, file=sys.stderr)
 
@@ -617,7 +623,7 @@ class HybridSystem:
                       f"{_BUILD_ESTIMATE_S * math.ceil(len(todo) / workers):.0f} s on an idle 2-core machine, several times "
                       f"that when it is busy; once "
                       f"{'for its structure, whatever its values' if self.values is not None else 'for its values'}: "
-                      f"cached in {cache}) ...", end="", file=sys.stderr,
+                      f"cached in {cache}) ...", end="", file=sys.stderr if not _quiet() else io.StringIO(),
                       flush=True)
                 with ThreadPoolExecutor(max_workers=workers) as pool:
                     jobs = {fname: pool.submit(_build_locked, exe, fd, lib, n_d)
@@ -632,7 +638,7 @@ class HybridSystem:
                     for name in names:
                         out[name] = loaded
                 print(f" {'failed' if failures else 'done'} in {time.perf_counter() - started:.0f} s",
-                      file=sys.stderr, flush=True)
+                      file=sys.stderr if not _quiet() else io.StringIO(), flush=True)
         if failures:
             n = sum(v is None for v in out.values())
             print(f"designopt: warning: {n} of {len(out)} phase(s) not compiled, using the interpreted "

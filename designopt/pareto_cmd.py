@@ -176,7 +176,7 @@ def _run_pareto(cfg: Config, plain: dict, rundir: RunDir, args, say, finished: s
     ex = cfg.pareto.executor
     workers = default_workers(args.workers or ex.workers)
     executor = make_executor(ex.kind, workers, ex.address)
-    progress = Progress(cfg.pareto.points, enabled=not args.json)
+    progress = Progress(cfg.pareto.points, enabled=not args.json and not getattr(args, "quiet", False))
     computed = []
 
     def on_record(rec, was_computed):

@@ -57,7 +57,7 @@ def run_trace_fit_command(cfg: Config, plain: dict, rundir: RunDir, args, say) -
                                                      enumerate(plain["calibration"]["traces"])])
     # IPOPT writes its iteration log to the run directory itself, and to the terminal unless --json
     try:
-        result = fit_traces(cfg, args.config, log_file=rundir.log_path("ipopt.log"), echo=not args.json)
+        result = fit_traces(cfg, args.config, log_file=rundir.log_path("ipopt.log"), echo=not args.json and not getattr(args, "quiet", False))
     except interrupts.RunInterrupted as err:   # the config at the last iterate, to continue from
         raise interrupts.save_calibration_iterate(cfg, dict(plain, calibration=calibration), rundir, err) from None
     m = result.measurements

@@ -96,7 +96,7 @@ def run_calibrate_command(cfg: Config, plain: dict, rundir: RunDir, args, say) -
     sha = rundir.write_provenance(plain, args.config.read_text(), args.argv)
     # IPOPT writes its iteration log to the run directory itself, and to the terminal unless --json
     try:
-        result = calibrate(cfg, log_file=rundir.log_path("ipopt.log"), echo=not args.json)
+        result = calibrate(cfg, log_file=rundir.log_path("ipopt.log"), echo=not args.json and not getattr(args, "quiet", False))
     except interrupts.RunInterrupted as err:
         raise interrupts.save_calibration_iterate(cfg, plain, rundir, err) from None
     calibrated = result.calibrated_config(cfg)

@@ -47,3 +47,23 @@ def test_a_failing_sink_is_dropped_with_one_warning_and_the_others_go_on(capsys)
         rec(k, [1.0, 1.0], 1.0, [0.5, 0.4, 0.9])
     assert seen == [0, 1, 2]
     assert capsys.readouterr().err.count("No space left on device") == 1
+
+
+def test_quiet_silences_notices_in_the_command_and_leaves_the_environment_as_it_was(capsys, monkeypatch):
+    """-q: the once-per-process notices (a library compiled or not) are off, for the command and
+    its workers (DESIGNOPT_QUIET), and a command run in process does not leave it set."""
+    import os
+    from pathlib import Path
+
+    from designopt import hybrid
+    from designopt.cli import main
+    monkeypatch.delenv("DESIGNOPT_QUIET", raising=False)
+    monkeypatch.setenv("DESIGNOPT_QUIET", "1")
+    hybrid._note_once("designopt: a notice that -q silences")
+    assert "silences" not in capsys.readouterr().err
+    monkeypatch.delenv("DESIGNOPT_QUIET")
+    hybrid._note_once("designopt: a notice without -q")
+    assert "without -q" in capsys.readouterr().err
+    config = Path(__file__).resolve().parents[1] / "configs" / "paper_single_15deg.yaml"
+    assert main(["check", str(config), "-q"]) == 0
+    assert "DESIGNOPT_QUIET" not in os.environ
