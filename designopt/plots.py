@@ -23,8 +23,11 @@ def _figure(rows=1, cols=1, height=3.2):
     return fig, axes.ravel()
 
 
-def weapon_plots(t, columns: dict, rounds_cycle_end: float):
-    """The paper's Figs. 7, 8, 10a, 11a and 5 for a rigid-mount run: {file name: figure}."""
+def weapon_plots(t, columns: dict, rounds_cycle_end: float, events=(), measured=None):
+    """The paper's Figs. 7, 8, 10a, 11a and 5 for a rigid-mount run: {file name: figure}.
+
+    ``events``: (time s, label) drawn on the carrier plot; ``measured``: the paper's measured
+    carrier peaks (``bolt_v_max_m_s``, ``bolt_stroke_m``) drawn beside the model's."""
     ms = 1e3 * t
     figs = {}
     bore = columns["t_bore_mask"]
@@ -47,12 +50,25 @@ def weapon_plots(t, columns: dict, rounds_cycle_end: float):
     figs["projectile_velocity.png"] = fig
 
     fig, (a1, a2) = _figure(2, 1)
-    a1.plot(ms, columns["carrier_velocity"])
-    a1.set(ylabel="carrier velocity [m/s]", title="Bolt carrier (paper Figs. 10a and 11a)")
-    a2.plot(ms, columns["carrier_travel"] * 1e3)
+    a1.plot(ms, columns["carrier_velocity"], label="model")
+    a1.set(ylabel="carrier velocity [m/s]\n(+ rearward)", title="Bolt carrier (paper Figs. 10a and 11a)")
+    a2.plot(ms, columns["carrier_travel"] * 1e3, label="model")
     a2.set(xlabel="time [ms]", ylabel="carrier travel [mm]")
+    if measured:
+        a1.axhline(measured["bolt_v_max_m_s"], color="C3", ls="--", lw=1,
+                   label=f"paper, measured peak {measured['bolt_v_max_m_s']:g} m/s")
+        a2.axhline(1e3 * measured["bolt_stroke_m"], color="C3", ls="--", lw=1,
+                   label=f"paper, measured stroke {1e3 * measured['bolt_stroke_m']:g} mm")
+    styles = {"shot exit": ("C2", ":"), "max travel": ("0.4", "-."), "battery": ("C1", "--")}
+    drawn = set()
+    for time_s, label in events:
+        color, ls = styles.get(label, ("0.6", ":"))
+        for a in (a1, a2):
+            a.axvline(1e3 * time_s, color=color, ls=ls, lw=0.8, label=None if label in drawn or a is a2 else label)
+        drawn.add(label)
     for a in (a1, a2):
         a.grid(alpha=0.3)
+        a.legend(fontsize=7, loc="upper right")
     fig.tight_layout()
     figs["carrier.png"] = fig
 

@@ -68,7 +68,12 @@ def run_weapon_command(cfg: Config, plain: dict, rundir: RunDir, args, say) -> d
     first_cycle_end = traj.phase_ends(model.mount.round_phases[-1])[0]
     bore_segments = [k for k, s in enumerate(traj.segments[:first_cycle_end + 1]) if s.phase in rm.BORE_PHASES]
     columns["t_bore_mask"] = np.isin(rows.phase_index, bore_segments)
-    figs = plots.weapon_plots(rows.t, columns, traj.event_times()[first_cycle_end])
+    # the carrier's events: the shot exit starts its stroke, max travel ends it, battery ends its return
+    events = [(s.t_start, "shot exit") for s in traj.segments if s.phase == "rearward"]
+    events += [(s.t_start + s.duration, {"rearward": "max travel", "return": "battery"}[s.phase])
+               for s in traj.segments if s.phase in ("rearward", "return")]
+    figs = plots.weapon_plots(rows.t, columns, traj.event_times()[first_cycle_end], events=sorted(events),
+                              measured=PAPER_MEASURED)
     for name, fig in figs.items():
         rundir.save_figure(name, fig, dpi=110)
     plots.close(figs)
