@@ -146,6 +146,10 @@ def _write_results(cfg: Config, rundir: RunDir, args, say, sha: str, result) -> 
         summary["checks"] = check_cases(cfg, designs)
     rundir.write_json("summary.json", summary)
     figs = plots.overlay_plots(baseline_run, optimized_run)
+    limits = cfg.design.constraints
+    figs.update(plots.comparison_plots({"start": baseline_run, "optimum": optimized_run},
+                                       wheel_load_margin_N=cfg.design.wheel_load_margin_N,
+                                       recoil_limit_m=limits.recoil_travel_max_m))
     if result.history:   # the best start's iterations (history_start_NN.csv: each start's, from workers)
         progress.write_rows(rundir.path / "history.csv", result.history)
         figs.update(plots.convergence_plot(result.history, result.paths,
@@ -181,6 +185,10 @@ def _write_results(cfg: Config, rundir: RunDir, args, say, sha: str, result) -> 
         "## Active bounds and constraints", "", *(f"- {a}" for a in result.active_bounds + result.active_constraints
                                                  or ["none"]), "",
         "![pitch and x](pitch_x.png)", "",
+        "Start and optimum side by side: every DOF with its peak (compare_dofs.png), the wheel loads with the "
+        "required margin (compare_wheel_loads.png), the muzzle error of each round (compare_muzzle.png).", "",
+        "![every DOF](compare_dofs.png)", "", "![wheel loads](compare_wheel_loads.png)", "",
+        "![muzzle error](compare_muzzle.png)", "",
         *(["## Convergence", "", "Every IPOPT iteration of the " + (f"best start ({result.best_start + 1})"
                                                                     if ms.starts > 1 else "run")
            + " is a row of history.csv (objective, violation, the peak terms' epigraphs, each constraint "

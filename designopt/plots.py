@@ -166,6 +166,70 @@ def overlay_plots(baseline, optimized):
     return {"pitch_x.png": fig}
 
 
+def comparison_plots(runs: dict, *, wheel_load_margin_N=None, recoil_limit_m=None) -> dict:
+    """Designs side by side (label -> RobotRun; the first dashed): every DOF from its own rest
+    state with each design's peak marked, the wheel loads with the required margin, and the
+    muzzle error of every round."""
+    styles = ["--", "-", ":", "-."]
+    first = next(iter(runs.values()))
+    rm = first.model.robot
+    names = [c for c in rm.coordinates if c not in ("bolt",) and not c.endswith("_hub")]
+    figs = {}
+    fig, axes = _figure(len(names), 1, height=1.9)
+    for ax, name in zip(axes, names):
+        scale, unit = (1e3, "mm") if name in ("x", "y", "z", "recoil") else (1e3, "mrad")
+        for (label, run), style in zip(runs.items(), styles):
+            model, traj = run.model, run.traj
+            dev = scale * (traj.x[model.index(name)] - model.q_rest[model.robot.index(name)])
+            line, = ax.plot(1e3 * traj.t, dev, style, label=label)
+            k = int(np.argmax(np.abs(dev)))
+            ax.plot([1e3 * traj.t[k]], [dev[k]], "o", ms=4, color=line.get_color())
+            ax.annotate(f"{abs(dev[k]):.3g}", (1e3 * traj.t[k], dev[k]), fontsize=7, color=line.get_color(),
+                        xytext=(3, 3), textcoords="offset points")
+        if name == "recoil" and recoil_limit_m is not None:
+            for sign in (1, -1):
+                ax.axhline(sign * scale * recoil_limit_m, color="C3", lw=0.8, ls="--",
+                           label="travel limit" if sign > 0 else None)
+        ax.set_ylabel(f"{name} [{unit}]" + (f"\n({_SIGN[name]})" if name in _SIGN else ""))
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7, loc="upper right")
+    axes[-1].set_xlabel("time [ms]")
+    fig.suptitle("Every DOF from its rest state, " + " vs ".join(runs) + " (dots: peaks)", fontsize=10)
+    fig.tight_layout()
+    figs["compare_dofs.png"] = fig
+
+    wheels = [n.removesuffix("_load") for n in first.model.signal_names if n.endswith("_load")]
+    fig, axes = _figure(2, 2, height=2.6)
+    for ax, wheel in zip(axes, wheels):
+        for (label, run), style in zip(runs.items(), styles):
+            load = run.signals[list(run.model.signal_names).index(f"{wheel}_load")]
+            ax.plot(1e3 * run.traj.t, load, style, label=f"{label} (least {np.min(load):.0f} N)")
+        if wheel_load_margin_N is not None:
+            ax.axhline(wheel_load_margin_N, color="C3", lw=0.8, ls="--", label=f"margin {wheel_load_margin_N:g} N")
+        ax.set(title=wheel, xlabel="time [ms]", ylabel="load [N]")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    figs["compare_wheel_loads.png"] = fig
+
+    fig, (ax,) = _figure(height=3.0)
+    width, top = 0.8 / len(runs), 0.0
+    for j, (label, run) in enumerate(runs.items()):
+        errors = 1e3 * np.atleast_1d(run.metrics["muzzle_error_rad"])
+        bars = ax.bar(np.arange(errors.size) + 1 + (j - (len(runs) - 1) / 2) * width, errors, width, label=label)
+        ax.bar_label(bars, fmt="%.3g", fontsize=7)
+        top = max(top, float(np.max(errors, initial=0.0)))
+    ax.set_ylim(0, 1.35 * top if top > 0 else 1.0)   # room for the labels and the legend
+    ax.set(xlabel="round", ylabel="muzzle error at shot exit [mrad]",
+           title="Pointing error of each round against the aim at rest")
+    ax.set_xticks(np.arange(np.atleast_1d(first.metrics["muzzle_error_rad"]).size) + 1)
+    ax.grid(alpha=0.3, axis="y")
+    ax.legend()
+    fig.tight_layout()
+    figs["compare_muzzle.png"] = fig
+    return figs
+
+
 def convergence_plot(rows: list, paths: list, reference: str = "start") -> dict:
     """An optimization's iterations (designopt.problems.progress rows): the objective, the
     largest constraint violation, and each design variable over its value at the start."""

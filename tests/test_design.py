@@ -120,6 +120,8 @@ def test_optimize_command_reports_a_non_converged_run_and_keeps_the_last_iterate
     margin = float(rows[0]["margin_wheel_load"])
     assert 0 < margin < 1 and "margin_droop_stop" in rows[0]
     assert (out / "convergence.png").read_bytes()[:4] == b"\x89PNG"
+    for name in ("compare_dofs.png", "compare_wheel_loads.png", "compare_muzzle.png"):   # start vs optimum
+        assert (out / name).read_bytes()[:4] == b"\x89PNG" and f"({name})" in (out / "report.md").read_text()
     # round trip: `designopt simulate optimized.yaml` reproduces every optimized metric to 0.1 %
     assert main(["simulate", str(out / "optimized.yaml"), "--out", str(tmp_path / "again"), "--json"]) == 0
     again = json.loads((tmp_path / "again" / "summary.json").read_text())
