@@ -37,6 +37,7 @@ def run_simulate_command(cfg: Config, plain: dict, rundir: RunDir, args, say) ->
         rundir.save_figure(name, fig, dpi=110)
     plots.close(figs)
     rundir.write_json("summary.json", summary)
+    rundir.write_text("report.md", report_md(cfg, args, m, sorted(figs), stop_warnings(m)))
     say(f"designopt simulate: {m['rounds']} round(s), {cfg.integration.method}, {run.wall_time_s:.2f} s; "
         f"run directory {rundir.path}",
         f"  peaks from the equilibrium: x {1e3 * m['x_max_m']:.4f} mm, z {1e3 * m['z_max_m']:.4f} mm, "
@@ -58,6 +59,37 @@ def run_simulate_command(cfg: Config, plain: dict, rundir: RunDir, args, say) ->
     for line in stop_warnings(m):
         say(f"designopt simulate: {line}")
     return summary
+
+
+#: report.md's table: (metric, label, scale to the engineering unit, unit)
+REPORTED = (("x_max_m", "peak x of the centre of mass", 1e3, "mm"), ("z_max_m", "peak z", 1e3, "mm"),
+            ("roll_max_rad", "peak roll", 1e3, "mrad"), ("pitch_max_rad", "peak pitch", 1e3, "mrad"),
+            ("recoil_max_m", "peak recoil of the gun in its mount", 1e3, "mm"),
+            ("bolt_stroke_m", "carrier stroke", 1e3, "mm"), ("wheel_load_min_N", "least wheel load", 1.0, "N"),
+            ("static_sinkage_max_m", "largest static sinkage", 1e3, "mm"),
+            ("suspension_travel_max_m", "largest suspension travel from rest", 1e3, "mm"),
+            ("x_rms_m", "RMS x", 1e3, "mm"), ("pitch_rms_rad", "RMS pitch", 1e3, "mrad"))
+
+
+def report_md(cfg: Config, args, m: dict, figures: list, warnings: list) -> str:
+    """report.md of a simulate run: what ran, the peaks in engineering units, the plots."""
+    rows = ["| quantity | value | unit |", "|---|---:|---|"]
+    rigid = cfg.robot.mount.mode != "elastic"   # the gun does not recoil: a 0 would read as a result
+    rows += [f"| {label} | {scale * m[key]:.4g} | {unit} |" for key, label, scale, unit in REPORTED
+             if key in m and not (rigid and key == "recoil_max_m")]
+    rows += [f"| muzzle error at shot exit, round {k + 1} | {1e3 * e:.4g} | mrad |"
+             for k, e in enumerate(m["muzzle_error_rad"])]
+    rows.append(f"| settle time | {m['settle_time_s']:.3f}{'' if m['settled'] else ' (NOT settled)'} | s |")
+    if m["rounds"] > 1:
+        rows.append(f"| group at {m['dispersion_range_m']:g} m: extreme spread, mean radius | "
+                    f"{m['dispersion_extreme_spread_mm']:.4g}, {m['dispersion_mean_radius_mm']:.4g} | mm |")
+    return "\n".join([
+        "# Simulation", "",
+        f"`designopt simulate {args.config}`: {m['rounds']} round(s) at elevation {cfg.aim.elevation_deg:g} deg and "
+        f"azimuth {cfg.aim.azimuth_deg:g} deg, {cfg.simulation.duration_s:g} s, {m['method']}. Peaks are from the "
+        "static equilibrium; SI values in summary.json, history.csv (every event a row) and events.csv.", "",
+        *rows, "", *(f"- {w}" for w in warnings), *([""] if warnings else []),
+        *(line for name in figures for line in (f"![{name.removesuffix('.png')}]({name})", ""))])
 
 
 def dispersion_line(m: dict) -> str:

@@ -251,6 +251,12 @@ def test_simulate_cli_writes_its_run_dir(tmp_path):
         assert name in header, name
     for png in ("dofs.png", "wheel_loads.png", "force.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert f"]({png})" in (out / "report.md").read_text()
+    # report.md: the peaks in engineering units, the same numbers as summary.json
+    report = (out / "report.md").read_text()
+    assert f"| peak pitch | {1e3 * summary['pitch_max_rad']:.4g} | mrad |" in report
+    assert f"| least wheel load | {summary['wheel_load_min_N']:.4g} | N |" in report
+    assert "recoil" not in report and "group at" not in report   # rigid mount, one round: no such rows
 
 
 def test_simulate_rejects_a_weapon_only_config(tmp_path):
