@@ -145,6 +145,17 @@ def cmd_check(args) -> int:
     overrides = list(args.overrides)
     cfg, _ = load_config(args.config, overrides)
     require_standing(cfg, str(args.config))
+    # whatever optimize, pareto and sensitivity would refuse of this config's sections, refused here
+    file = str(args.config)
+    if cfg.design is not None and cfg.design.variables:
+        from designopt.problems.optimize import check_design
+        check_design(cfg, file)
+    if cfg.pareto is not None:
+        from designopt.pareto_cmd import check_pareto
+        check_pareto(cfg, file)
+    if cfg.sensitivity is not None:
+        from designopt.problems.sensitivity import check_sensitivity
+        check_sensitivity(cfg, file)
     report = check_report(cfg)
     if args.json:
         print(json.dumps({k: v for k, v in report.items() if k != "text"}, indent=2))

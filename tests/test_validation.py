@@ -55,6 +55,22 @@ def test_design_section_mistakes_exit_2_before_anything_is_written(capsys, tmp_p
     assert not out.exists()
 
 
+@pytest.mark.parametrize("config, overrides, key, needle", [
+    (OPTIMIZE, ["design.variables[0].path=robot.mount.stifness_N_m"], "design.variables[0].path",
+     "did you mean 'stiffness_N_m'"),
+    (OPTIMIZE, ["design.variables[0].path=aim.elevation_deg"], "design.variables[0].path",
+     "not a parameter of the design model"),
+    (CONFIGS / "pareto_pitch_vs_x.yaml", ["pareto.objectives=[pitch, x, muzzle]", "pareto.points=5"],
+     "pareto.points", "three-objective front is 3 anchors plus an m x m grid"),
+    (CONFIGS / "sensitivity_ground.yaml", ["sensitivity.parameters=[robot.mount.stifness_N_m]"],
+     "sensitivity.parameters", "stifness_N_m"),
+], ids=["design-typo", "design-not-a-parameter", "pareto-points", "sensitivity-typo"])
+def test_check_refuses_what_optimize_pareto_and_sensitivity_would(capsys, config, overrides, key, needle):
+    """`check` validates every section a later command would: a typo there is found before a run."""
+    status, _, err = run(capsys, "check", config, *(a for o in overrides for a in ("--set", o)))
+    refused(status, err, key, needle)
+
+
 def test_an_empty_design_is_refused_by_pareto_too(capsys, tmp_path):
     out = tmp_path / "study"
     status, _, err = run(capsys, "pareto", CONFIGS / "pareto_pitch_vs_x.yaml", "--set", "design.variables=[]",
