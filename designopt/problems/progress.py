@@ -22,6 +22,8 @@ from typing import Callable, Optional
 
 import numpy as np
 
+from designopt.rundir import RunDir
+
 
 @dataclass
 class IterationRecorder:
@@ -102,7 +104,6 @@ class HistoryCSV:
 
 def write_rows(path, rows: list) -> None:
     """Progress rows as a CSV table (columns in the rows' order)."""
-    from designopt.rundir import RunDir
     columns = list(rows[0])
     RunDir(Path(path).parent).write_csv(Path(path).name, columns, [[r[c] for c in columns] for r in rows])
 
