@@ -279,13 +279,14 @@ def small_optimum(tmp_path_factory):
 @pytest.mark.slow
 def test_finite_difference_hessian_reaches_the_limited_memory_optimum(small_optimum):
     """design.hessian: finite-difference (IPOPT's exact-Hessian mode on differences of the exact
-    Jacobian) converges to the optimum that L-BFGS finds, in no more iterations."""
+    Jacobian) converges to the optimum that L-BFGS finds. Its iteration count is not compared:
+    the optimum sits on the damper's bound, where the barrier's path depends on round-off (no more
+    iterations than L-BFGS on one machine, 16 against 10 on another, 2026-12-23)."""
     base, lm = small_optimum
     fd = DesignProblem(replace_path(base, "design.hessian", "finite-difference")).solve(echo=False)
     assert fd.success, fd.status
     assert fd.objective == pytest.approx(lm.objective, rel=1e-4)
     assert fd.theta[0] == pytest.approx(lm.theta[0], rel=2e-2)
-    assert fd.iterations <= lm.iterations
 
 
 @pytest.mark.slow
