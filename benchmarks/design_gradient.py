@@ -8,7 +8,9 @@ is the flagship itself. Measured, each a median over --repeats new design points
 that every evaluation runs the numeric pass again): the value (one numeric pass: the hybrid
 simulation, the located peaks, the grid states) and the exact Jacobian (forward sensitivities
 through the graph), and their ratio, the gradient's cost in simulations. The first evaluation
-(graph and integrator construction) is reported apart. No assertion is made on any time.
+(graph and integrator construction) is reported apart. --compare measures, in the same run, the
+graph with one restarted piece per grid time (what runs of equal grid intervals replaced). No
+assertion is made on any time.
 """
 from __future__ import annotations
 
@@ -37,13 +39,30 @@ def main():
     ap.add_argument("--compiled", action="store_true",
                     help="keep the config's integration.compile (default: interpreted, so that the measurement "
                          "includes no C build and compares with an interpreted reference)")
+    ap.add_argument("--compare", action="store_true",
+                    help="also measure, in the same run, the graph with one piece per grid time (the path before "
+                         "runs of equal grid intervals were integrated by one call each)")
     args = ap.parse_args()
     print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f} at start")
     overrides = [f"firing.rounds={args.rounds}", f"simulation.duration_s={args.duration}"]
     cfg, _ = load_config(args.config, overrides + ([] if args.compiled else ["integration.compile=false"]))
     paths = [v.path for v in cfg.design.variables]
+    rows = {}
+    for runs in ((True, False) if args.compare else (True,)):
+        rows["runs" if runs else "one piece per grid time"] = measure(cfg, paths, args, runs)
+    for label, (v, j) in rows.items():
+        print(f"{label}: value (one simulation) median {v:.2f} s; exact Jacobian median {j:.2f} s = {j / v:.2f} "
+              f"simulations (gradient with its value: {(v + j) / v:.2f})")
+    if args.compare:
+        print(f"Jacobian ratio, one piece per grid time / runs: {rows['one piece per grid time'][1] / rows['runs'][1]:.2f}")
+    print(f"load average {os.getloadavg()[0]:.2f} at the end")
+
+
+def measure(cfg, paths, args, runs: bool):
+    """(median value time, median Jacobian time) in s over --repeats new design points."""
     t = time.perf_counter()
     dm = DesignModel.build(cfg, paths)
+    dm.model.system.grid_runs = runs
     grid = DesignModel.peak_grid(args.duration, cfg.design.peak_grid_s)
     F = dm.metric_function(args.rounds, grid)
     build = time.perf_counter() - t
@@ -60,14 +79,11 @@ def main():
         t = time.perf_counter()
         J = F.jacobian_at(theta)
         jacobians.append(time.perf_counter() - t)
-    v, j = statistics.median(values), statistics.median(jacobians)
-    print(f"design model: {len(paths)} variables, {args.rounds} round(s), {args.duration} s, {len(grid)} grid times, "
-          f"{F.n_out} outputs; compile {cfg.integration.compile}")
-    print(f"build {build:.1f} s; first value + Jacobian (graph construction) {first:.1f} s")
-    print(f"value (one simulation) median {v:.2f} s; exact Jacobian median {j:.2f} s = {j / v:.2f} simulations "
-          f"(gradient with its value: {(v + j) / v:.2f}); load average {os.getloadavg()[0]:.2f} at the end")
-    print(f"Jacobian finite: {bool(np.all(np.isfinite(J)))}")
-
+    print(f"{'runs' if runs else 'one piece per grid time'}: design model: {len(paths)} variables, {args.rounds} "
+          f"round(s), {args.duration} s, {len(grid)} grid times, {F.n_out} outputs; compile {cfg.integration.compile}; "
+          f"build {build:.1f} s; first value + Jacobian (graph construction) {first:.1f} s; "
+          f"Jacobian finite: {bool(np.all(np.isfinite(J)))}")
+    return statistics.median(values), statistics.median(jacobians)
 
 if __name__ == "__main__":
     main()

@@ -468,6 +468,10 @@ class HybridSystem:
         self._rate: dict[str, ca.Function] = {}
         self._peak_rate: dict[tuple[str, str], ca.Function] = {}
         self._pieces: dict[tuple[str, int], ca.Function] = {}
+        self._runs: dict[tuple[str, int, int], ca.Function] = {}
+        #: ``sample_plan`` joins equal inner stretches into runs (False: one piece per sample, the
+        #: path before runs, for benchmarks/design_gradient.py --compare)
+        self.grid_runs = True
         for ph in phases:
             self._compile(ph)
         self._graphs: dict[tuple, ca.Function] = {}
@@ -527,6 +531,10 @@ class HybridSystem:
                 "end": lambda: make("end", [1.0], opts),
                 # a graph piece of about ``span`` seconds: its step bound in tau sized for that span
                 "piece": lambda span: make("piece", [1.0], dict(opts, max_step_size=ph.max_step_s / span)),
+                # ``count`` consecutive graph pieces of one length, about ``span`` seconds each, in one
+                # call: the state at the end of each (``_advance_run``)
+                "run": lambda span, count: make(f"run{count}", [float(i) for i in range(1, count + 1)],
+                                                dict(opts, max_step_size=ph.max_step_s / span)),
                 "search": lambda: make("search", grid, search_opts),
                 # output refinement (``output_rows``): a stretch of a few samples, on the search's grid,
                 # its steps bounded by a sixteenth of the stretch only
@@ -898,11 +906,17 @@ class HybridSystem:
         return np.minimum(np.searchsorted(ends, times, side="left"), len(ends) - 1)
 
     def sample_plan(self, traj: Trajectory, times) -> tuple:
-        """How ``graph`` reaches the sample ``times`` (ascending): per segment, one (pieces, bin)
-        pair for the stretch from its start to its first sample, between consecutive samples and
-        from the last one to its end: the stretch in that many equal pieces (each at most a search
-        chunk long), each integrated by the piece integrator of step-bound bin ``bin``
-        (``_bin``: the bound sized by the piece it bounds); () for a segment without samples."""
+        """How ``graph`` reaches the sample ``times`` (ascending): per segment, (pieces, bin, reps)
+        triples covering the stretch from its start to its first sample, those between consecutive
+        samples and the one from the last sample to its end, in order: ``reps`` consecutive
+        stretches of one length, each in ``pieces`` equal pieces (each at most a search chunk
+        long), each integrated by the piece integrator of step-bound bin ``bin`` (``_bin``: the
+        bound sized by the piece it bounds); () for a segment without samples.
+
+        Inner stretches of one length (a uniform grid, e.g. the design's peak grid) are one triple
+        with reps > 1, integrated by one call per run (``_advance_run``), not one per stretch: the
+        first and last stretches, whose lengths move with the event times, are always their own.
+        """
         times = np.asarray(times, dtype=float).ravel()
         if np.any(np.diff(times) < 0):
             raise ValueError("sample times must be ascending")
@@ -915,12 +929,31 @@ class HybridSystem:
                 continue
             marks = np.concatenate([[seg.t_start], mine, [seg.t_start + seg.duration]])
             chunk = self._chunk[seg.phase]
+            lengths = np.diff(marks)
             stretch = []
-            for length in np.diff(marks):
+            for i, length in enumerate(lengths):
                 n = max(1, math.ceil(length / chunk * (1 - 1e-9)))
-                stretch.append((n, self._bin(seg.phase, length / n)))
-            plan.append(tuple(stretch))
+                item = [n, self._bin(seg.phase, length / n), 1]
+                joins = (1 < i < lengths.size - 1 and n == 1 and stretch[-1][:2] == item[:2]
+                         and abs(length - lengths[i - 1]) <= 1e-9 * length and self.method != "collocation"
+                         and self.grid_runs)
+                if joins:
+                    stretch[-1][2] += 1
+                else:
+                    stretch.append(item)
+            plan.append(tuple(map(tuple, stretch)))
         return tuple(plan)
+
+    @staticmethod
+    def unrolled(plan) -> tuple:
+        """``plan`` with every run of equal stretches as one triple per stretch: the graph then
+        chains one piece per sample (the path before runs, kept as the tests' oracle)."""
+        return tuple(tuple((n, b, 1) for n, b, r in pieces for _ in range(r)) for pieces in plan)
+
+    @staticmethod
+    def plan_samples(plan) -> int:
+        """The number of sample times a ``sample_plan`` reaches."""
+        return sum(sum(r for _, _, r in pieces) - 1 for pieces in plan if pieces)
 
     def states_at(self, traj: Trajectory, p, times) -> np.ndarray:
         """States (n_x, m) at the given times: the numeric values of ``graph``'s x_samples.
@@ -1126,6 +1159,29 @@ class HybridSystem:
             x = F(x0=x / scale, p=ca.vertcat(p, length / pieces))["xf"] * scale
         return x
 
+    #: the longest run of equal pieces one integrator call covers; a longer run is cut into calls of
+    #: power-of-two lengths (at most ~log2 calls per run, and as many integrators per phase and bin)
+    _RUN_MAX = 64
+
+    def _advance_run(self, phase: str, x, p, step, count: int, bin_: int) -> list:
+        """The states (MX) after each of ``count`` consecutive stretches of ``step`` seconds of
+        ``phase`` from x: one integrator call with an output at the end of each (a few calls for
+        long runs, ``_RUN_MAX``), the steps bounded as a piece of bin ``bin_``'s. The same flow map
+        as ``count`` chained pieces; CVODES restarts only between calls (measured in issue 12:
+        value + 4 forward directions of the carrier's return, 75 samples, 3125 -> 785 ms)."""
+        scale = ca.DM(self.x_scale)
+        out = []
+        while count > 0:
+            m = min(self._RUN_MAX, 1 << (count.bit_length() - 1))
+            key = (phase, bin_, m)
+            if key not in self._runs:
+                self._runs[key] = self._factory[phase]["run"](self.phases[phase].max_duration_s / 2 ** bin_, m)
+            xs = self._runs[key](x0=x / scale, p=ca.vertcat(p, step))["xf"]
+            cols = [xs[:, j] * scale for j in range(m)]
+            out += cols
+            x, count = cols[-1], count - m
+        return out
+
     # -- differentiable pass -------------------------------------------------------------------
     def _bin(self, name: str, duration_s: Optional[float]) -> int:
         """The step-bound bin of a graph piece of phase ``name`` about ``duration_s`` long: its
@@ -1176,7 +1232,9 @@ class HybridSystem:
         t_i (the sample_times input, ascending): x_samples[:, i] = x(t_i), reached from the
         segment's start over t_i - t_start(p), so its derivative carries the shift of the event
         times before it. A segment with samples reaches its end along the samples; its peaks
-        are still chained from its start.
+        are still chained from its start. Equal inner intervals (the peak grid) are one
+        integrator call per run with an output at each sample (``_advance_run``): on the flagship
+        model at 1/3 scale this halved the exact Jacobian (benchmarks/design_gradient.py --compare).
         """
         order = self.peak_order(peak_names, fractions)
         spans = []   # per segment: (start, end) fractions of each piece, in order
@@ -1203,7 +1261,7 @@ class HybridSystem:
         p = ca.MX.sym("p", self.n_p)
         dur0 = ca.MX.sym("durations", n_seg)
         frac = ca.MX.sym("peak_fractions", len(peak_names))
-        n_samples = sum(len(pieces) - 1 for pieces in sample_plan if pieces)
+        n_samples = self.plan_samples(sample_plan)
         t_samples = ca.MX.sym("sample_times", n_samples)
         scale = ca.DM(self.x_scale)
         x = x0
@@ -1222,11 +1280,16 @@ class HybridSystem:
             pieces = sample_plan[k] if k < len(sample_plan) else ()
             if pieces:   # the segment's end along its sample times
                 x_at, t_at = x, x[0]
-                for n, bin_ in pieces[:-1]:
-                    t_i = t_samples[len(samples_x)]
-                    x_at, t_at = self._advance(name, x_at, p, t_i - t_at, n, bin_), t_i
-                    samples_x.append(x_at)
-                xe = self._advance(name, x_at, p, x[0] + dur0[k] - t_at, *pieces[-1])
+                for n, bin_, reps in pieces[:-1]:
+                    if reps == 1:
+                        t_i = t_samples[len(samples_x)]
+                        x_at, t_at = self._advance(name, x_at, p, t_i - t_at, n, bin_), t_i
+                        samples_x.append(x_at)
+                    else:   # a run of equal stretches (inner ones: from a sample, one piece each)
+                        t_i = t_samples[len(samples_x) + reps - 1]
+                        samples_x += self._advance_run(name, x_at, p, (t_i - t_at) / reps, reps, bin_)
+                        x_at, t_at = samples_x[-1], t_i
+                xe = self._advance(name, x_at, p, x[0] + dur0[k] - t_at, *pieces[-1][:2])
             else:        # on from its last peak
                 rest = 1 - reached
                 xe = piece(k, m)[0](x0=x_piece / scale, p=ca.vertcat(p, rest * dur0[k]))["xf"] * scale

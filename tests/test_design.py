@@ -4,6 +4,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -401,6 +402,49 @@ def test_peak_grid_bounds_the_located_peaks_and_is_differentiated_exactly(tmp_pa
         e_ad, e_fd = J[rows, 0] * theta[0] / size, fd[rows] * theta[0] / size
         assert np.max(np.abs(e_ad - e_fd)) <= 1e-2 * np.max(np.abs(e_fd)) + 1e-4, d
         assert np.max(np.abs(e_fd)) > 1e-2   # the damper moves the trajectory: not zeros compared
+
+
+@pytest.mark.slow
+def test_peak_grid_runs_are_the_chained_pieces_flow_map(tmp_path):
+    """The graph reaches a run of equal grid intervals in one integrator call with an output at each
+    grid time (HybridSystem._advance_run), not one restarted piece per interval: the same flow map,
+    so its grid states equal the numeric pass's and the chained pieces' (the graph before runs,
+    HybridSystem.unrolled, kept as this oracle) to the integration tolerance, and so do their
+    Jacobians (measured 2026-12-23: states 5e-7 of the largest deviation, Jacobians 9e-5 of the
+    largest entry; 14 integrator calls for 159 grid times)."""
+    path = tmp_path / "grid.yaml"
+    path.write_text(SMALL.format(base=ROOT / "configs" / "paper_single_15deg.yaml") + "  peak_grid_s: 5.0e-4\n")
+    prob = DesignProblem(load_config(path)[0])
+    model, theta, grid = prob.dm.model, prob.theta0, prob.grid
+    system = model.system
+    traj = prob.F.trajectory(theta)
+    durations, fractions, names = system.graph_inputs(traj)
+    plan = system.sample_plan(traj, grid)
+    assert system.plan_samples(plan) == grid.size
+    assert sum(len(pieces) for pieces in plan) < grid.size / 4
+    x0 = model.x0(theta)
+
+    def grid_states_and_jacobian(p):
+        g = system.graph(traj.structure(), names, fractions, durations, p)
+        th = ca.MX.sym("theta", theta.size)
+        xs = g(x0=model.x0(th), p=th, durations=durations, peak_fractions=fractions,
+               sample_times=grid)["x_samples"]
+        f = ca.Function("f", [th], [ca.vec(xs), ca.jtimes(ca.vec(xs), th, ca.DM.eye(theta.size))])
+        return (np.asarray(v) for v in f(theta))
+
+    x_runs, J_runs = grid_states_and_jacobian(plan)
+    x_chain, J_chain = grid_states_and_jacobian(system.unrolled(plan))
+    x_num = system.states_at(traj, theta, grid)
+    n_x = system.n_x
+    for q in ("x", "z", "pitch"):
+        i = model.index(q)
+        rows = np.arange(grid.size) * n_x + i
+        size = np.max(np.abs(x_num[i] - np.asarray(x0).ravel()[i]))
+        assert np.max(np.abs(x_runs[rows, 0] - x_num[i])) <= 5e-6 * size, q
+        assert np.max(np.abs(x_runs[rows, 0] - x_chain[rows, 0])) <= 5e-6 * size, q
+        scale = np.max(np.abs(J_chain[rows]))
+        assert scale > 0
+        assert np.max(np.abs(J_runs[rows] - J_chain[rows])) <= 1e-3 * scale, q   # measured 9e-5
 
 
 @pytest.mark.slow

@@ -116,7 +116,7 @@ def test_states_at_times_two_integrations_agree_and_the_jacobian_matches_central
     system, traj = dm.model.system, F.trajectory(theta)
     durations, fractions, names = system.graph_inputs(traj)
     plan = system.sample_plan(traj, times)
-    assert sum(len(p) - 1 for p in plan if p) == times.size and plan[0] != ()   # a sample in the first segment
+    assert system.plan_samples(plan) == times.size and plan[0] != ()   # a sample in the first segment
     g = system.graph(traj.structure(), names, fractions, durations, sample_plan=plan)
     x_graph = np.asarray(g(x0=dm.model.x0(theta), p=theta, durations=durations, peak_fractions=fractions,
                            sample_times=times)["x_samples"])
