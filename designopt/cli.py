@@ -181,11 +181,15 @@ def cmd_keys(args) -> int:
     """The config reference: every key with its type and range, unit, default and doc (from the
     declarations the configs are validated against, so it cannot drift from them)."""
     from designopt.config import Config
-    from designopt.schema import MISSING, describe
+    from designopt.schema import MISSING, describe, reference_markdown
     rows = [r for r in describe(Config) if not args.pattern or args.pattern in r[0]]
     if not rows:
         raise CommandFailed(f"keys: no config key path contains '{args.pattern}' (try a shorter part, e.g. "
                             "'stiffness')", status=2)
+    if args.markdown:
+        print(reference_markdown(Config, "designopt config reference", "designopt keys --markdown > docs/config.md"),
+              end="")
+        return 0
     if args.json:
         print(json.dumps([{"key": key, "type": kind, "unit": unit, "required": default is MISSING,
                            "default": None if default is MISSING else default, "doc": doc}
@@ -247,6 +251,8 @@ def build_parser() -> argparse.ArgumentParser:
         if name == "keys":  # takes no config
             p.add_argument("pattern", nargs="?", default=None, help="show only key paths containing this")
             p.add_argument("--json", action="store_true", help="the reference as JSON")
+            p.add_argument("--markdown", action="store_true",
+                           help="the whole reference as Markdown (what docs/config.md holds)")
             continue
         if name == "schema":
             p.add_argument("--strict", action="store_true",

@@ -74,3 +74,19 @@ def test_the_schema_command_prints_it():
     r = subprocess.run([sys.executable, "-m", "designopt", "schema"], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout) == json_schema(Config, title="designopt config")
+
+
+def test_docs_config_md_is_the_current_reference():
+    """docs/config.md is generated from the declarations (`designopt keys --markdown`): CI fails when
+    a key, unit, range, default or doc changed and the page was not regenerated. Every key has a row,
+    under its section."""
+    r = subprocess.run([sys.executable, "-m", "designopt.cli", "keys", "--markdown"], capture_output=True,
+                       text=True, cwd=ROOT, timeout=120)
+    assert r.returncode == 0, r.stderr
+    page = (ROOT / "docs" / "config.md").read_text()
+    assert page == r.stdout, "docs/config.md is stale: run `designopt keys --markdown > docs/config.md`"
+    from designopt.schema import describe
+    keys = [row[0] for row in describe(Config)]
+    rows = [line.split("|")[1].strip().strip("`") for line in page.splitlines() if line.startswith("| `")]
+    assert rows == keys
+    assert "| `robot.mount.damping_N_s_m` | number in [0, 100000] | N s/m | `0.0` |" in page
