@@ -10,6 +10,7 @@ import argparse
 import json
 import os
 import sys
+import tempfile
 from pathlib import Path
 
 from designopt import __version__, interrupts
@@ -22,8 +23,8 @@ from designopt.rundir import RunDir, RunDirError, prepare_run_dir
 from designopt.schema import ConfigError
 
 
-def _common(p: argparse.ArgumentParser, *, out=True, json_flag=True):
-    p.add_argument("config", type=Path, help="YAML config file")
+def _common(p: argparse.ArgumentParser, *, out=True, json_flag=True, config_optional=False):
+    p.add_argument("config", type=Path, help="YAML config file", nargs="?" if config_optional else None)
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE",
                    help="override a config value (repeatable), validated like the file")
     if out:
@@ -99,9 +100,22 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_optimize(args) -> int:
-    from designopt.optimize_cmd import run_optimize_command
+    from designopt.optimize_cmd import resumed_config, run_optimize_command
     from designopt.problems.optimize import check_design
-    summary, out = _run_command(args, run_optimize_command, check_design)
+    if (args.config is None) == (args.resume is None):
+        raise CommandFailed("optimize takes a CONFIG file or --resume RUN_DIR (one of them)", status=2)
+    if args.resume is not None:
+        # the continuing config, written where the run reads it from (its text is the new run's
+        # config_original.yaml); named after the run it continues, which names the default --out
+        text, note = resumed_config(args.resume)
+        with tempfile.TemporaryDirectory(prefix="designopt-resume-") as work:
+            args.config = Path(work) / f"{Path(args.resume).resolve().name}-resumed.yaml"
+            args.config.write_text(text)
+            if not args.quiet:
+                print(f"designopt optimize: {note}", file=sys.stderr)
+            summary, out = _run_command(args, run_optimize_command, check_design)
+    else:
+        summary, out = _run_command(args, run_optimize_command, check_design)
     violated = summary.get("violated_constraints") or {}
     if violated:
         unmet = ", ".join(f"{k} (by {v:.3g})" for k, v in violated.items())
@@ -109,7 +123,8 @@ def cmd_optimize(args) -> int:
                                 out / "optimized.yaml", "relaxing design.constraints or "
                                 "design.wheel_load_margin_N, wider bounds, or more design.multistart.starts")
     return _require_success(summary, "the design optimization", out / "optimized.yaml",
-                            "more design.max_iter, a looser design.tol, other starting values "
+                            f"`designopt optimize --resume {out}` (with --set design.max_iter=N), more "
+                            "design.max_iter, a looser design.tol, other starting values "
                             "(design.variables[].initial), more design.multistart.starts or wider bounds")
 
 
@@ -259,7 +274,11 @@ def build_parser() -> argparse.ArgumentParser:
                            help="require the required keys (a complete config; without it a file may be an "
                                 "overlay on its `extends:` base)")
             continue
-        _common(p, out=name != "check")
+        _common(p, out=name != "check", config_optional=name == "optimize")
+        if name == "optimize":
+            p.add_argument("--resume", type=Path, default=None, metavar="RUN_DIR",
+                           help="continue the optimization run RUN_DIR from its last iterate (instead of CONFIG), "
+                                "into a new run directory; --set applies on top (e.g. design.max_iter=50)")
         if name in ("weapon", "simulate"):
             p.add_argument("--rounds", type=int, default=None, help="rounds to fire (overrides firing.rounds)")
         if name == "pareto":

@@ -308,13 +308,16 @@ def write_interrupted_summary(rundir, plain: dict, args, err: Interrupted) -> No
 # --------------------------------------------------------------------------- the last iterate
 
 
-def save_last_iterate(err: Interrupted, rundir, plain: dict, command: str, what: str, summary: dict) -> Interrupted:
+def save_last_iterate(err: Interrupted, rundir, plain: dict, command: str, what: str, summary: dict,
+                      continue_with: str | None = None) -> Interrupted:
     """Write ``plain`` (the config to continue from) as last_iterate.yaml and give ``err`` the line's
-    detail (``what`` is saved there, and the command that continues) and the summary's fields."""
+    detail (``what`` is saved there, and the command that continues: ``continue_with``, else
+    ``designopt COMMAND last_iterate.yaml``) and the summary's fields."""
     rundir.write_yaml("last_iterate.yaml", {k: v for k, v in plain.items() if v is not None})
     path = rundir.path / "last_iterate.yaml"
-    err.detail = f"{what} is saved in {path}: continue with `designopt {command} {path}`"
-    err.summary.update({**summary, "last_iterate": "last_iterate.yaml", "continue": f"designopt {command} {path}"})
+    again = continue_with or f"designopt {command} {path}"
+    err.detail = f"{what} is saved in {path}: continue with `{again}`"
+    err.summary.update({**summary, "last_iterate": "last_iterate.yaml", "continue": again})
     return err
 
 

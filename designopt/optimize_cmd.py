@@ -1,17 +1,21 @@
 """The `optimize` command: IPOPT design, then the run directory (optimized config, report, plots)."""
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
+import yaml
 
 from designopt import __version__, interrupts, plots
-from designopt.config import Config, reference_config
+from designopt.config import Config, load_config, reference_config
 from designopt.export_cmd import design_table_md, unit_of
 from designopt.problems import progress
 from designopt.problems.optimize import optimize
 from designopt.problems.robust import check_cases, compare_designs, without_scenarios
 from designopt.robot_run import simulate, stop_warnings
-from designopt.rundir import RunDir
-from designopt.schema import get_path, replace_path, to_plain
+from designopt.rundir import RunDir, RunDirError
+from designopt.schema import ConfigError, get_path, load_yaml, replace_path, to_plain
 
 
 #: design metric (designopt.problems.optimize.summarize) -> the `simulate` metric it must reproduce
@@ -89,7 +93,65 @@ def save_last_iterate(cfg: Config, rundir: RunDir, err: interrupts.Interrupted, 
                                         f"{what} (the design variables' initial values)", {
         "stage": "report" if result is not None else "optimization", "iterations": iterations,
         "design": {v.path: {"initial": float(start[i]), "final": float(theta[i]), "lower": v.lower, "upper": v.upper,
-                            "unit": unit_of(v.path)} for i, v in enumerate(cfg.design.variables)}})
+                            "unit": unit_of(v.path)} for i, v in enumerate(cfg.design.variables)}},
+        continue_with=f"designopt optimize --resume {rundir.path}")
+
+
+def resumed_config(run_dir: Path) -> tuple[str, str]:
+    """(YAML text, one line saying what it continues) of the config that continues the optimization
+    run ``run_dir`` (``designopt optimize --resume RUN_DIR``): the exact config it ran (config.yaml)
+    with each design variable's ``initial`` at the run's last iterate, which is last_iterate.yaml's
+    (the run was interrupted) or summary.json's final design (it ended: at design.max_iter,
+    unconverged or converged). One start: multi-start continues its best start's iterate. Where the
+    run's objective was relative to its start (no design.reference), that start becomes the
+    reference, so the objective keeps its scale: 1 is still the first run's start (as `simulate`
+    measures it, which the design model matches to the round trip's 1e-3). IPOPT itself starts
+    afresh there (its multipliers and barrier parameter are not kept). RunDirError when
+    ``run_dir`` holds no optimize run to continue."""
+    run_dir = Path(run_dir)
+    config_file = run_dir / "config.yaml"
+    if not config_file.is_file():
+        raise RunDirError(f"--resume {run_dir}: no config.yaml there; expected the run directory of a "
+                          "`designopt optimize` run")
+    try:
+        plain = load_yaml(config_file)
+        cfg = load_config(config_file)[0]
+    except ConfigError as err:
+        raise RunDirError(f"--resume {run_dir}: its config.yaml does not load: {err}") from None
+    if cfg.design is None or not cfg.design.variables:
+        raise RunDirError(f"--resume {run_dir}: its config has no design section: not an optimize run")
+    paths = [v.path for v in cfg.design.variables]
+    start = [v.initial if v.initial is not None else get_path(cfg, v.path) for v in cfg.design.variables]
+    last_file, summary_file = run_dir / "last_iterate.yaml", run_dir / "summary.json"
+    if last_file.is_file():
+        variables = (load_yaml(last_file).get("design") or {}).get("variables") or []
+        theta = [var.get("initial") for var in variables]
+        source = f"the last iterate of the interrupted run {run_dir} (last_iterate.yaml)"
+    elif summary_file.is_file():
+        try:
+            design = json.loads(summary_file.read_text()).get("design") or {}
+        except (OSError, ValueError) as err:
+            raise RunDirError(f"--resume {run_dir}: summary.json is unreadable ({err})") from None
+        theta = [(design.get(p) or {}).get("final") if isinstance(design.get(p), dict) else None for p in paths]
+        source = f"the final design of the run {run_dir} (summary.json)"
+    else:
+        raise RunDirError(f"--resume {run_dir}: neither last_iterate.yaml (an interrupted run) nor summary.json "
+                          "(a finished one) is there: nothing to continue from")
+    if len(theta) != len(paths) or any(not isinstance(v, (int, float)) for v in theta):
+        raise RunDirError(f"--resume {run_dir}: {source} does not give a value for each of the design "
+                          f"variables {', '.join(paths)}")
+    design_plain = plain["design"]
+    for var, value in zip(design_plain["variables"], theta):
+        var["initial"] = float(value)
+    if design_plain.get("reference") is None:
+        design_plain["reference"] = {"name": "first_start",
+                                     "set": {p: float(v) for p, v in zip(paths, start)}}
+    design_plain.setdefault("multistart", {})
+    design_plain["multistart"] = dict(design_plain["multistart"] or {}, starts=1)
+    note = f"continues from {source}"
+    header = (f"# designopt optimize --resume: {note}.\n# The design variables' initial values are that "
+              "iterate; design.reference is the first run's start (the objective's 1), one start.\n")
+    return header + yaml.safe_dump({k: v for k, v in plain.items() if v is not None}, sort_keys=False), note
 
 
 def _write_results(cfg: Config, rundir: RunDir, args, say, sha: str, result) -> dict:

@@ -562,3 +562,26 @@ def test_unconverged_calibration_still_writes_its_last_iterate(unconverged):
     for path, p in s["parameters"].items():
         assert float(get_path(calibrated, path)) == p["final"]
     assert any(p["final"] != p["initial"] for p in s["parameters"].values())
+
+
+@pytest.mark.parametrize("args, needles", [
+    (["--resume", "{tmp}/nothing"], ["--resume", "no config.yaml there", "designopt optimize"]),
+    (["--resume", "{tmp}/run_without_iterate"], ["neither last_iterate.yaml", "nothing to continue from"]),
+    (["{tmp}/cfg.yaml", "--resume", "{tmp}/run_without_iterate"], ["a CONFIG file or --resume RUN_DIR"]),
+    ([], ["a CONFIG file or --resume RUN_DIR"]),
+], ids=["no-run-dir", "no-iterate", "both", "neither"])
+def test_optimize_resume_refuses_what_it_cannot_continue(tmp_path, args, needles):
+    """`optimize --resume RUN_DIR` needs an optimize run's directory with an iterate in it (an
+    interrupted run's last_iterate.yaml or a finished run's summary.json): otherwise exit 2, one line
+    naming what is missing, and no run directory written."""
+    run = tmp_path / "run_without_iterate"
+    run.mkdir()
+    (run / "config.yaml").write_text(
+        f"extends: {REPO / 'configs' / 'burst3_optimize.yaml'}\n")   # an optimize config, but no iterate
+    (tmp_path / "cfg.yaml").write_text(f"extends: {REPO / 'configs' / 'burst3_optimize.yaml'}\n")
+    result = run_cli("optimize", *[a.format(tmp=tmp_path) for a in args], "--out", tmp_path / "out")
+    assert result.returncode == 2, result.stderr
+    assert "Traceback" not in result.stderr
+    for needle in needles:
+        assert needle in result.stderr, (needle, result.stderr)
+    assert not (tmp_path / "out").exists()

@@ -123,7 +123,7 @@ def test_ctrl_c_while_ipopt_iterates_stops_at_once_and_saves_the_last_iterate(tm
     # an iteration that ended before the signal may still print its progress line
     line = assert_one_line("\n".join(x for x in stderr.splitlines() if not x.startswith("iter ")))
     resume = out / "last_iterate.yaml"
-    assert "SIGINT" in line and f"designopt optimize {resume}" in line
+    assert "SIGINT" in line and f"designopt optimize --resume {out}" in line
     summary = assert_complete(out)
     assert summary["signal"] == "SIGINT" and summary["exit_status"] == 130 and summary["iterations"] >= 1
     assert not (out / "optimized.yaml").exists()   # no result pretending to be an optimum
@@ -132,6 +132,15 @@ def test_ctrl_c_while_ipopt_iterates_stops_at_once_and_saves_the_last_iterate(tm
     final = summary["design"]["robot.mount.damping_N_s_m"]["final"]
     assert variable.initial == pytest.approx(final) and final != pytest.approx(500.0)
     assert last.robot.mount.damping_N_s_m == pytest.approx(500.0)   # the baseline stays the config's own
+    # the command the line gives continues from that iterate (one more iteration here)
+    command = shlex.split(summary["continue"])
+    assert command == ["designopt", "optimize", "--resume", str(out)]
+    r = subprocess.run([sys.executable, "-m", "designopt", *command[1:], "--out", str(tmp_path / "again"),
+                        "--set", "design.max_iter=1", "-q"], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert r.returncode in (0, 4) and "Traceback" not in r.stderr, r.stderr
+    again = json.loads((tmp_path / "again" / "summary.json").read_text())
+    assert again["design"]["robot.mount.damping_N_s_m"]["initial"] == pytest.approx(final, rel=1e-12)
+    assert "last_iterate.yaml" in (tmp_path / "again" / "config_original.yaml").read_text()
 
 
 @pytest.mark.slow
@@ -237,11 +246,11 @@ def test_export_of_an_interrupted_run_points_to_its_last_iterate(tmp_path, capsy
         "stage": "optimization", "iterations": 3, "last_iterate": "last_iterate.yaml",
         "design": {"robot.mount.damping_N_s_m": {"initial": 500.0, "final": 620.0, "lower": 300.0, "upper": 3000.0,
                                                  "unit": "N s/m"}},
-        "continue": f"designopt optimize {tmp_path / 'optimize' / 'last_iterate.yaml'}"})
+        "continue": f"designopt optimize --resume {tmp_path / 'optimize'}"})
     (run / "last_iterate.yaml").write_text("{}\n")
     assert main(["export", str(run)]) == 2
     err = capsys.readouterr().err
-    assert "interrupted (SIGINT)" in err and f"`designopt optimize {run / 'last_iterate.yaml'}`" in err
+    assert "interrupted (SIGINT)" in err and f"`designopt optimize --resume {run}`" in err
     assert "optimized.yaml" not in err and len(err.splitlines()) == 1
     study = _interrupted_run(tmp_path / "study", {"stage": "points", "finished_points": [0], "n_points": 1,
                                                   "n_planned": 3, "continue": "designopt pareto s.yaml --out study "
