@@ -92,7 +92,8 @@ def test_optimize_command_reports_a_non_converged_run_and_keeps_the_last_iterate
     r, out = _optimize_cli(tmp_path, "  weights: {pitch: 1.0, x: 1.0, pitch_rms: 0.5, muzzle: 0.5}\n  max_iter: 1\n"
                            + CLI_INTEGRATION)
     assert r.returncode == 4, r.stderr
-    assert "Try more design.max_iter" in r.stderr and "Traceback" not in r.stderr
+    assert f"Try `designopt optimize --resume {out}`" in r.stderr and "more design.max_iter" in r.stderr
+    assert "Traceback" not in r.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["success"] is False and summary["status"] == "Maximum_Iterations_Exceeded"
     assert summary["transcription"].endswith("peak epigraphs on the largest located extrema")
@@ -132,6 +133,21 @@ def test_optimize_command_reports_a_non_converged_run_and_keeps_the_last_iterate
         assert final[key] == pytest.approx(again[sim_key], rel=1e-3), key
     assert final["muzzle_error_rad_by_round"][0] == pytest.approx(again["muzzle_error_rad"][0], rel=1e-3)
     assert summary["round_trip_max_relative"] <= 1e-3
+    # --resume: a new run from this one's last iterate, its objective on the same scale (1 = the first
+    # run's start, now its design.reference, as simulate measures it)
+    resumed = tmp_path / "resumed"
+    before = {f.name: f.read_bytes() for f in out.iterdir() if f.is_file()}
+    assert main(["optimize", "--resume", str(out), "--out", str(resumed), "--set", "design.max_iter=1", "-q"]) == 4
+    s2 = json.loads((resumed / "summary.json").read_text())
+    path = "robot.mount.damping_N_s_m"
+    assert s2["design"][path]["initial"] == summary["design"][path]["final"]
+    assert s2["objective_initial"] == pytest.approx(summary["objective_final"], rel=1e-3)
+    with open(resumed / "history.csv", newline="") as f:
+        assert float(next(csv.DictReader(f))[path]) == summary["design"][path]["final"]
+    assert "continues from the final design of the run" in (resumed / "config_original.yaml").read_text()
+    ran = load_config(resumed / "config.yaml")[0]
+    assert ran.design.multistart.starts == 1 and ran.design.reference.set == {path: 500.0}
+    assert {f.name: f.read_bytes() for f in out.iterdir() if f.is_file()} == before   # the first run untouched
 
 
 @pytest.mark.slow
@@ -278,13 +294,21 @@ def small_optimum(tmp_path_factory):
 
 
 @pytest.mark.slow
-def test_finite_difference_hessian_reaches_the_limited_memory_optimum(small_optimum):
+def test_finite_difference_hessian_reaches_the_limited_memory_optimum(small_optimum, monkeypatch, tmp_path):
     """design.hessian: finite-difference (IPOPT's exact-Hessian mode on differences of the exact
     Jacobian) converges to the optimum that L-BFGS finds. Its iteration count is not compared:
     the optimum sits on the damper's bound, where the barrier's path depends on round-off (no more
-    iterations than L-BFGS on one machine, 16 against 10 on another, 2026-12-23)."""
+    iterations than L-BFGS on one machine, 16 against 10 on another, 2026-12-23).
+
+    Run on the compiled model (gcc -O0, 12 s to build, a private cache), as `designopt optimize`
+    runs by default: each iteration is a value and two exact Jacobians, 2.7x cheaper compiled
+    (measured on this small problem: 28.5 s against 64.3 s for L-BFGS's solve); the reference
+    optimum is the interpreted one."""
+    monkeypatch.setenv("DESIGNOPT_OPT", "-O0")
+    monkeypatch.setenv("DESIGNOPT_CACHE", str(tmp_path / "cache"))
     base, lm = small_optimum
-    fd = DesignProblem(replace_path(base, "design.hessian", "finite-difference")).solve(echo=False)
+    fd_cfg = replace_path(replace_path(base, "design.hessian", "finite-difference"), "integration.compile", True)
+    fd = DesignProblem(fd_cfg).solve(echo=False)
     assert fd.success, fd.status
     assert fd.objective == pytest.approx(lm.objective, rel=1e-4)
     assert fd.theta[0] == pytest.approx(lm.theta[0], rel=2e-2)
