@@ -3,7 +3,8 @@
 The source is a `designopt optimize` run directory (summary.json, optimized.yaml) or one point
 of a Pareto study directory (summary.json, front.csv, points/NNN.yaml, config.yaml). yaml and
 json give the optimized config itself (complete, validated, `extends:` resolved; yaml carries
-the design table as comments), csv one row per design parameter, md a Markdown table. An
+the design table, and for an optimize run what the design achieves against its limits, as
+comments), csv one row per design parameter, md Markdown tables of the same. An
 interrupted run (summary.json status "interrupted") has nothing to export: the error (exit 2)
 names its last_iterate.yaml and the command that continues it.
 
@@ -70,6 +71,64 @@ def design_table_md(design: dict) -> list[str]:
                     f"| {change_percent(d['initial'], d['final']):+.1f} % | [{d['lower']:g}, {d['upper']:g}] "
                     f"| {at_bound(d) or '-'} |")
     return rows
+
+
+#: the achieved table (``achieved_table_md``): (label, unit, scale from SI, summary metric, limit:
+#: (config key paths, the first one set is the limit; "min" or "max") or None; the mount's stops,
+#: robot.mount.travel_m, bound its travel when no tighter constraint is set); per-round metrics by round
+ACHIEVED = (
+    ("peak pitch", "mrad", 1e3, "pitch_max_rad", None),
+    ("peak x", "mm", 1e3, "x_max_m", None),
+    ("RMS pitch", "mrad", 1e3, "pitch_rms_rad", None),
+    ("RMS x", "mm", 1e3, "x_rms_m", None),
+    ("least wheel load", "N", 1.0, "wheel_load_min_N", (("design.wheel_load_margin_N",), "min")),
+    ("recoil travel", "mm", 1e3, "recoil_max_m", (("design.constraints.recoil_travel_max_m",), "max")),
+    ("mount travel from its free position", "mm", 1e3, "mount_travel_max_m", (("design.constraints.mount_travel_max_m", "robot.mount.travel_m"), "max")),
+    ("suspension travel", "mm", 1e3, "suspension_travel_max_m", (("design.constraints.suspension_travel_max_m",), "max")),
+    ("static sinkage", "mm", 1e3, "static_sinkage_max_m", (("design.constraints.static_sinkage_max_m",), "max")),
+    ("muzzle error", "mrad", 1e3, "muzzle_error_rad", None),
+)
+
+
+def achieved_table_md(summary: dict, config: dict) -> list[str]:
+    """Markdown rows of what the exported design achieves, as `simulate` measured it (summary.json's
+    metrics_initial and metrics_final, the round trip's re-simulations), in engineering units, beside
+    each design limit of the config and the margin to it (negative: violated); the stops it touches.
+    [] when the summary holds no simulated metrics (a Pareto point)."""
+    before, after = summary.get("metrics_initial"), summary.get("metrics_final")
+    if not isinstance(before, dict) or not isinstance(after, dict):
+        return []
+    rows = ["| achieved (by simulate) | unit | baseline | optimized | change | limit | margin |",
+            "|---|---|---:|---:|---:|---:|---:|"]
+    for label, unit, scale, key, limit in ACHIEVED:
+        a, b = before.get(key), after.get(key)
+        if a is None or b is None or (key == "recoil_max_m" and not a and not b):
+            continue   # not measured, or a rigid mount (no recoil)
+        pairs = list(zip(a, b)) if isinstance(a, list) else [(a, b)]
+        for k, (x0, x1) in enumerate(pairs):
+            name = f"{label}, round {k + 1}" if isinstance(a, list) else label
+            bound, margin = "", ""
+            if limit is not None:
+                value = next((v for v in (get_path_plain(config, q) for q in limit[0]) if v is not None), None)
+                if isinstance(value, (int, float)):
+                    bound = f"{'>=' if limit[1] == 'min' else '<='} {value * scale:.4g}"
+                    gap = (x1 - value) if limit[1] == "min" else (value - x1)
+                    margin = f"{gap * scale:+.4g}" + (" VIOLATED" if gap < 0 else "")
+            rows.append(f"| {name} | {unit} | {x0 * scale:.4g} | {x1 * scale:.4g} | "
+                        f"{change_percent(x0, x1):+.1f} % | {bound} | {margin} |")
+    stops = after.get("stop_contacts") or []
+    rows.append(f"| stop contacts | - | {len(before.get('stop_contacts') or [])} | {len(stops)} | | 0 | |")
+    return rows
+
+
+def get_path_plain(plain: dict, path: str):
+    """The value at a dotted key path of a plain (YAML) mapping, or None."""
+    node = plain
+    for part in path.split("."):
+        if not isinstance(node, dict) or part not in node:
+            return None
+        node = node[part]
+    return node
 
 
 # --------------------------------------------------------------------------- reading a run directory
@@ -260,8 +319,9 @@ def _range_text(numbers: list[int]) -> str:
 
 def render(source: ExportSource, fmt: str) -> str:
     """The export in `fmt` (one of FORMATS) as text."""
+    achieved = achieved_table_md(source.summary, source.config)
     if fmt == "yaml":
-        comments = [*_md_header(source), "", *design_table_md(source.design), "",
+        comments = [*_md_header(source), "", *design_table_md(source.design), "", *achieved, *([""] if achieved else []),
                     "The config below is complete (no extends:); run or load it as is."]
         return "".join(f"# {line}".rstrip() + "\n" for line in comments) + \
             yaml.safe_dump(source.config, sort_keys=False, allow_unicode=True)
@@ -276,7 +336,8 @@ def render(source: ExportSource, fmt: str) -> str:
             writer.writerow([p, d["unit"], *map(repr, numbers), at_bound(d)])
         return buffer.getvalue()
     if fmt == "md":
-        return "\n".join([*_md_header(source), "", *design_table_md(source.design)]) + "\n"
+        return "\n".join([*_md_header(source), "", *design_table_md(source.design),
+                          *([""] + achieved if achieved else [])]) + "\n"
     raise ValueError(f"unknown export format {fmt!r}; expected one of {', '.join(FORMATS)}")
 
 

@@ -181,6 +181,37 @@ def test_md_names_the_run_status_objective_and_tabulates_the_design(capsys, opti
     assert [r[3] for r in rows.values()] == [f"{100 * (f - 1):+.1f} %" for f in FACTORS.values()]
 
 
+def test_md_and_yaml_show_what_the_design_achieves_against_its_limits(capsys, optimize_run, tmp_path):
+    """The build team's numbers: each simulated metric of summary.json (metrics_initial/final) in mm,
+    mrad or N, its change, the config's limit on it and the margin (negative: VIOLATED); the mount's
+    stops bound its travel when no tighter constraint is set; the stops touched; every round's
+    muzzle error. No such table without simulated metrics."""
+    summary = json.loads((optimize_run / "summary.json").read_text())
+    assert "achieved" not in export(capsys, optimize_run, "--format", "md")
+    metrics = {"pitch_max_rad": 2.5e-3, "x_max_m": 8e-4, "wheel_load_min_N": 30.0, "recoil_max_m": 4e-3,
+               "mount_travel_max_m": 4.4e-3, "static_sinkage_max_m": 7.4e-3, "muzzle_error_rad": [1e-5, 2e-3],
+               "stop_contacts": []}
+    summary["metrics_initial"] = metrics
+    summary["metrics_final"] = dict(metrics, pitch_max_rad=2.0e-3, wheel_load_min_N=15.0, mount_travel_max_m=5e-3,
+                                    muzzle_error_rad=[1e-5, 1e-3], stop_contacts=["mount front stop at 0.01 s"])
+    (optimize_run / "summary.json").write_text(json.dumps(summary))
+    optimized = yaml.safe_load((optimize_run / "optimized.yaml").read_text())
+    optimized["design"]["wheel_load_margin_N"] = 20.0
+    optimized["design"].setdefault("constraints", {})["static_sinkage_max_m"] = 8e-3
+    (optimize_run / "optimized.yaml").write_text(yaml.safe_dump(optimized, sort_keys=False))
+    text = export(capsys, optimize_run, "--format", "md")
+    rows = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]]
+            for line in text.splitlines() if line.startswith("| ") and not line.startswith("| robot.")}
+    assert rows["peak pitch"] == ["mrad", "2.5", "2", "-20.0 %", "", ""]
+    assert rows["least wheel load"] == ["N", "30", "15", "-50.0 %", ">= 20", "-5 VIOLATED"]
+    assert rows["static sinkage"][4:] == ["<= 8", "+0.6"]
+    travel = optimized["robot"]["mount"]["travel_m"]
+    assert rows["mount travel from its free position"][4] == f"<= {travel * 1e3:.4g}"
+    assert rows["muzzle error, round 2"][:3] == ["mrad", "2", "1"]
+    assert rows["stop contacts"][:3] == ["-", "0", "1"]
+    assert "| achieved (by simulate) |" in export(capsys, optimize_run, "--format", "yaml")
+
+
 def test_unconverged_run_exports_with_a_warning(capsys, optimize_run):
     summary = json.loads((optimize_run / "summary.json").read_text())
     summary.update(success=False, status="Maximum_Iterations_Exceeded")
