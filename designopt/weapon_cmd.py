@@ -31,6 +31,42 @@ def comparison_table(metrics: dict, reference: dict, title=("quantity", "compute
     return lines
 
 
+#: report.md's weapon table: metric -> (label, scale to the engineering unit, unit)
+WEAPON_REPORTED = {"p_max_Pa": ("peak space-mean bore pressure", 1e-6, "MPa"),
+                   "v_muzzle_m_s": ("muzzle velocity", 1.0, "m/s"),
+                   "t_cycle_s": ("firing cycle (ignition to the next ignition)", 1e3, "ms"),
+                   "bolt_v_max_m_s": ("peak carrier velocity", 1.0, "m/s"),
+                   "bolt_stroke_m": ("carrier stroke", 1e3, "mm")}
+#: where the paper's measured values come from (PAPER_MEASURED)
+MEASURED_SOURCE = {"p_max_Pa": "test barrel", "v_muzzle_m_s": "manufacturer", "t_cycle_s": "850 rounds/min",
+                   "bolt_v_max_m_s": "high-speed camera", "bolt_stroke_m": "high-speed camera"}
+
+
+def weapon_report_md(cfg: Config, args, summary: dict, figures: list) -> str:
+    """report.md of a weapon run: the computed values beside the paper's model values (what the
+    weapon was calibrated to) and its measured ones, each with the relative error, in engineering
+    units; the recoil impulse against (q + beta omega) v0; the plots."""
+    rows = ["| quantity | unit | computed | paper model | error | paper measured | error |",
+            "|---|---|---:|---:|---:|---:|---:|"]
+    for key, (label, scale, unit) in WEAPON_REPORTED.items():
+        value, model, measured = summary[key], PAPER_VALUES[key], PAPER_MEASURED[key]
+        rows.append(f"| {label} | {unit} | {value * scale:.4g} | {model * scale:.4g} | "
+                    f"{100 * (value - model) / model:+.2f} % | {measured * scale:.4g} ({MEASURED_SOURCE[key]}) | "
+                    f"{100 * (value - measured) / measured:+.2f} % |")
+    rows.append(f"| firing rate | rounds/min | {summary['rate_rpm']:.4g} | 876 | "
+                f"{100 * (summary['rate_rpm'] - 876) / 876:+.2f} % | 850 +- 100 | "
+                f"{100 * (summary['rate_rpm'] - 850) / 850:+.2f} % |")
+    impulse = momentum_of_shot(cfg.weapon, summary["v_muzzle_m_s"])
+    return "\n".join([
+        "# Weapon cycle", "",
+        f"`designopt weapon {args.config}`: {summary['rounds']} round(s) on a rigid mount (the paper's test bench). "
+        "The paper's model values are what the weapon's parameters were calibrated to; its measured values are "
+        "the experiment's. SI values in summary.json and history.csv.", "", *rows, "",
+        f"Recoil impulse of round 1 (F_sum in its momentum form): {summary['impulse_recoil_Ns']:.5g} N s, against "
+        f"(q + beta omega) v0 = {impulse:.5g} N s; barrel impulse {summary['impulse_barrel_Ns']:.5g} N s.", "",
+        *(line for name in figures for line in (f"![{name.removesuffix('.png')}]({name})", ""))])
+
+
 def momentum_of_shot(weapon, v_muzzle_m_s: float) -> float:
     """(q + beta omega) v0 (N s): the projectile's and the powder gas's momentum at exit (the
     SAAMI gas-velocity factor beta, after_effect.gas_velocity_coefficient)."""
@@ -77,6 +113,7 @@ def run_weapon_command(cfg: Config, plain: dict, rundir: RunDir, args, say) -> d
     for name, fig in figs.items():
         rundir.save_figure(name, fig, dpi=110)
     plots.close(figs)
+    rundir.write_text("report.md", weapon_report_md(cfg, args, summary, sorted(figs)))
     rundir.write_json("summary.json", summary)
     say(f"designopt weapon: {rounds} round(s), {wall:.2f} s; run directory {rundir.path}",
         *comparison_table(summary, PAPER_VALUES, ("quantity", "computed", "paper model", "rel. error"),

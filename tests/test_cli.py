@@ -430,6 +430,27 @@ def test_summary_has_the_metrics_and_provenance(weapon_run):
     assert s["rounds"] == 1
 
 
+def test_weapon_report_shows_the_paper_model_and_measured_values(weapon_run):
+    """report.md of a weapon run: every compared quantity in its engineering unit, its computed value
+    (summary.json's), the paper's model value (the calibration target) and its measured value, each
+    with the error against it; the plots embedded."""
+    from designopt.weapon_cmd import WEAPON_REPORTED
+    from designopt.weapon_run import PAPER_MEASURED, PAPER_VALUES
+    s = weapon_run.summary
+    report = (weapon_run.out / "report.md").read_text()
+    rows = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]]
+            for line in report.splitlines() if line.startswith("| ") and not line.startswith("| quantity")}
+    for key, (label, scale, unit) in WEAPON_REPORTED.items():
+        row = rows[label]
+        assert row[0] == unit and float(row[1]) == pytest.approx(s[key] * scale, rel=1e-3)
+        assert float(row[2]) == pytest.approx(PAPER_VALUES[key] * scale, rel=1e-3)
+        assert float(row[4].split()[0]) == pytest.approx(PAPER_MEASURED[key] * scale, rel=1e-3)
+        assert float(row[5].rstrip(" %")) == pytest.approx(100 * (s[key] / PAPER_MEASURED[key] - 1), abs=6e-3)
+    assert rows["peak space-mean bore pressure"][0] == "MPa" and "350 (test barrel)" in report
+    for png in ("carrier.png", "force.png", "pressure.png"):
+        assert f"]({png})" in report and (weapon_run.out / png).is_file()
+
+
 def test_config_sha256_is_that_of_config_yaml(weapon_run):
     text = (weapon_run.out / "config.yaml").read_text(encoding="utf-8")
     digest = hashlib.sha256(text.encode("utf-8")).hexdigest()
