@@ -252,6 +252,15 @@ def _export_arguments(p: argparse.ArgumentParser):
     p.add_argument("--out", type=Path, default=None, metavar="FILE",
                    help="write to this file, atomically (default stdout)")
     p.add_argument("--force", action="store_true", help="overwrite an existing --out file")
+    p.add_argument("--digits", type=_digits, default=6, metavar="N",
+                   help="significant digits of the design values in yaml, csv and md (default 6; json: full precision)")
+
+
+def _digits(text: str) -> int:
+    value = int(text) if text.strip().lstrip("-").isdigit() else 0
+    if not 1 <= value <= 17:
+        raise argparse.ArgumentTypeError(f"expected a whole number of significant digits in 1..17, got {text!r}")
+    return value
 
 
 def build_parser() -> argparse.ArgumentParser:

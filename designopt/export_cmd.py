@@ -24,7 +24,7 @@ import yaml
 
 from designopt.config import load_config
 from designopt.rundir import RunDir, RunDirError
-from designopt.schema import get_path
+from designopt.schema import get_path, replace_path
 
 FORMATS = ("yaml", "json", "csv", "md")
 CSV_HEADER = ("path", "unit", "baseline", "optimized", "change_percent", "lower", "upper", "at_bound")
@@ -62,12 +62,21 @@ def at_bound(d: dict) -> str:
     return "lower" if d["final"] - d["lower"] <= tol else "upper" if d["upper"] - d["final"] <= tol else ""
 
 
-def design_table_md(design: dict) -> list[str]:
+#: significant digits of the design values in yaml, csv and md exports (json: full precision)
+DIGITS = 6
+
+
+def rounded(value: float, digits: int = DIGITS) -> float:
+    """``value`` to ``digits`` significant digits (what a drawing or a spring catalogue can hold)."""
+    return float(f"{value:.{digits}g}")
+
+
+def design_table_md(design: dict, digits: int = DIGITS) -> list[str]:
     """Markdown rows of a design table: parameter, unit, baseline, optimized, change, bounds, at bound."""
     rows = ["| parameter | unit | baseline | optimized | change | bounds | at bound |",
             "|---|---|---:|---:|---:|---|---|"]
     for p, d in design.items():
-        rows.append(f"| {p} | {d['unit']} | {d['initial']:.6g} | {d['final']:.6g} "
+        rows.append(f"| {p} | {d['unit']} | {d['initial']:.{digits}g} | {d['final']:.{digits}g} "
                     f"| {change_percent(d['initial'], d['final']):+.1f} % | [{d['lower']:g}, {d['upper']:g}] "
                     f"| {at_bound(d) or '-'} |")
     return rows
@@ -317,14 +326,20 @@ def _range_text(numbers: list[int]) -> str:
 # --------------------------------------------------------------------------- formats
 
 
-def render(source: ExportSource, fmt: str) -> str:
-    """The export in `fmt` (one of FORMATS) as text."""
+def render(source: ExportSource, fmt: str, digits: int = DIGITS) -> str:
+    """The export in `fmt` (one of FORMATS) as text; the design values to ``digits`` significant
+    digits in yaml, csv and md (json keeps full precision)."""
     achieved = achieved_table_md(source.summary, source.config)
     if fmt == "yaml":
-        comments = [*_md_header(source), "", *design_table_md(source.design), "", *achieved, *([""] if achieved else []),
-                    "The config below is complete (no extends:); run or load it as is."]
+        comments = [*_md_header(source), "", *design_table_md(source.design, digits), "", *achieved,
+                    *([""] if achieved else []),
+                    f"The config below is complete (no extends:); run or load it as is. Its design values are "
+                    f"rounded to {digits} significant digits (`designopt export --format json` keeps full precision)."]
+        config = source.config
+        for path in source.design:
+            config = replace_path(config, path, rounded(float(get_path(config, path)), digits))
         return "".join(f"# {line}".rstrip() + "\n" for line in comments) + \
-            yaml.safe_dump(source.config, sort_keys=False, allow_unicode=True)
+            yaml.safe_dump(config, sort_keys=False, allow_unicode=True)
     if fmt == "json":
         return json.dumps(source.config, indent=2) + "\n"
     if fmt == "csv":
@@ -332,11 +347,12 @@ def render(source: ExportSource, fmt: str) -> str:
         writer = csv.writer(buffer, lineterminator="\n")
         writer.writerow(CSV_HEADER)
         for p, d in source.design.items():
-            numbers = (d["initial"], d["final"], change_percent(d["initial"], d["final"]), d["lower"], d["upper"])
+            numbers = (rounded(d["initial"], digits), rounded(d["final"], digits),
+                       rounded(change_percent(d["initial"], d["final"]), 4), d["lower"], d["upper"])
             writer.writerow([p, d["unit"], *map(repr, numbers), at_bound(d)])
         return buffer.getvalue()
     if fmt == "md":
-        return "\n".join([*_md_header(source), "", *design_table_md(source.design),
+        return "\n".join([*_md_header(source), "", *design_table_md(source.design, digits),
                           *([""] + achieved if achieved else [])]) + "\n"
     raise ValueError(f"unknown export format {fmt!r}; expected one of {', '.join(FORMATS)}")
 
@@ -387,7 +403,7 @@ def write_output(text: str, out: Path, *, force: bool) -> Path:
 def run_export_command(args) -> int:
     source = load_source(args.run_dir, args.point)
     fmt = format_for(args.format, args.out)
-    text = render(source, fmt)
+    text = render(source, fmt, args.digits)
     success = source.summary.get("success")
     if success is False:
         print(f"designopt export: warning: the optimizer did not converge ({source.summary.get('status')}); "

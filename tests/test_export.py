@@ -145,6 +145,28 @@ def test_yaml_is_the_optimized_config_loadable_with_the_table_as_comments(capsys
                for line in comments)
 
 
+def test_design_values_are_rounded_for_the_builder_and_full_in_json(capsys, optimize_run, tmp_path):
+    """An optimizer's 16 digits (4999.549911075054 N s/m) are 4999.55 in yaml, csv and md (6
+    significant digits, stated in the yaml), N with --digits N, and exact in json; the rounded yaml
+    is still a valid config."""
+    path, exact = "robot.mount.damping_N_s_m", 4999.549911075054
+    summary = json.loads((optimize_run / "summary.json").read_text())
+    summary["design"][path]["final"] = exact
+    (optimize_run / "summary.json").write_text(json.dumps(summary))
+    optimized = yaml.safe_load((optimize_run / "optimized.yaml").read_text())
+    optimized["robot"]["mount"]["damping_N_s_m"] = exact
+    (optimize_run / "optimized.yaml").write_text(yaml.safe_dump(optimized, sort_keys=False))
+    text = export(capsys, optimize_run)
+    assert get_path(loads_as_config(text, tmp_path / "rounded.yaml"), path) == 4999.55
+    assert "rounded to 6 significant digits" in text and "4999.549911" not in text
+    assert get_path(json.loads(export(capsys, optimize_run, "--format", "json")), path) == exact
+    rows = {r[0]: r for r in csv.reader(io.StringIO(export(capsys, optimize_run, "--format", "csv")))}
+    assert rows[path][3] == "4999.55"
+    assert "| 4999.55 |" in export(capsys, optimize_run, "--format", "md")
+    three = export(capsys, optimize_run, "--digits", "3")
+    assert get_path(yaml.safe_load(three), path) == 5000.0 and "rounded to 3 significant digits" in three
+
+
 def test_json_is_a_pure_config_loadable_with_the_optimized_values(capsys, optimize_run, base, tmp_path):
     text = export(capsys, optimize_run, "--format", "json")
     data = json.loads(text)  # the whole output is JSON: no comments, no table
