@@ -154,6 +154,20 @@ def resumed_config(run_dir: Path) -> tuple[str, str]:
     return header + yaml.safe_dump({k: v for k, v in plain.items() if v is not None}, sort_keys=False), note
 
 
+def compared_runs(cfg: Config, result, start_run, optimum_run) -> dict:
+    """The designs compare_*.png draw, label -> RobotRun: the reference design (design.reference,
+    simulated here) when there is one and it is not the start, then the start and the optimum."""
+    runs = {"start": start_run, "optimum": optimum_run}
+    ref = cfg.design.reference
+    if ref is None:
+        return runs
+    reference = reference_config(cfg)
+    start = result.config(cfg, result.initial)
+    if to_plain(reference) == to_plain(replace_path(start, "design", None)):   # the start is the reference design
+        return {f"start = {ref.name}": start_run, "optimum": optimum_run}
+    return {ref.name: simulate(reference), **runs}
+
+
 def _write_results(cfg: Config, rundir: RunDir, args, say, sha: str, result) -> dict:
     """The run directory of a finished optimization: optimized config, re-simulation, summary, report, plots."""
     optimized = result.config(cfg)
@@ -209,7 +223,7 @@ def _write_results(cfg: Config, rundir: RunDir, args, say, sha: str, result) -> 
     rundir.write_json("summary.json", summary)
     figs = plots.overlay_plots(baseline_run, optimized_run)
     limits = cfg.design.constraints
-    figs.update(plots.comparison_plots({"start": baseline_run, "optimum": optimized_run},
+    figs.update(plots.comparison_plots(compared_runs(cfg, result, baseline_run, optimized_run),
                                        wheel_load_margin_N=cfg.design.wheel_load_margin_N,
                                        recoil_limit_m=limits.recoil_travel_max_m))
     if result.history:   # the best start's iterations (history_start_NN.csv: each start's, from workers)
@@ -247,8 +261,9 @@ def _write_results(cfg: Config, rundir: RunDir, args, say, sha: str, result) -> 
         "## Active bounds and constraints", "", *(f"- {a}" for a in result.active_bounds + result.active_constraints
                                                  or ["none"]), "",
         "![pitch and x](pitch_x.png)", "",
-        "Start and optimum side by side: every DOF with its peak (compare_dofs.png), the wheel loads with the "
-        "required margin (compare_wheel_loads.png), the muzzle error of each round (compare_muzzle.png).", "",
+        ("The reference design, the start and the optimum" if cfg.design.reference is not None else
+         "Start and optimum") + " side by side: every DOF with its peak (compare_dofs.png), the wheel loads with "
+        "the required margin (compare_wheel_loads.png), the muzzle error of each round (compare_muzzle.png).", "",
         "![every DOF](compare_dofs.png)", "", "![wheel loads](compare_wheel_loads.png)", "",
         "![muzzle error](compare_muzzle.png)", "",
         *(["## Convergence", "", "Every IPOPT iteration of the " + (f"best start ({result.best_start + 1})"

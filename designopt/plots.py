@@ -172,20 +172,24 @@ def comparison_plots(runs: dict, *, wheel_load_margin_N=None, recoil_limit_m=Non
     muzzle error of every round."""
     styles = ["--", "-", ":", "-."]
     first = next(iter(runs.values()))
-    rm = first.model.robot
-    names = [c for c in rm.coordinates if c not in ("bolt",) and not c.endswith("_hub")]
+    # every design's DOFs (a rigid reference has no recoil coordinate; the elastic designs do)
+    names = list(dict.fromkeys(c for run in runs.values() for c in run.model.robot.coordinates
+                               if c != "bolt" and not c.endswith("_hub")))
     figs = {}
     fig, axes = _figure(len(names), 1, height=1.9)
     for ax, name in zip(axes, names):
         scale, unit = (1e3, "mm") if name in ("x", "y", "z", "recoil") else (1e3, "mrad")
-        for (label, run), style in zip(runs.items(), styles):
+        for j, ((label, run), style) in enumerate(zip(runs.items(), styles)):
             model, traj = run.model, run.traj
+            if name not in model.robot.coordinates:
+                continue
             dev = scale * (traj.x[model.index(name)] - model.q_rest[model.robot.index(name)])
-            line, = ax.plot(1e3 * traj.t, dev, style, label=label)
+            line, = ax.plot(1e3 * traj.t, dev, style, label=label, color=f"C{j}")   # a design's colour in every panel
             k = int(np.argmax(np.abs(dev)))
             ax.plot([1e3 * traj.t[k]], [dev[k]], "o", ms=4, color=line.get_color())
+            # each design's label a line higher, so that peaks at one place stay readable
             ax.annotate(f"{abs(dev[k]):.3g}", (1e3 * traj.t[k], dev[k]), fontsize=7, color=line.get_color(),
-                        xytext=(3, 3), textcoords="offset points")
+                        xytext=(4, 2 + 8 * j), textcoords="offset points")
         if name == "recoil" and recoil_limit_m is not None:
             for sign in (1, -1):
                 ax.axhline(sign * scale * recoil_limit_m, color="C3", lw=0.8, ls="--",

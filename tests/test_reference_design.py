@@ -57,6 +57,34 @@ def test_a_bad_reference_key_is_a_config_error_naming_it(tmp_path):
     assert not (tmp_path / "run").exists()
 
 
+@pytest.mark.parametrize("reference, labels", [
+    ("  reference: {name: paper, set: {robot.mount.mode: rigid}}\n", ["paper", "start", "optimum"]),
+    ("  reference: {name: paper, set: {}}\n", ["start = paper", "optimum"]),
+    ("", ["start", "optimum"]),
+], ids=["other-design", "the-start", "none"])
+def test_comparison_plots_draw_the_reference_design_beside_start_and_optimum(tmp_path, monkeypatch, reference,
+                                                                             labels):
+    """compare_*.png draw the reference design (design.reference, simulated for them) first, then the
+    start and the optimum; a reference that is the start is drawn once, labelled as both."""
+    from types import SimpleNamespace
+    from designopt import optimize_cmd
+    text = small_config(tmp_path).read_text().replace("  reference: {name: paper, set: {robot.mount.mode: rigid}}\n",
+                                                      reference)
+    (tmp_path / "ref.yaml").write_text(text)
+    cfg = load_config(tmp_path / "ref.yaml")[0]
+    simulated = []
+    monkeypatch.setattr(optimize_cmd, "simulate", lambda c: simulated.append(c) or "reference run")
+    result = SimpleNamespace(initial=[500.0], config=lambda c, theta=None: c)   # the start: the config's values
+    runs = optimize_cmd.compared_runs(cfg, result, "start run", "optimum run")
+    assert list(runs) == labels
+    assert list(runs.values())[-2:] == ["start run", "optimum run"]
+    if labels[0] == "paper":
+        (ref,) = simulated
+        assert ref.robot.mount.mode == "rigid" and runs["paper"] == "reference run"
+    else:
+        assert simulated == []
+
+
 @pytest.fixture(scope="module")
 def two_rounds(tmp_path_factory):
     cfg = load_config(small_config(tmp_path_factory.mktemp("ref"), rounds=2, duration=0.15))[0]
