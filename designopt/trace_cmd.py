@@ -7,6 +7,7 @@ import numpy as np
 
 from designopt import __version__, interrupts, plots
 from designopt.config import Config
+from designopt.problems import progress
 from designopt.problems.traces import dense_displacements, fit_traces, trace_path, ANGLE_UNITS, LENGTH_UNITS
 from designopt.rundir import RunDir
 from designopt.schema import to_plain
@@ -55,11 +56,20 @@ def run_trace_fit_command(cfg: Config, plain: dict, rundir: RunDir, args, say) -
         copies.append(name)
     calibration = dict(plain["calibration"], traces=[dict(t, file=copies[k]) for k, t in
                                                      enumerate(plain["calibration"]["traces"])])
-    # IPOPT writes its iteration log to the run directory itself, and to the terminal unless --json
+    # a progress line per IPOPT iteration on stderr, history.csv (history_pass2.csv for a second
+    # pass, beside ipopt_pass2.log); IPOPT's own log in the run directory, on the terminal with -v
+    quiet, verbose = getattr(args, "quiet", False), getattr(args, "verbose", False)
+
+    def sinks(k: int) -> list:
+        return progress.command_sinks(rundir.path / ("history.csv" if k == 1 else f"history_pass{k}.csv"), quiet,
+                                      prefix=f"pass {k}: ")
     try:
-        result = fit_traces(cfg, args.config, log_file=rundir.log_path("ipopt.log"), echo=not args.json and not getattr(args, "quiet", False))
+        result = fit_traces(cfg, args.config, log_file=rundir.log_path("ipopt.log"), echo=verbose and not args.json,
+                            progress=sinks)
     except interrupts.RunInterrupted as err:   # the config at the last iterate, to continue from
         raise interrupts.save_calibration_iterate(cfg, dict(plain, calibration=calibration), rundir, err) from None
+    for k, rows in enumerate(result.histories, start=1):
+        progress.save_convergence(rundir, rows, result.paths, "convergence.png" if k == 1 else f"convergence_pass{k}.png")
     m = result.measurements
     labels = result.column_labels()
     calibrated_plain = to_plain(result.calibrated_config(cfg))

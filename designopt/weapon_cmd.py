@@ -10,6 +10,7 @@ from designopt import __version__, interrupts, plots
 from designopt.config import Config
 from designopt.model import rigid_mount as rm
 from designopt.model import weapon as wm
+from designopt.problems import progress
 from designopt.rundir import RunDir
 from designopt.schema import to_plain
 from designopt.weapon_run import (PAPER_MEASURED, PAPER_VALUES, WeaponModel, energy_balance, output_rows,
@@ -136,11 +137,15 @@ def run_calibrate_command(cfg: Config, plain: dict, rundir: RunDir, args, say) -
         return run_trace_fit_command(cfg, plain, rundir, args, say)
     from designopt.problems.calibration import calibrate
     sha = rundir.write_provenance(plain, args.config.read_text(), args.argv)
-    # IPOPT writes its iteration log to the run directory itself, and to the terminal unless --json
+    # a progress line per IPOPT iteration on stderr and history.csv; IPOPT's own log in the run
+    # directory, and on the terminal with -v
+    quiet, verbose = getattr(args, "quiet", False), getattr(args, "verbose", False)
     try:
-        result = calibrate(cfg, log_file=rundir.log_path("ipopt.log"), echo=not args.json and not getattr(args, "quiet", False))
+        result = calibrate(cfg, log_file=rundir.log_path("ipopt.log"), echo=verbose and not args.json,
+                           progress=progress.command_sinks(rundir.path / "history.csv", quiet))
     except interrupts.RunInterrupted as err:
         raise interrupts.save_calibration_iterate(cfg, plain, rundir, err) from None
+    progress.save_convergence(rundir, result.history, result.paths)
     calibrated = result.calibrated_config(cfg)
     calibrated_plain = to_plain(calibrated)
     calibrated_plain["calibration"] = plain.get("calibration")

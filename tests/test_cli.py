@@ -537,6 +537,27 @@ def test_twin_calibration_converges_to_the_targets(twin, calibration_targets):
 
 
 @pytest.mark.slow
+def test_calibration_reports_each_iteration_in_physical_terms(twin):
+    """A progress line per IPOPT iteration on stderr (never on the --json stdout; IPOPT's own table
+    only in ipopt.log), history.csv with a row per iteration (0 is the start: objective 1 and the
+    perturbed values) and the final row at the calibrated values, convergence.png."""
+    import csv
+    iters = [line for line in twin.result.stderr.splitlines() if line.startswith("iter ")]
+    assert len(iters) == twin.summary["iterations"] + 1 and iters[0].startswith("iter   0  objective 1.00000 (1 = start)")
+    assert "Ipopt" not in twin.result.stdout + twin.result.stderr
+    assert "This is Ipopt" in (twin.out / "ipopt.log").read_text()
+    with open(twin.out / "history.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(float(r["iteration"])) for r in rows] == list(range(twin.summary["iterations"] + 1))
+    assert float(rows[0]["objective"]) == pytest.approx(1.0, rel=1e-12)
+    for path, p in twin.summary["parameters"].items():
+        assert float(rows[0][path]) == pytest.approx(p["initial"], rel=1e-12)
+        assert float(rows[-1][path]) == pytest.approx(p["final"], rel=1e-9)
+    assert float(rows[-1]["objective"]) < 1e-3
+    assert (twin.out / "convergence.png").read_bytes()[:4] == b"\x89PNG"
+
+
+@pytest.mark.slow
 def test_twin_calibration_recovers_the_shipped_parameters(twin):
     shipped, _ = load_config(WEAPON_CFG)
     calibrated, _ = load_config(twin.out / "calibrated.yaml")

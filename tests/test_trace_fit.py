@@ -216,8 +216,17 @@ def test_twin_experiment_recovers_the_ground_constants_within_their_standard_err
 def test_calibrate_with_traces_writes_its_run_directory(twin):
     status, out, s = twin
     for name in ("config.yaml", "config_original.yaml", "manifest.json", "summary.json", "report.md", "fit.csv",
-                 "calibrated.yaml", "ipopt.log", "traces/0_xz.csv"):
+                 "calibrated.yaml", "ipopt.log", "traces/0_xz.csv", "history.csv", "history_pass2.csv",
+                 "convergence.png", "convergence_pass2.png"):
         assert (out / name).is_file(), name
+    # each pass's iterations: a row per IPOPT iteration, the second pass starting where the first ended
+    import csv
+    passes = [list(csv.DictReader((out / name).read_text().splitlines())) for name in ("history.csv",
+                                                                                        "history_pass2.csv")]
+    assert sum(len(rows) - 1 for rows in passes) == s["iterations"]
+    for path in TRUTH:
+        assert float(passes[1][0][path]) == pytest.approx(float(passes[0][-1][path]), rel=1e-12)
+        assert float(passes[1][-1][path]) == pytest.approx(s["parameters"][path]["final"], rel=1e-9)
     assert (out / "trace_fit.png").read_bytes()[:4] == b"\x89PNG"
     assert "SYNTHETIC" in (out / "traces/0_xz.csv").read_text()
     report = (out / "report.md").read_text()

@@ -38,6 +38,7 @@ class CalibrationResult:
     iterations: int
     wall_time_s: float
     standard_errors: dict = field(default_factory=dict)
+    history: list = field(default_factory=list)   # a progress row per IPOPT iteration
 
     def calibrated_config(self, cfg: Config) -> Config:
         for path, value in zip(self.paths, self.final):
@@ -69,10 +70,11 @@ def check_calibration(cfg: Config, file: str = "config") -> None:
     check_free_parameters(cfg, file, ("weapon.",))
 
 
-def calibrate(cfg: Config, *, log_file=None, echo: bool = True) -> CalibrationResult:
+def calibrate(cfg: Config, *, log_file=None, echo: bool = True, progress=()) -> CalibrationResult:
     """Fit ``cfg.calibration.parameters`` to ``cfg.calibration.targets``.
 
-    ``log_file``: where IPOPT writes its iteration log; ``echo``: also print it to stdout.
+    ``log_file``: where IPOPT writes its iteration log; ``echo``: also print it to stdout;
+    ``progress``: sinks of a row per IPOPT iteration (``solve_least_squares``; the result's ``history``).
     """
     check_calibration(cfg)
     cal = cfg.calibration
@@ -87,7 +89,8 @@ def calibrate(cfg: Config, *, log_file=None, echo: bool = True) -> CalibrationRe
     lower = np.array([fp.lower for fp in cal.parameters])
     upper = np.array([fp.upper for fp in cal.parameters])
     fit = solve_least_squares(F, theta0, lower, upper, target, np.sqrt(weight) / np.abs(target), name="calibration",
-                              max_iter=cal.max_iter, tol=cal.tol, log_file=log_file, echo=echo)
+                              max_iter=cal.max_iter, tol=cal.tol, log_file=log_file, echo=echo, paths=paths,
+                              progress=progress)
     final = fit.final
     achieved0 = dict(zip(names, np.asarray(F(theta0)).ravel().tolist()))
     achieved = dict(zip(names, np.asarray(F(final)).ravel().tolist()))
@@ -95,7 +98,8 @@ def calibrate(cfg: Config, *, log_file=None, echo: bool = True) -> CalibrationRe
         paths=paths, lower=lower, upper=upper, initial=theta0, final=final, targets=dict(cal.targets),
         achieved_initial=achieved0, achieved=achieved,
         objective_initial=fit.objective_initial, objective=fit.objective,
-        status=fit.status, success=fit.success, iterations=fit.iterations, wall_time_s=fit.wall_time_s)
+        status=fit.status, success=fit.success, iterations=fit.iterations, wall_time_s=fit.wall_time_s,
+        history=fit.history)
     res.standard_errors = _gauss_newton_errors(F, final, target, weight, len(names))
     return res
 

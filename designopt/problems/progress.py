@@ -22,6 +22,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
+from designopt import plots
 from designopt.rundir import RunDir
 
 
@@ -120,6 +121,21 @@ class WorkerProgress:
         if self.history_dir is not None:
             out.append(HistoryCSV(Path(self.history_dir) / f"history_start_{k + 1:02d}.csv"))
         return out
+
+
+def command_sinks(history_csv, quiet: bool, prefix: str = "") -> list:
+    """A command's sinks of iteration rows: ``history_csv`` rewritten at each iteration and, unless
+    ``quiet``, the progress line on stderr (``prefix`` before it)."""
+    return [HistoryCSV(history_csv)] + ([] if quiet else [printer(prefix=prefix)])
+
+
+def save_convergence(rundir: RunDir, rows: list, paths: list, name: str = "convergence.png") -> None:
+    """A fit's convergence plot (plots.convergence_plot) from its iteration rows, if it iterated."""
+    if not rows:
+        return
+    (fig,) = plots.convergence_plot(rows, paths).values()
+    rundir.save_figure(name, fig, dpi=110)
+    plots.close({name: fig})
 
 
 def notice(line: str) -> None:

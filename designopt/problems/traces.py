@@ -289,6 +289,7 @@ class TraceFitResult:
     model_final: np.ndarray      # (n,) model at the fit
     statistics: dict             # gauss_newton_statistics of the weighted residuals at the fit
     passes: int
+    histories: list = field(default_factory=list)   # per pass, a progress row per IPOPT iteration
     design_model: object = None
     function: object = None
 
@@ -325,13 +326,14 @@ def _noisy_objective_options(tol: float) -> dict:
             "acceptable_tol": 10 * tol, "acceptable_iter": 2}
 
 
-def fit_traces(cfg: Config, cfg_file, *, log_file=None, echo: bool = True) -> TraceFitResult:
+def fit_traces(cfg: Config, cfg_file, *, log_file=None, echo: bool = True, progress=None) -> TraceFitResult:
     """Fit ``calibration.parameters`` to ``calibration.traces`` (module docstring).
 
     sigma per column: ``traces[k].sigma[q]`` where given; otherwise estimated: a first fit weighs
     the column by its measured RMS, then sigma_c = sqrt(RSS_c / n_c) of its residual there, and
     a second fit (from the first's result) uses it. ``log_file``: IPOPT's log (a second pass
-    writes ``<stem>_pass2.log`` beside it); ``echo``: also to stdout.
+    writes ``<stem>_pass2.log`` beside it); ``echo``: also to stdout; ``progress(pass)``: the sinks
+    of that pass's iteration rows (``solve_least_squares``), each pass's rows in ``histories``.
     """
     from designopt.problems.design import DesignModel
     traces = check_trace_calibration(cfg, str(cfg_file))
@@ -355,7 +357,8 @@ def fit_traces(cfg: Config, cfg_file, *, log_file=None, echo: bool = True) -> Tr
                 f"{Path(log_file).stem}_pass2.log")
             fit = solve_least_squares(F, theta, lower, upper, meas.values, 1.0 / sigma[meas.column],
                                       name="trace_fit", max_iter=cal.max_iter, tol=cal.tol, log_file=logf, echo=echo,
-                                      ipopt_options=_noisy_objective_options(cal.tol))
+                                      ipopt_options=_noisy_objective_options(cal.tol), paths=paths,
+                                      progress=progress(passes) if progress is not None else ())
             fits.append(fit)
             theta = fit.final
             if all(g is not None for g in given) or passes == 2:
@@ -385,7 +388,8 @@ def fit_traces(cfg: Config, cfg_file, *, log_file=None, echo: bool = True) -> Tr
         wall_time_s=sum(f.wall_time_s for f in fits), objective_initial=fits[0].objective_initial,
         objective=fits[-1].objective, traces=traces, measurements=meas, sigma=sigma.tolist(),
         sigma_source=["given" if g is not None else "estimated" for g in given], model_initial=model0,
-        model_final=model1, statistics=stats, passes=passes, design_model=dm, function=F)
+        model_final=model1, statistics=stats, passes=passes, histories=[f.history for f in fits],
+        design_model=dm, function=F)
 
 
 def synthetic_trace_csv(cfg: Config, times_s, sigma: dict, *, seed: int, units: dict, note: str) -> str:
