@@ -9,6 +9,7 @@ import numpy as np
 from designopt import __version__, interrupts, plots
 from designopt.config import Config
 from designopt.export_cmd import unit_of
+from designopt.problems import progress
 from designopt.problems import sensitivity as sens
 from designopt.rundir import RunDir
 
@@ -143,7 +144,9 @@ def run_sensitivity_command(cfg: Config, plain: dict, rundir: RunDir, args, say)
         names = [r.path for r in sobol_cfg.ranges]
         bounds = [(r.lower, r.upper) for r in sobol_cfg.ranges]
         say(f"designopt sensitivity: Sobol' indices, {sobol_cfg.samples * (len(names) + 2)} model runs ...")
-        evaluate = sens.model_evaluator(cfg, names, outputs, sobol_cfg.workers, say=say)
+        # a progress line (runs done, elapsed, ETA) on stderr, not with -q
+        lines = (lambda *_: None) if getattr(args, "quiet", False) else progress.notice
+        evaluate = sens.model_evaluator(cfg, names, outputs, sobol_cfg.workers, say=lines)
         res = sens.sobol_indices(names, bounds, evaluate, outputs, samples=sobol_cfg.samples, seed=sobol_cfg.seed,
                                  resamples=sobol_cfg.resamples, confidence_level=sobol_cfg.confidence_level)
         sobol_block = (res, sens.compare_rankings(local, res))

@@ -171,6 +171,9 @@ def test_sensitivity_command_writes_the_run_directory(tmp_path):
                                             "ground.c_z_N_s_m"}
     sobol = summary["sobol"]
     assert sobol["N"] == 4 and sobol["runs"] == 4 * (2 + 2) and sobol["failed_runs"] == 0
+    # progress on stderr (not on the --json stdout): runs done of the sample, the last one all of them
+    counts = [line for line in r.stderr.splitlines() if line.startswith("sensitivity: Sobol' model runs: ")]
+    assert counts and counts[-1].startswith("sensitivity: Sobol' model runs: 16/16 [")
     assert set(sobol["outputs"]["pitch_peak"]["ST"]) == {"ground.k_z_N_m1_5", "ground.c_z_N_s_m"}
     report = (out / "report.md").read_text()
     assert "Spearman" in report and "pitch_peak" in report and "![tornado](tornado.png)" in report

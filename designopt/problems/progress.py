@@ -129,6 +129,12 @@ def command_sinks(history_csv, quiet: bool, prefix: str = "") -> list:
     return [HistoryCSV(history_csv)] + ([] if quiet else [printer(prefix=prefix)])
 
 
+def count_line(what: str, done: int, total: int, elapsed_s: float) -> str:
+    """``what: done/total, elapsed, about ETA more`` (a job of ``total`` like pieces)."""
+    eta = "" if done == 0 or done >= total else f", about {_duration(elapsed_s / done * (total - done))} more"
+    return f"{what}: {done}/{total} [{_duration(elapsed_s)}{eta}]"
+
+
 def save_convergence(rundir: RunDir, rows: list, paths: list, name: str = "convergence.png") -> None:
     """A fit's convergence plot (plots.convergence_plot) from its iteration rows, if it iterated."""
     if not rows:

@@ -71,6 +71,7 @@ from designopt import interrupts
 from designopt.config import Config
 from designopt.model import dispersion
 from designopt.model import robot as robot_model
+from designopt.problems import progress
 from designopt.problems.design import COMPRESSIONS, WHEEL_LOADS, DesignModel
 from designopt.problems.parameters import (MODEL_SECTIONS, NOT_DIFFERENTIABLE, NUMERICAL, TIED,  # noqa: F401
                                           model_parameters, numeric_leaves)
@@ -349,10 +350,17 @@ def model_evaluator(cfg: Config, paths: Sequence[str], outputs: Sequence[str], w
     """X (rows of parameter values) -> simulate's summary metrics, in ``workers`` spawned processes."""
     def evaluate(X):
         n_workers = min(workers or 1, len(X))
-        if n_workers <= 1:
-            return _simulate_rows(cfg, paths, X, outputs)
-        chunks = np.array_split(np.arange(len(X)), 4 * n_workers)
         Y = np.full((len(X), len(outputs)), np.nan)
+        t0 = time.perf_counter()
+
+        def report(done: int) -> None:
+            say(progress.count_line("sensitivity: Sobol' model runs", done, len(X), time.perf_counter() - t0))
+        if n_workers <= 1:   # in this process, a line about every 5 % of the sample
+            for c in np.array_split(np.arange(len(X)), min(20, len(X))):
+                Y[c] = _simulate_rows(cfg, paths, X[c], outputs)
+                report(int(c[-1]) + 1)
+            return Y
+        chunks = np.array_split(np.arange(len(X)), 4 * n_workers)
         # spawn: a fresh interpreter per worker (fork would copy CasADi and SUNDIALS state)
         with ProcessPoolExecutor(max_workers=n_workers, mp_context=get_context("spawn"),
                                  initializer=interrupts.start_worker, initargs=watch_args()) as pool:
@@ -361,7 +369,7 @@ def model_evaluator(cfg: Config, paths: Sequence[str], outputs: Sequence[str], w
             try:
                 for c, fut in futures:
                     Y[c] = fut.result()
-                    say(f"sobol: {int(c[-1]) + 1}/{len(X)} model runs")
+                    report(int(c[-1]) + 1)
             except KeyboardInterrupt as err:   # the workers stop too (a SIGTERM reached this process alone)
                 interrupts.forward_to_workers(getattr(err, "signum", signal.SIGINT))
                 raise
