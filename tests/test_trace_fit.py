@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -182,7 +183,19 @@ def twin(tmp_path_factory):
         "  max_iter: 30\n"
         "  tol: 1.0e-3\n")
     out = work / "run"
-    status = main(["calibrate", str(config), "--out", str(out), "--json"])
+    # compiled, as `designopt calibrate` runs by default (gcc -O0 into a private cache: about 15 s to
+    # build, then each simulation and Jacobian 2-3x cheaper than interpreted); the assertions are
+    # statistical, not bit-for-bit
+    saved = {k: os.environ.get(k) for k in ("DESIGNOPT_COMPILE", "DESIGNOPT_OPT", "DESIGNOPT_CACHE")}
+    os.environ.update(DESIGNOPT_COMPILE="1", DESIGNOPT_OPT="-O0", DESIGNOPT_CACHE=str(work / "cache"))
+    try:
+        status = main(["calibrate", str(config), "--out", str(out), "--json"])
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
     return status, out, json.loads((out / "summary.json").read_text())
 
 
