@@ -355,6 +355,8 @@ def model_evaluator(cfg: Config, paths: Sequence[str], outputs: Sequence[str], w
 
         def report(done: int) -> None:
             say(progress.count_line("sensitivity: Sobol' model runs", done, len(X), time.perf_counter() - t0))
+        if len(X) == 0:
+            return Y
         if n_workers <= 1:   # in this process, a line about every 5 % of the sample
             for c in np.array_split(np.arange(len(X)), min(20, len(X))):
                 Y[c] = _simulate_rows(cfg, paths, X[c], outputs)
