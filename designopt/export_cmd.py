@@ -24,7 +24,7 @@ import yaml
 
 from designopt.config import load_config
 from designopt.rundir import RunDir, RunDirError
-from designopt.schema import get_path, replace_path
+from designopt.schema import ConfigError, get_path, replace_path
 
 FORMATS = ("yaml", "json", "csv", "md")
 CSV_HEADER = ("path", "unit", "baseline", "optimized", "change_percent", "lower", "upper", "at_bound")
@@ -118,7 +118,7 @@ def achieved_table_md(summary: dict, config: dict) -> list[str]:
             name = f"{label}, round {k + 1}" if isinstance(a, list) else label
             bound, margin = "", ""
             if limit is not None:
-                value = next((v for v in (get_path_plain(config, q) for q in limit[0]) if v is not None), None)
+                value = next((v for v in (_optional(config, q) for q in limit[0]) if v is not None), None)
                 if isinstance(value, (int, float)):
                     bound = f"{'>=' if limit[1] == 'min' else '<='} {value * scale:.4g}"
                     gap = (x1 - value) if limit[1] == "min" else (value - x1)
@@ -130,14 +130,12 @@ def achieved_table_md(summary: dict, config: dict) -> list[str]:
     return rows
 
 
-def get_path_plain(plain: dict, path: str):
-    """The value at a dotted key path of a plain (YAML) mapping, or None."""
-    node = plain
-    for part in path.split("."):
-        if not isinstance(node, dict) or part not in node:
-            return None
-        node = node[part]
-    return node
+def _optional(plain: dict, path: str):
+    """The value at ``path`` of a plain config, or None where the key is not there."""
+    try:
+        return get_path(plain, path)
+    except ConfigError:
+        return None
 
 
 # --------------------------------------------------------------------------- reading a run directory

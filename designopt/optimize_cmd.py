@@ -55,7 +55,7 @@ def run_optimize_command(cfg: Config, plain: dict, rundir: RunDir, args, say) ->
     quiet, verbose = getattr(args, "quiet", False), getattr(args, "verbose", False)
     # every iteration: history.csv (kept if the run stops) and, unless -q, a line on stderr;
     # IPOPT's own table goes to ipopt.log, and to the terminal with -v
-    sinks = [progress.HistoryCSV(rundir.path / "history.csv")] + ([] if quiet else [progress.printer()])
+    sinks = progress.command_sinks(rundir.path / "history.csv", quiet)
     in_workers = progress.WorkerProgress(lines=not quiet, history_dir=rundir.path)
     notice = (lambda line: None) if quiet else progress.notice
     try:
@@ -146,8 +146,7 @@ def resumed_config(run_dir: Path) -> tuple[str, str]:
     if design_plain.get("reference") is None:
         design_plain["reference"] = {"name": "first_start",
                                      "set": {p: float(v) for p, v in zip(paths, start)}}
-    design_plain.setdefault("multistart", {})
-    design_plain["multistart"] = dict(design_plain["multistart"] or {}, starts=1)
+    design_plain["multistart"] = dict(design_plain.get("multistart") or {}, starts=1)
     note = f"continues from {source}"
     header = (f"# designopt optimize --resume: {note}.\n# The design variables' initial values are that "
               "iterate; design.reference is the first run's start (the objective's 1), one start.\n")
