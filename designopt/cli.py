@@ -155,6 +155,11 @@ def cmd_export(args) -> int:
     return run_export_command(args)
 
 
+def cmd_animate(args) -> int:
+    from designopt.animate_cmd import run_animate_command
+    return run_animate_command(args)
+
+
 def cmd_check(args) -> int:
     from designopt.robot_run import check_report, require_standing
     overrides = list(args.overrides)
@@ -236,6 +241,8 @@ COMMANDS = {
     "sensitivity": (cmd_sensitivity, "rank the model parameters: exact local sensitivities d ln J / d ln p of every "
                                      "metric, and Sobol' indices over stated ranges"),
     "export": (cmd_export, "a run's optimized parameter set as a config (yaml, json) or a table (csv, md)"),
+    "animate": (cmd_animate, "a simulate run's motion as an MP4 (GIF without ffmpeg): side and front view, the robot's "
+                             "displacements exaggerated, the recoil and bolt to scale"),
     "keys": (cmd_keys, "the config reference: every key (or those containing PATTERN) with its type, physical "
                        "range, unit, default and doc"),
     "schema": (cmd_schema, "a JSON Schema of the config files on stdout (editor completion and validation: "
@@ -256,6 +263,20 @@ def _export_arguments(p: argparse.ArgumentParser):
                    help="significant digits of the design values in yaml, csv and md (default 6; json: full precision)")
 
 
+def _animate_arguments(p: argparse.ArgumentParser):
+    p.add_argument("run_dir", type=Path, help="run directory of `designopt simulate`")
+    p.add_argument("--scale", type=float, default=50.0, metavar="K",
+                   help="draw the robot's displacements and rotations K times as large (default 50; the recoil "
+                        "and the bolt travel are drawn to scale)")
+    p.add_argument("--frame-ms", type=float, default=2.0, metavar="MS",
+                   help="simulated time between frames in ms (default 2)")
+    p.add_argument("--fps", type=int, default=20, help="frames per second of the movie (default 20)")
+    p.add_argument("--out", type=Path, default=None, metavar="FILE",
+                   help="an .mp4 or .gif file (default RUN_DIR/animation.mp4, or .gif without ffmpeg)")
+    p.add_argument("--force", action="store_true", help="overwrite an existing animation file")
+    p.add_argument("-q", "--quiet", action="store_true", help="no closing line")
+
+
 def _digits(text: str) -> int:
     value = int(text) if text.strip().lstrip("-").isdigit() else 0
     if not 1 <= value <= 17:
@@ -271,6 +292,9 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=help_text, description=help_text)
         if name == "export":  # takes a run directory, not a config
             _export_arguments(p)
+            continue
+        if name == "animate":  # takes a run directory, not a config
+            _animate_arguments(p)
             continue
         if name == "keys":  # takes no config
             p.add_argument("pattern", nargs="?", default=None, help="show only key paths containing this")

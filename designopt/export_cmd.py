@@ -23,7 +23,7 @@ from pathlib import Path
 import yaml
 
 from designopt.config import load_config
-from designopt.rundir import RunDir, RunDirError
+from designopt.rundir import RunDirError, command_of, write_new_file
 from designopt.schema import ConfigError, get_path, replace_path
 
 FORMATS = ("yaml", "json", "csv", "md")
@@ -168,7 +168,7 @@ def load_source(run_dir, point: int | None = None) -> ExportSource:
         raise _interrupted(run_dir, summary)   # (a study interrupted after its front: its points export)
     if (run_dir / "front.csv").exists() or (run_dir / "points").is_dir():
         return _pareto_source(run_dir, summary, point)
-    command = _run_command(run_dir)
+    command = command_of(run_dir)
     if command not in (None, "optimize"):
         raise RunDirError(f"{run_dir}: a run of `designopt {command}`, which has no design to export; expected "
                           f"{_RUN_KINDS}")
@@ -176,17 +176,6 @@ def load_source(run_dir, point: int | None = None) -> ExportSource:
         raise RunDirError(f"{run_dir}: --point {point} given for an optimize run; --point selects a point of a "
                           "Pareto study directory (front.csv, points/), export an optimize run without it")
     return _optimize_source(run_dir, summary)
-
-
-def _run_command(run_dir: Path):
-    """The designopt command that wrote ``run_dir`` (manifest.json's argv), None if it cannot say."""
-    try:
-        argv = json.loads((run_dir / "manifest.json").read_text(encoding="utf-8")).get("argv")
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError, AttributeError):
-        return None
-    if isinstance(argv, list) and len(argv) > 1 and isinstance(argv[1], str):
-        return argv[1]
-    return None
 
 
 def _read_summary(file: Path) -> dict:
@@ -378,24 +367,12 @@ def format_for(fmt: str | None, out: Path | None) -> str:
     """--format if given, else the one --out's suffix names, else yaml."""
     if fmt is not None:
         return fmt
-    if out is None or out.is_dir():   # a directory: write_output refuses it, saying so
+    if out is None or out.is_dir():   # a directory: write_new_file refuses it, saying so
         return "yaml"
     if out.suffix.lower() not in _SUFFIX_FORMAT:
         raise RunDirError(f"{out}: cannot tell the format from {out.suffix or 'a name without a suffix'!r}; expected "
                           f"--out ending in {', '.join(_SUFFIX_FORMAT)}, or --format")
     return _SUFFIX_FORMAT[out.suffix.lower()]
-
-
-def write_output(text: str, out: Path, *, force: bool) -> Path:
-    """Write `text` to `out` atomically; refuse an existing file unless `force`, and a directory always."""
-    if out.is_dir():
-        raise RunDirError(f"{out}: is a directory; expected a file path for --out")
-    if out.exists() and not force:
-        raise RunDirError(f"{out}: exists; pass --force to overwrite it or choose another --out")
-    try:
-        return RunDir(out.parent).write_text(out.name, text)
-    except OSError as err:
-        raise RunDirError(f"{out}: cannot write: {err.strerror or err}") from None
 
 
 def run_export_command(args) -> int:
@@ -409,6 +386,6 @@ def run_export_command(args) -> int:
     if args.out is None:
         print(text, end="")
     else:
-        path = write_output(text, args.out, force=args.force)
+        path = write_new_file(args.out, text, force=args.force)
         print(f"designopt export: {fmt} of {source.config_file} -> {path}")
     return 0

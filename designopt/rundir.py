@@ -93,6 +93,9 @@ class RunDir:
     def write_text(self, name: str, text: str) -> Path:
         return self._write_bytes(name, text.encode("utf-8"))
 
+    def write_bytes(self, name: str, data: bytes) -> Path:
+        return self._write_bytes(name, data)
+
     def write_json(self, name: str, obj) -> Path:
         """JSON with indent 2 in insertion order; numpy values become numbers/lists.
 
@@ -186,6 +189,31 @@ class RunDir:
             temporary.unlink(missing_ok=True)
             raise
         return target
+
+
+def write_new_file(out: Path, data: str | bytes, *, force: bool) -> Path:
+    """Write ``data`` (text as UTF-8) to the file ``out`` atomically; refuse an existing file unless
+    ``force``, and a directory always (an export, an animation: files a user names)."""
+    out = Path(out)
+    if out.is_dir():
+        raise RunDirError(f"{out}: is a directory; expected a file path for --out")
+    if out.exists() and not force:
+        raise RunDirError(f"{out}: exists; pass --force to overwrite it or choose another --out")
+    try:
+        return RunDir(out.parent).write_bytes(out.name, data.encode("utf-8") if isinstance(data, str) else data)
+    except OSError as err:
+        raise RunDirError(f"{out}: cannot write: {err.strerror or err}") from None
+
+
+def command_of(run_dir: Path):
+    """The designopt command that wrote ``run_dir`` (manifest.json's argv), None if it cannot say."""
+    try:
+        argv = json.loads((Path(run_dir) / "manifest.json").read_text(encoding="utf-8")).get("argv")
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, AttributeError):
+        return None
+    if isinstance(argv, list) and len(argv) > 1 and isinstance(argv[1], str):
+        return argv[1]
+    return None
 
 
 def _yaml_text(obj) -> str:

@@ -257,6 +257,12 @@ def test_simulate_cli_writes_its_run_dir(tmp_path):
     assert f"| peak pitch | {1e3 * summary['pitch_max_rad']:.4g} | mrad |" in report
     assert f"| least wheel load | {summary['wheel_load_min_N']:.4g} | N |" in report
     assert "recoil" not in report and "group at" not in report   # rigid mount, one round: no such rows
+    # the run animates: a frame every 2 ms of its 0.2 s, into the run directory
+    r = run_cli("animate", out, "--out", out / "animation.gif")   # (the default is .mp4 where ffmpeg is)
+    assert r.returncode == 0 and "101 frames" in r.stdout, r.stderr
+    from PIL import Image
+    with Image.open(out / "animation.gif") as movie:
+        assert movie.n_frames == 101
 
 
 def test_simulate_rejects_a_weapon_only_config(tmp_path):

@@ -490,6 +490,9 @@ class RobotModel:
     suspension_compression: ca.SX  # 3x1, compression dl of each unit from its free length (m)
     suspension_force: ca.SX  # 3x1, force along each unit's axis (N, pushing apart)
     signals: dict = field(repr=False)
+    #: named world points (3x1 expressions of q, m) of the kinematic chain, for drawing the robot
+    #: (designopt.animation): contacts, hubs, wheel centres, the chassis box, turret, barrel, carrier
+    points: dict = field(default_factory=dict, repr=False)
 
     @property
     def n(self) -> int:
@@ -754,7 +757,27 @@ def build_robot(robot: RobotParams, ground: GroundParams, *, azimuth_rad: float,
         muzzle_position=muzzle, barrel_direction=barrel_direction, breech_point=breech, carrier_point=carrier_point,
         gun_point_jacobian_at_carrier=J_gun_at_carrier, wheel_deflection=wheel_deflection, wheel_load=wheel_load,
         wheel_shear=wheel_shear, suspension_compression=dl, suspension_force=unit_force, signals=signals,
+        points=_drawing_points(geo, b.platform, r1, R1, R_beam, contacts, hubs, trunnion, breech, muzzle,
+                               carrier_point),
     )
+
+
+def _drawing_points(geo: Geometry, platform: Body, r1, R1, R_beam, contacts, hubs, trunnion, breech, muzzle,
+                    carrier) -> dict:
+    """World points of the robot for a drawing. The chassis is drawn as a box between the axles
+    from the axle height up to as far above the platform's centre of mass (an assumption: the
+    paper gives no body shape), the turret as a post from the deck to the trunnion."""
+    r_w, half = geo.wheel_radius_m, geo.track_m / 2
+    deck = max(2 * platform.cg_m[2] - r_w, r_w)
+    corners = {f"chassis_{fb}_{side}_{level}": r1 + R1 @ ca.vertcat(x, y, z)
+               for fb, x in (("front", geo.front_axle_x_m), ("rear", geo.rear_axle_x_m))
+               for side, y in (("left", half), ("right", -half))
+               for level, z in (("low", r_w), ("deck", deck))}
+    wheels = {f"{w}_wheel": contacts[w] + (R1 if w.startswith("front") else R_beam) @ ca.vertcat(0, 0, r_w)
+              for w in contacts}
+    return {**{f"{w}_contact": p for w, p in contacts.items()}, **{f"{u}_hub": p for u, p in hubs.items()},
+            **wheels, **corners, "turret_base": r1 + R1 @ ca.vertcat(0, 0, deck), "trunnion": trunnion,
+            "breech": breech, "muzzle": muzzle, "carrier": carrier}
 
 
 # =========================================================================== rest state
