@@ -16,6 +16,7 @@ from designopt.problems.robust import check_cases, compare_designs, without_scen
 from designopt.robot_run import simulate, stop_warnings
 from designopt.rundir import RunDir, RunDirError
 from designopt.schema import ConfigError, get_path, load_yaml, replace_path, to_plain
+from designopt.units import metric_label
 
 
 #: design metric (designopt.problems.optimize.summarize) -> the `simulate` metric it must reproduce
@@ -313,11 +314,12 @@ def _reference_name(reference: dict) -> str:
 
 def metrics_table_md(start: dict, optimum: dict, reference=None) -> list[str]:
     """Start and optimum (and the reference design, with the optimum's change against it) in every
-    reported metric and each round's muzzle error (`simulate`'s metrics; a metric the reference has
-    not, such as recoil on a rigid mount: a dash)."""
+    reported metric and each round's muzzle error (`simulate`'s metrics, in engineering units; a
+    metric the reference has not, such as recoil on a rigid mount: a dash)."""
     def cells(key, pick=lambda v: v):
+        scale = metric_label(key)[2]
         values = [pick(m[key]) if key in m else None for m in ([reference["metrics"]] if reference else []) + [start, optimum]]
-        out = ["-" if v is None else f"{v:.6g}" for v in values]
+        out = ["-" if v is None else f"{scale * v:.6g}" for v in values]
         if reference:
             r, o = values[0], values[-1]
             out.append("-" if r is None or o is None or r == 0 else f"{100 * (o - r) / abs(r):+.1f} %")
@@ -327,9 +329,10 @@ def metrics_table_md(start: dict, optimum: dict, reference=None) -> list[str]:
     rows = ["| metric | " + " | ".join(head) + " |", "|---|" + "---:|" * len(head)]
     for key in REPORTED:
         if key in start or key in optimum:
-            rows.append(f"| {key} | " + " | ".join(cells(key)) + " |")
+            name, unit, _ = metric_label(key)
+            rows.append(f"| {name} [{unit}] | " + " | ".join(cells(key)) + " |")
     for k in range(len(optimum["muzzle_error_rad"])):
-        rows.append(f"| muzzle_error_rad, round {k + 1} | "
+        rows.append(f"| muzzle_error, round {k + 1} [mrad] | "
                     + " | ".join(cells("muzzle_error_rad", lambda v, k=k: v[k])) + " |")
     return rows
 
@@ -375,8 +378,9 @@ def scenario_table_md(block: dict) -> list[str]:
     rows += [f"| scenario | metric | {head} |", "|---|---|" + "---:|" * len(ROBUST_DESIGNS)]
     for name, row in block["by_scenario"].items():
         for key in metric_keys:
-            rows.append(f"| {name} | {key} | " + " | ".join(_cell(row[d]["metrics"][key]) for d in ROBUST_DESIGNS)
-                        + " |")
+            label, unit, _ = metric_label(key)
+            rows.append(f"| {name} | {label} [{unit}] | " + " | ".join(_cell(row[d]["metrics"][key], key)
+                                                                      for d in ROBUST_DESIGNS) + " |")
     violated = {d: by[d]["violated"] for d in ROBUST_DESIGNS if by[d]["violated"]}
     rows += ["", "Constraints violated (by simulate): " + ("; ".join(
         f"{d}: " + ", ".join(f"{k} by {v:.3g}" for k, v in vs.items()) for d, vs in violated.items()) or "none"), ""]
@@ -391,8 +395,9 @@ def check_table_md(block: dict) -> list[str]:
     for name, by in block.items():
         keys = [k for k in by[labels[-1]] if k not in ("stop_contacts", "violations")]
         for key in keys:
-            rows.append(f"| {name} | {key} | " + " | ".join(_cell(by[d][key]) if key in by[d] else "-" for d in labels)
-                        + " |")
+            label, unit, _ = metric_label(key)
+            rows.append(f"| {name} | {label} [{unit}] | " + " | ".join(_cell(by[d][key], key) if key in by[d] else "-"
+                                                                      for d in labels) + " |")
         rows.append(f"| {name} | stop contacts | " + " | ".join(
             ", ".join(c["stop"] for c in by[d]["stop_contacts"]) or "none" for d in labels) + " |")
         rows.append(f"| {name} | constraints violated | " + " | ".join(
@@ -400,5 +405,6 @@ def check_table_md(block: dict) -> list[str]:
     return rows + [""]
 
 
-def _cell(value) -> str:
-    return f"{max(value):.6g}" if isinstance(value, list) else f"{value:.6g}"
+def _cell(value, key: str) -> str:
+    """A metric (the largest of a per-round list) in its engineering unit."""
+    return f"{metric_label(key)[2] * (max(value) if isinstance(value, list) else value):.6g}"

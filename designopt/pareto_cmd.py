@@ -18,6 +18,7 @@ from designopt.problems.pareto import (Progress, Study, analyse, default_workers
                                        seed_problem)
 from designopt.rundir import RunDir, RunDirError
 from designopt.schema import ConfigError, get_path, replace_path, to_plain
+from designopt.units import engineering
 
 #: the SI unit of each objective term
 TERM_UNITS = {"pitch": "rad", "x": "m", "pitch_rms": "rad", "x_rms": "m", "muzzle": "rad", "recoil_travel": "m",
@@ -241,7 +242,8 @@ def _write_outputs(cfg, study, problem, records, result, rundir, wall, computed,
         "wall_time_s": wall, "designopt_version": __version__,
     }
     rundir.write_json("summary.json", summary)
-    figs = plots.pareto_plots(records, front, result["knee_index"], objs, TERM_UNITS, baseline, problem.paths,
+    shown = {o: engineering(TERM_UNITS[o]) for o in objs}   # report and axes in mrad and mm; front.csv in SI
+    figs = plots.pareto_plots(records, front, result["knee_index"], objs, shown, baseline, problem.paths,
                               unit_of)
     for name, fig in figs.items():
         rundir.save_figure(name, fig, dpi=110)
@@ -256,14 +258,15 @@ def _write_outputs(cfg, study, problem, records, result, rundir, wall, computed,
              f"Knee (recommended compromise): point {result['knee_index']} ({summary['knee_criterion']}). "
              f"Hypervolume {result['hypervolume']:.4g} against {result['reference_point']} (objectives over the "
              "baseline's).", "",
-             "| point | " + " | ".join(f"{o} [{TERM_UNITS[o]}]" for o in objs) + " | " + " | ".join(problem.paths)
+             "| point | " + " | ".join(f"{o} [{shown[o][0]}]" for o in objs) + " | " + " | ".join(problem.paths)
              + " | status |", "|" + "---|" * (len(objs) + len(problem.paths) + 2)]
     for k in sorted(records):
         r = records[k]
         mark = " (knee)" if k == result["knee_index"] else " (dominated)" if k in result["dominated"] else ""
-        lines.append(f"| {k}{mark} | " + " | ".join(f"{r['objectives'].get(o, float('nan')):.5g}" for o in objs)
+        lines.append(f"| {k}{mark} | " + " | ".join(f"{shown[o][1] * r['objectives'].get(o, float('nan')):.5g}"
+                                                    for o in objs)
                      + " | " + " | ".join(f"{v:.5g}" for v in r["theta"]) + f" | {r['status']} |")
-    lines += ["", "Baseline: " + ", ".join(f"{o} = {baseline[o]:.5g} {TERM_UNITS[o]}" for o in objs), "",
+    lines += ["", "Baseline: " + ", ".join(f"{o} = {shown[o][1] * baseline[o]:.5g} {shown[o][0]}" for o in objs), "",
               "![front](front.png)", "", "![design along the front](design_along_front.png)", "",
               "Every point's complete config is points/NNN.yaml (`designopt export RUN_DIR --point N`).", ""]
     rundir.write_text("report.md", "\n".join(lines))

@@ -263,63 +263,66 @@ def convergence_plot(rows: list, paths: list, reference: str = "start") -> dict:
     return {"convergence.png": fig}
 
 
-def pareto_plots(records: dict, front: list, knee, objectives, units: dict, baseline: dict, paths, unit_of):
+def pareto_plots(records: dict, front: list, knee, objectives, shown: dict, baseline: dict, paths, unit_of):
     """The front (non-dominated points, the dominated ones faint, the baseline and the knee
-    marked) and each design variable along it, against the first objective."""
+    marked) and each design variable along it, against the first objective. ``shown``: each
+    objective's (unit, factor from SI) on the axes (designopt.units.engineering)."""
     o1, o2 = objectives[:2]
     done = {k: r for k, r in records.items() if r["objectives"]}
     pts = sorted(front, key=lambda k: done[k]["objectives"][o1])
+
+    def v(keys, o):
+        return [shown[o][1] * (baseline[o] if k == "baseline" else done[k]["objectives"][o]) for k in keys]
+
+    def label(o):
+        return f"{o} [{shown[o][0]}]"
+
+    along = _design_along(done, pts, v(pts, o1), f"{label(o1)} along the front", paths, unit_of)
     if len(objectives) == 3:
-        fig = _front_projections(done, front, knee, objectives, units, baseline)
-        return {"front.png": fig, "design_along_front.png": _design_along(done, pts, o1, units, paths, unit_of)}
+        return {"front.png": _front_projections(done, front, knee, objectives, v, label), "design_along_front.png": along}
     fig, axes = _figure(1, 1, height=4.0)
     ax = axes[0]
-    ax.plot([done[k]["objectives"][o1] for k in pts], [done[k]["objectives"][o2] for k in pts], "o-", label="front")
+    ax.plot(v(pts, o1), v(pts, o2), "o-", label="front")
     others = [k for k in done if k not in front]
     if others:
-        ax.plot([done[k]["objectives"][o1] for k in others], [done[k]["objectives"][o2] for k in others], "x",
-                color="0.6", label="dominated / infeasible")
-    ax.plot([baseline[o1]], [baseline[o2]], "s", color="k", label="baseline")
+        ax.plot(v(others, o1), v(others, o2), "x", color="0.6", label="dominated / infeasible")
+    ax.plot(v(["baseline"], o1), v(["baseline"], o2), "s", color="k", label="baseline")
     if knee is not None:
-        ax.plot([done[knee]["objectives"][o1]], [done[knee]["objectives"][o2]], "*", ms=14, color="C3",
-                label=f"knee (point {knee})")
-    ax.set(xlabel=f"{o1} [{units[o1]}]", ylabel=f"{o2} [{units[o2]}]", title=f"Pareto front: {o1} vs {o2}")
+        ax.plot(v([knee], o1), v([knee], o2), "*", ms=14, color="C3", label=f"knee (point {knee})")
+    ax.set(xlabel=label(o1), ylabel=label(o2), title=f"Pareto front: {o1} vs {o2}")
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    return {"front.png": fig, "design_along_front.png": _design_along(done, pts, o1, units, paths, unit_of)}
+    return {"front.png": fig, "design_along_front.png": along}
 
 
-def _design_along(done, pts, o1, units, paths, unit_of):
-    """Each design variable along the front, against the first objective."""
+def _design_along(done, pts, first, xlabel, paths, unit_of):
+    """Each design variable along the front, against the first objective (``first``, drawn)."""
     fig, axes = _figure(len(paths), 1, height=2.2)
     for j, (ax, path) in enumerate(zip(axes, paths)):
-        ax.plot([done[k]["objectives"][o1] for k in pts], [done[k]["theta"][j] for k in pts], "o-")
+        ax.plot(first, [done[k]["theta"][j] for k in pts], "o-")
         ax.set_ylabel(f"{path.rsplit('.', 2)[-2]}.{path.rsplit('.', 1)[-1]}\n[{unit_of(path)}]", fontsize=8)
         ax.grid(alpha=0.3)
-    axes[-1].set_xlabel(f"{o1} [{units[o1]}] along the front")
+    axes[-1].set_xlabel(xlabel)
     fig.tight_layout()
     return fig
 
 
-def _front_projections(done, front, knee, objectives, units, baseline):
+def _front_projections(done, front, knee, objectives, v, label):
     """A three-objective front as its three pairwise projections, coloured by the third objective."""
     fig, axes = _figure(1, 3, height=4.0)
     fig.set_size_inches(15.0, 4.4)
     others = [k for k in done if k not in front]
     for ax, (a, b, c) in zip(axes, [(0, 1, 2), (0, 2, 1), (1, 2, 0)]):
         oa, ob, oc = objectives[a], objectives[b], objectives[c]
-        sc = ax.scatter([done[k]["objectives"][oa] for k in front], [done[k]["objectives"][ob] for k in front],
-                        c=[done[k]["objectives"][oc] for k in front], cmap="viridis", label="front")
-        fig.colorbar(sc, ax=ax, label=f"{oc} [{units[oc]}]")
+        sc = ax.scatter(v(front, oa), v(front, ob), c=v(front, oc), cmap="viridis", label="front")
+        fig.colorbar(sc, ax=ax, label=label(oc))
         if others:
-            ax.plot([done[k]["objectives"][oa] for k in others], [done[k]["objectives"][ob] for k in others], "x",
-                    color="0.6", label="dominated / infeasible")
-        ax.plot([baseline[oa]], [baseline[ob]], "s", color="k", label="baseline")
+            ax.plot(v(others, oa), v(others, ob), "x", color="0.6", label="dominated / infeasible")
+        ax.plot(v(["baseline"], oa), v(["baseline"], ob), "s", color="k", label="baseline")
         if knee is not None:
-            ax.plot([done[knee]["objectives"][oa]], [done[knee]["objectives"][ob]], "*", ms=14, color="C3",
-                    label=f"knee (point {knee})")
-        ax.set(xlabel=f"{oa} [{units[oa]}]", ylabel=f"{ob} [{units[ob]}]")
+            ax.plot(v([knee], oa), v([knee], ob), "*", ms=14, color="C3", label=f"knee (point {knee})")
+        ax.set(xlabel=label(oa), ylabel=label(ob))
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
     fig.suptitle(f"Pareto front: {' vs '.join(objectives)} (pairwise projections)")
@@ -377,7 +380,7 @@ def trace_fit_plots(panels: list):
 def tornado_plot(rankings: dict, values: dict, change: float = 0.1):
     """Tornado chart per metric: the linearized relative change of J when each parameter moves by
     -change and +change (relative), from the elasticity e: dJ / J = +-change e. Bars sorted by |e|,
-    the largest on top; ``rankings``: metric -> [(path, e)], ``values``: metric -> J."""
+    the largest on top; ``rankings``: metric -> [(path, e)], ``values``: metric -> J with its unit (text)."""
     fig, axes = _figure(len(rankings), 1, height=0.35 * max(len(r) for r in rankings.values()) + 1.2)
     for ax, (metric, ranked) in zip(axes, rankings.items()):
         labels = [p.split(".", 1)[-1] for p, _ in ranked][::-1]
@@ -387,7 +390,7 @@ def tornado_plot(rankings: dict, values: dict, change: float = 0.1):
         ax.barh(y, [-100 * change * v for v in e], color="C0", label=f"p -{100 * change:g} %")
         ax.set_yticks(list(y), labels, fontsize=7)
         ax.axvline(0, color="k", lw=0.8)
-        ax.set_xlabel(f"change of {metric} [%] (J = {values[metric]:.4g}; linearized, e = d ln J / d ln p)", fontsize=8)
+        ax.set_xlabel(f"change of {metric} [%] (J = {values[metric]}; linearized, e = d ln J / d ln p)", fontsize=8)
         ax.grid(alpha=0.3, axis="x")
     axes[0].legend(fontsize=7, loc="lower right")
     axes[0].set_title("Local sensitivities at the design point (exact derivatives)", fontsize=10)

@@ -12,6 +12,7 @@ from designopt.export_cmd import unit_of
 from designopt.problems import progress
 from designopt.problems import sensitivity as sens
 from designopt.rundir import RunDir
+from designopt.units import engineering
 
 #: metrics drawn in the tornado plot (those the model has)
 TORNADO = ("pitch_peak", "x_peak", "muzzle_peak", "wheel_load_min_N", "recoil_travel_m")
@@ -57,6 +58,12 @@ def _csv_text(local: sens.LocalSensitivity) -> str:
     return buf.getvalue()
 
 
+def _value_text(metric: str, value: float, digits: int = 4) -> str:
+    """A summary metric in its engineering unit (sensitivities.json keeps SI)."""
+    unit, factor = engineering(sens.UNITS.get(metric, "rad"))
+    return f"{factor * value:.{digits}g} {unit}"
+
+
 def _report(cfg: Config, local: sens.LocalSensitivity, sobol_block) -> list[str]:
     t = local.timing
     lines = ["# Key-parameter ranking", "",
@@ -73,7 +80,7 @@ def _report(cfg: Config, local: sens.LocalSensitivity, sobol_block) -> list[str]
     params = {p: i for i, p in enumerate(local.paths)}
     for name, m in local.metrics.items():
         active = f"; active: {m['active']} (gap {m['gap']:.2g})" if m["active"] else ""
-        lines += [f"## {name} = {m['value']:.6g} {sens.UNITS.get(name, 'rad')}{active}", "",
+        lines += [f"## {name} = {_value_text(name, m['value'], 6)}{active}", "",
                   "| rank | parameter | value | d ln J / d ln p | dJ/dp |", "|---:|---|---:|---:|---:|"]
         ranked = local.ranking(name)
         if not ranked:
@@ -134,7 +141,7 @@ def run_sensitivity_command(cfg: Config, plain: dict, rundir: RunDir, args, say)
     shown = [m for m in TORNADO if m in local.metrics and local.ranking(m)]
     if shown:  # (every metric 0 or every parameter unused: nothing to draw)
         figs = plots.tornado_plot({m: local.ranking(m)[:TOP] for m in shown},
-                                  {m: local.metrics[m]["value"] for m in shown})
+                                  {m: _value_text(m, local.metrics[m]["value"]) for m in shown})
         for name, fig in figs.items():
             rundir.save_figure(name, fig, dpi=110)
         plots.close(figs)

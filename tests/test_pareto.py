@@ -175,6 +175,10 @@ def test_serial_study_writes_a_consistent_front(serial_study):
     for name in ("front.png", "design_along_front.png", "report.md", "config.yaml", "computed.log"):
         assert (out / name).exists(), name
     assert sorted(int(x) for x in (out / "computed.log").read_text().split()) == [0, 1, 2]
+    # front.csv in SI (the unit in the column name), report.md in engineering units, the same values
+    report = (out / "report.md").read_text()
+    assert "| point | pitch [mrad] | muzzle [mrad] |" in report and "_rad" in (out / "front.csv").read_text()
+    assert f"| {1e3 * front[0][0]:.5g} | {1e3 * front[0][1]:.5g} |" in report
 
 
 @pytest.mark.slow
