@@ -16,6 +16,7 @@ from designopt.problems.robust import check_cases, compare_designs, without_scen
 from designopt.robot_run import simulate, stop_warnings
 from designopt.rundir import RunDir, RunDirError
 from designopt.schema import ConfigError, get_path, load_yaml, replace_path, to_plain
+from designopt.reports import comparison_images, metrics_table_md
 from designopt.units import metric_label
 
 
@@ -252,20 +253,22 @@ def _write_results(cfg: Config, rundir: RunDir, args, say, sha: str, result) -> 
         f"IPOPT: {result.status} after {result.iterations} iterations, {result.wall_time_s:.1f} s ({transcription}); "
         f"objective {result.objective_initial:.4g} -> {result.objective_final:.4g}"
         + (f" (the reference design: {result.reference['objective']:.4g})." if result.reference else "."), "",
+        "## Side by side (re-simulated by `designopt simulate`, the optimum as `simulate optimized.yaml` gives it)", "",
+        *mrows, "",
+        f"Round trip: the optimizer's metrics and the re-simulation agree to {worst[1]['relative']:.2g} relative "
+        f"(worst: {worst[0]}; required {ROUND_TRIP_RTOL:g}).", "",
         f"Objective: {terms} (relative weights; each term over {normalized_by}, SI units: below 1 is better "
         "than it).", "", starts_line, "",
         *(line for c in lower_lines for line in (c, "")),
-        "## Design", "", *rows, "", "## Metrics (re-simulated by `designopt simulate optimized.yaml`)", "", *mrows, "",
-        f"Round trip: the optimizer's metrics and the re-simulation agree to {worst[1]['relative']:.2g} relative "
-        f"(worst: {worst[0]}; required {ROUND_TRIP_RTOL:g}).", "",
+        "## Design", "", *rows, "",
         "## Active bounds and constraints", "", *(f"- {a}" for a in result.active_bounds + result.active_constraints
                                                  or ["none"]), "",
         "![pitch and x](pitch_x.png)", "",
         ("The reference design, the start and the optimum" if cfg.design.reference is not None else
          "Start and optimum") + " side by side: every DOF with its peak (compare_dofs.png), the wheel loads with "
-        "the required margin (compare_wheel_loads.png), the muzzle error of each round (compare_muzzle.png).", "",
-        "![every DOF](compare_dofs.png)", "", "![wheel loads](compare_wheel_loads.png)", "",
-        "![muzzle error](compare_muzzle.png)", "",
+        "the required margin (compare_wheel_loads.png), the muzzle error of each round (compare_muzzle.png)"
+        + (", the groups at the target (compare_target.png)." if "compare_target.png" in figs else "."), "",
+        *comparison_images(figs),
         *(["## Convergence", "", "Every IPOPT iteration of the " + (f"best start ({result.best_start + 1})"
                                                                     if ms.starts > 1 else "run")
            + " is a row of history.csv (objective, violation, the peak terms' epigraphs, each constraint "
@@ -301,40 +304,9 @@ def _write_results(cfg: Config, rundir: RunDir, args, say, sha: str, result) -> 
     return summary
 
 
-#: the `simulate` metrics of the report's table, in its order
-REPORTED = ("pitch_max_rad", "x_max_m", "pitch_rms_rad", "x_rms_m", "z_max_m", "roll_max_rad", "recoil_max_m",
-            "mount_travel_max_m", "wheel_load_min_N", "static_sinkage_max_m", "suspension_travel_max_m",
-            "settle_time_s", "dispersion_extreme_spread_mm", "dispersion_mean_radius_mm")
-
-
 def _reference_name(reference: dict) -> str:
     changes = ", ".join(f"{k}: {v}" for k, v in reference["set"].items())
     return f"{reference['name']!r} (the config with {changes})" if changes else f"{reference['name']!r} (the config)"
-
-
-def metrics_table_md(start: dict, optimum: dict, reference=None) -> list[str]:
-    """Start and optimum (and the reference design, with the optimum's change against it) in every
-    reported metric and each round's muzzle error (`simulate`'s metrics, in engineering units; a
-    metric the reference has not, such as recoil on a rigid mount: a dash)."""
-    def cells(key, pick=lambda v: v):
-        scale = metric_label(key)[2]
-        values = [pick(m[key]) if key in m else None for m in ([reference["metrics"]] if reference else []) + [start, optimum]]
-        out = ["-" if v is None else f"{scale * v:.6g}" for v in values]
-        if reference:
-            r, o = values[0], values[-1]
-            out.append("-" if r is None or o is None or r == 0 else f"{100 * (o - r) / abs(r):+.1f} %")
-        return out
-
-    head = (["reference", "start", "optimized", "optimized vs reference"] if reference else ["start", "optimized"])
-    rows = ["| metric | " + " | ".join(head) + " |", "|---|" + "---:|" * len(head)]
-    for key in REPORTED:
-        if key in start or key in optimum:
-            name, unit, _ = metric_label(key)
-            rows.append(f"| {name} [{unit}] | " + " | ".join(cells(key)) + " |")
-    for k in range(len(optimum["muzzle_error_rad"])):
-        rows.append(f"| muzzle_error, round {k + 1} [mrad] | "
-                    + " | ".join(cells("muzzle_error_rad", lambda v, k=k: v[k])) + " |")
-    return rows
 
 
 #: the designs a robust run compares in every scenario, in the report's column order
@@ -348,8 +320,17 @@ def robust_comparison(cfg: Config, result, rundir: RunDir, say) -> dict:
     say("designopt optimize: solving the nominal problem (the config's own case) for comparison")
     nominal = optimize(without_scenarios(cfg), log_file=rundir.log_path("nominal/ipopt.log"), echo=False, say=say)
     norms = result.scenario_normalization
-    block = compare_designs(cfg, dict(zip(ROBUST_DESIGNS, (result.initial, nominal.final, result.final))), norms)
+    runs = {}
+    block = compare_designs(cfg, dict(zip(ROBUST_DESIGNS, (result.initial, nominal.final, result.final))), norms, runs)
     worst_nominal, worst_robust = (block["by_design"][d]["worst"] for d in ROBUST_DESIGNS[1:])
+    # the three designs side by side in the robust optimum's worst scenario
+    case = block["by_design"]["robust_optimal"]["worst_scenario"]
+    figs = plots.comparison_plots(runs[case], wheel_load_margin_N=cfg.design.wheel_load_margin_N,
+                                  recoil_limit_m=cfg.design.constraints.recoil_travel_max_m)
+    block["worst_case_plots"] = {"scenario": case, "files": [f"worst_case_{name}" for name in figs]}
+    for name, fig in figs.items():
+        rundir.save_figure(f"worst_case_{name}", fig, dpi=110)
+    plots.close(figs)
     block.update({
         "robust": cfg.design.robust, "normalization": norms,
         "nominal_optimization": {"status": nominal.status, "success": nominal.success,
@@ -374,6 +355,9 @@ def scenario_table_md(block: dict) -> list[str]:
     rows.append("| **mean** | " + " | ".join(f"{by[d]['mean']:.5g}" for d in ROBUST_DESIGNS) + " |")
     rows += ["", f"Worst case of the robust optimum against the nominal optimum: "
              f"{block['worst_case_improvement_percent']:.3g} % better (negative: worse).", ""]
+    if "worst_case_plots" in block:
+        rows += [f"The three designs in the robust optimum's worst scenario, {block['worst_case_plots']['scenario']!r}:",
+                 "", *comparison_images(block["worst_case_plots"]["files"])]
     metric_keys = list(next(iter(block["by_scenario"].values()))["baseline"]["metrics"])
     rows += [f"| scenario | metric | {head} |", "|---|---|" + "---:|" * len(ROBUST_DESIGNS)]
     for name, row in block["by_scenario"].items():

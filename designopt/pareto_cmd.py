@@ -16,6 +16,8 @@ from designopt.export_cmd import unit_of
 from designopt.problems.optimize import DesignProblem, check_design, term_value
 from designopt.problems.pareto import (Progress, Study, analyse, default_workers, make_executor, run_study,
                                        seed_problem)
+from designopt.reports import comparison_images, metrics_table_md
+from designopt.robot_run import simulate
 from designopt.rundir import RunDir, RunDirError
 from designopt.schema import ConfigError, get_path, replace_path, to_plain
 from designopt.units import engineering
@@ -92,11 +94,16 @@ def _record_problem(rec, index: int, n_design: int | None) -> str | None:
     return None
 
 
-def point_plain(cfg: Config, paths, theta) -> dict:
-    """A point's complete config (points/NNN.yaml): the study's config with the point's design."""
+def point_config(cfg: Config, paths, theta) -> Config:
+    """The study's config with a point's design."""
     for path, value in zip(paths, theta):
         cfg = replace_path(cfg, path, float(value))
-    return {key: v for key, v in to_plain(cfg).items() if v is not None}
+    return cfg
+
+
+def point_plain(cfg: Config, paths, theta) -> dict:
+    """A point's complete config (points/NNN.yaml): the study's config with the point's design."""
+    return {key: v for key, v in to_plain(point_config(cfg, paths, theta)).items() if v is not None}
 
 
 def _point_yaml_problem(file, paths, theta) -> str | None:
@@ -245,6 +252,18 @@ def _write_outputs(cfg, study, problem, records, result, rundir, wall, computed,
     shown = {o: engineering(TERM_UNITS[o]) for o in objs}   # report and axes in mrad and mm; front.csv in SI
     figs = plots.pareto_plots(records, front, result["knee_index"], objs, shown, baseline, problem.paths,
                               unit_of)
+    knee = result["knee_index"]
+    side_by_side = []
+    if knee is not None:   # the baseline and the knee re-simulated by `simulate`, side by side
+        say(f"designopt pareto: re-simulating the baseline and the knee (point {knee}) for the report")
+        knee_label = f"knee (point {knee})"
+        runs = {"baseline": simulate(cfg), knee_label: simulate(point_config(cfg, problem.paths, records[knee]["theta"]))}
+        figs.update(plots.comparison_plots(runs, wheel_load_margin_N=cfg.design.wheel_load_margin_N,
+                                           recoil_limit_m=cfg.design.constraints.recoil_travel_max_m))
+        side_by_side = [f"## The knee against the baseline (re-simulated by `designopt simulate points/{knee:03d}.yaml`)",
+                        "", *metrics_table_md(runs["baseline"].metrics, runs[knee_label].metrics,
+                                              labels=("baseline", knee_label)), "",
+                        *comparison_images(figs)]
     for name, fig in figs.items():
         rundir.save_figure(name, fig, dpi=110)
     plots.close(figs)
@@ -254,7 +273,7 @@ def _write_outputs(cfg, study, problem, records, result, rundir, wall, computed,
              f"{' against '.join(objs)} by the epsilon-constraint method: {len(records)} of {study.n_points} points, "
              f"{summary['n_converged']} converged, {len(front)} non-dominated, {len(result['failed'])} failed, "
              f"{len(result['infeasible'])} infeasible{infeasible_note}; "
-             f"{wall:.0f} s on {cfg.pareto.executor.kind}.", "",
+             f"{wall:.0f} s on {cfg.pareto.executor.kind}.", "", *side_by_side,
              f"Knee (recommended compromise): point {result['knee_index']} ({summary['knee_criterion']}). "
              f"Hypervolume {result['hypervolume']:.4g} against {result['reference_point']} (objectives over the "
              "baseline's).", "",

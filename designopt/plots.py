@@ -168,8 +168,8 @@ def overlay_plots(baseline, optimized):
 
 def comparison_plots(runs: dict, *, wheel_load_margin_N=None, recoil_limit_m=None) -> dict:
     """Designs side by side (label -> RobotRun; the first dashed): every DOF from its own rest
-    state with each design's peak marked, the wheel loads with the required margin, and the
-    muzzle error of every round."""
+    state with each design's peak marked, the wheel loads with the required margin, the
+    muzzle error of every round and the groups at the target."""
     styles = ["--", "-", ":", "-."]
     first = next(iter(runs.values()))
     # every design's DOFs (a rigid reference has no recoil coordinate; the elastic designs do)
@@ -231,6 +231,7 @@ def comparison_plots(runs: dict, *, wheel_load_margin_N=None, recoil_limit_m=Non
     ax.legend()
     fig.tight_layout()
     figs["compare_muzzle.png"] = fig
+    figs.update(groups_plot(runs))
     return figs
 
 
@@ -333,22 +334,48 @@ def _front_projections(done, front, knee, objectives, v, label):
 def target_plot(horizontal_m, vertical_m, range_m: float, spread_mm: float, radius_mm: float) -> dict:
     """Each round's impact on the target (designopt.model.dispersion), seen from the weapon."""
     fig, (ax,) = _figure(height=5.0)
+    _impacts(ax, horizontal_m, vertical_m, "C3", None)
+    group = (f"extreme spread {spread_mm:.1f} mm, mean radius {radius_mm:.1f} mm" if len(horizontal_m) > 1
+             else "one round: no group spread")
+    _target_axes(ax, f"Impacts at {range_m:g} m (flat fire): {group}")
+    fig.tight_layout()
+    return {"target.png": fig}
+
+
+def _impacts(ax, horizontal_m, vertical_m, color, label, marker="o"):
+    """A group's impacts in mm, each numbered by its round."""
+    h, v = [1e3 * x for x in horizontal_m], [1e3 * x for x in vertical_m]
+    ax.plot(h, v, marker, color=color, label=label, ls="")
+    for k, (x, y) in enumerate(zip(h, v)):
+        ax.annotate(str(k + 1), (x, y), textcoords="offset points", xytext=(5, 5), color=color, fontsize=8)
+
+
+def _target_axes(ax, title):
     # (left, up) as the console and summary.json give them, the left axis reversed so that a round
     # to the left of the aim point is drawn to its left, as the shooter sees it
-    h, v = [1e3 * x for x in horizontal_m], [1e3 * x for x in vertical_m]
-    ax.plot(h, v, "o", color="C3")
-    for k, (x, y) in enumerate(zip(h, v)):
-        ax.annotate(str(k + 1), (x, y), textcoords="offset points", xytext=(5, 5))
     ax.plot([0], [0], "+", color="k", ms=14)
     ax.set_aspect("equal", adjustable="datalim")
     ax.invert_xaxis()
-    group = (f"extreme spread {spread_mm:.1f} mm, mean radius {radius_mm:.1f} mm" if len(h) > 1
-             else "one round: no group spread")
-    ax.set(xlabel="left of the aim point [mm] (seen from the weapon)", ylabel="above the aim point [mm]",
-           title=f"Impacts at {range_m:g} m (flat fire): {group}")
+    ax.set(xlabel="left of the aim point [mm] (seen from the weapon)", ylabel="above the aim point [mm]", title=title)
     ax.grid(alpha=0.3)
+
+
+def groups_plot(runs: dict) -> dict:
+    """Each design's group at the target (label -> RobotRun), the rounds numbered, the group sizes
+    in the legend; {} when the runs have no target."""
+    if not all("dispersion_impact_horizontal_m" in run.metrics for run in runs.values()):
+        return {}
+    fig, (ax,) = _figure(height=5.0)
+    for j, (label, run) in enumerate(runs.items()):
+        m = run.metrics
+        size = (f": spread {m['dispersion_extreme_spread_mm']:.1f} mm, mean radius {m['dispersion_mean_radius_mm']:.1f} mm"
+                if len(m["dispersion_impact_horizontal_m"]) > 1 else "")
+        _impacts(ax, m["dispersion_impact_horizontal_m"], m["dispersion_impact_vertical_m"], f"C{j}", label + size,
+                 marker="osD^"[j % 4])
+    _target_axes(ax, f"Groups at {next(iter(runs.values())).metrics['dispersion_range_m']:g} m (flat fire)")
+    ax.legend(fontsize=8)
     fig.tight_layout()
-    return {"target.png": fig}
+    return {"compare_target.png": fig}
 
 
 def trace_fit_plots(panels: list):

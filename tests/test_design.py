@@ -294,6 +294,29 @@ def small_optimum(tmp_path_factory):
 
 
 @pytest.mark.slow
+def test_a_run_stopped_early_and_resumed_reaches_the_uninterrupted_optimum(small_optimum, tmp_path):
+    """`optimize --resume`: the small problem stopped after 2 IPOPT iterations (exit 4) and resumed
+    from its final design ends at the design and objective the uninterrupted run reaches (IPOPT
+    restarts cold, so the path differs; the optimum must not), its objective still relative to the
+    first run's start."""
+    import json
+    from designopt.cli import main
+    _, uninterrupted = small_optimum
+    cfg_file = tmp_path / "small.yaml"
+    cfg_file.write_text(SMALL.format(base=ROOT / "configs" / "paper_single_15deg.yaml") + "  tol: 1.0e-6\n"
+                        + "integration: {rtol: 1.0e-6, atol: 1.0e-7}\n")
+    first, resumed = tmp_path / "first", tmp_path / "resumed"
+    assert main(["optimize", str(cfg_file), "--out", str(first), "--set", "design.max_iter=2", "-q"]) == 4
+    stopped = json.loads((first / "summary.json").read_text())
+    path = "robot.mount.damping_N_s_m"
+    assert stopped["iterations"] == 2 and stopped["design"][path]["final"] != pytest.approx(uninterrupted.theta[0], rel=1e-3)
+    assert main(["optimize", "--resume", str(first), "--out", str(resumed), "-q"]) == 0
+    done = json.loads((resumed / "summary.json").read_text())
+    assert done["success"] and done["design"][path]["final"] == pytest.approx(uninterrupted.theta[0], rel=1e-4)
+    assert done["objective_final"] == pytest.approx(uninterrupted.objective, rel=1e-3)
+
+
+@pytest.mark.slow
 def test_finite_difference_hessian_reaches_the_limited_memory_optimum(small_optimum, monkeypatch, tmp_path):
     """design.hessian: finite-difference (IPOPT's exact-Hessian mode on differences of the exact
     Jacobian) converges to the optimum that L-BFGS finds. Its iteration count is not compared:

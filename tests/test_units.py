@@ -32,7 +32,8 @@ def test_a_metric_key_names_its_engineering_unit(key, expected):
 
 
 def test_optimize_and_robust_tables_are_in_engineering_units():
-    from designopt.optimize_cmd import check_table_md, metrics_table_md, scenario_table_md
+    from designopt.optimize_cmd import check_table_md, scenario_table_md
+    from designopt.reports import metrics_table_md
     start = {"pitch_max_rad": 2.5e-3, "x_max_m": 7.6e-4, "wheel_load_min_N": 89.2, "settle_time_s": 0.27,
              "muzzle_error_rad": [1e-4, 1.7e-3]}
     optimum = {"pitch_max_rad": 1.2e-3, "x_max_m": 5.0e-4, "wheel_load_min_N": 120.0, "settle_time_s": 0.2,
@@ -88,3 +89,20 @@ def test_run_plots_label_lengths_in_mm_and_angles_in_mrad():
     x_line = figs["dofs.png"].axes[0].get_lines()[0]
     assert np.allclose(x_line.get_ydata(), 1e3 * dofs["x"])
     plots.close(figs)
+
+
+def test_the_groups_of_two_designs_are_drawn_in_mm_left_and_up_as_the_shooter_sees_them():
+    from types import SimpleNamespace
+    def run(h, v):
+        return SimpleNamespace(metrics={"dispersion_impact_horizontal_m": h, "dispersion_impact_vertical_m": v,
+                                        "dispersion_range_m": 100.0, "dispersion_extreme_spread_mm": 1.0,
+                                        "dispersion_mean_radius_mm": 0.5})
+    figs = plots.groups_plot({"baseline": run([0.004, -0.003], [0.03, 0.19]), "optimum": run([0.002, 0.001], [0.02, 0.05])})
+    ax = figs["compare_target.png"].axes[0]
+    groups = {ln.get_label().split(":")[0]: ln for ln in ax.get_lines() if not ln.get_label().startswith("_")}
+    assert set(groups) == {"baseline", "optimum"}
+    assert np.allclose(groups["baseline"].get_xdata(), [4.0, -3.0]) and np.allclose(groups["optimum"].get_ydata(), [20.0, 50.0])
+    assert ax.xaxis_inverted() and [t.get_text() for t in ax.texts] == ["1", "2", "1", "2"]
+    assert not any(SI_LABEL.search(t) for t in axis_labels(figs))
+    plots.close(figs)
+    assert plots.groups_plot({"a": SimpleNamespace(metrics={})}) == {}   # no target: no plot

@@ -167,8 +167,9 @@ class RobustDesignProblem(DesignProblem):
         return dict(zip(self.scenarios, lam.tolist()))
 
 
-def compare_designs(cfg: Config, designs: dict, norms: dict) -> dict:
-    """Every design (label -> theta) re-simulated by `simulate` in every scenario of ``cfg``.
+def compare_designs(cfg: Config, designs: dict, norms: dict, runs: Optional[dict] = None) -> dict:
+    """Every design (label -> theta) re-simulated by `simulate` in every scenario of ``cfg``
+    (with ``runs`` given, each RobotRun is kept in it: scenario -> label -> run, for plots).
 
     ``norms``: scenario -> term -> the baseline design's value in that scenario (the robust
     NLP's normalization), so that a scenario's ``objective`` here is the NLP's J_s measured by
@@ -189,7 +190,10 @@ def compare_designs(cfg: Config, designs: dict, norms: dict) -> dict:
             case = base
             for path, value in zip(paths, theta):
                 case = replace_path(case, path, float(value))
-            metrics = simulate(case).metrics
+            run = simulate(case)
+            if runs is not None:
+                runs.setdefault(sc.name, {})[label] = run
+            metrics = run.metrics
             table[sc.name][label] = {
                 "metrics": {k: metrics[k] for k in keys},
                 "objective": simulated_objective(metrics, weights, norms[sc.name]),
