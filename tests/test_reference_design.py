@@ -187,4 +187,8 @@ def test_optimize_keeps_the_mount_within_its_travel_limit_and_reports_the_refere
     report = (out / "report.md").read_text()
     assert "## Check cases" in report and "| steep | stop contacts |" in report
     assert "| metric | reference | start | optimized | optimized vs reference |" in report
+    # report.md opens with that side-by-side table, in engineering units, before the design and the objective
+    assert report.index("## Side by side") < report.index("| metric | reference |") < report.index("## Design")
+    travel = summary["metrics_final"]["mount_travel_max_m"]
+    assert f"| mount_travel_max [mm] | - | {1e3 * summary['metrics_initial']['mount_travel_max_m']:.6g} | {1e3 * travel:.6g} |" in report
     assert "the reference design: 1)" in report

@@ -328,6 +328,11 @@ def test_optimize_command_writes_the_scenario_table(tmp_path):
     assert summary["round_trip_max_relative"] <= 1e-3  # the nominal case, re-simulated
     report = (out / "report.md").read_text()
     assert "## Scenarios" in report and "| soft |" in report and "| stiff |" in report and "**worst**" in report
+    # the three designs side by side in the robust optimum's worst scenario, linked from the report
+    plots = block["worst_case_plots"]
+    assert plots["scenario"] == block["by_design"]["robust_optimal"]["worst_scenario"]
+    for name in ("worst_case_compare_dofs.png", "worst_case_compare_wheel_loads.png", "worst_case_compare_muzzle.png"):
+        assert name in plots["files"] and (out / name).read_bytes()[:4] == b"\x89PNG" and f"]({name})" in report
     again = load_config(out / "optimized.yaml")[0]
     assert [s.name for s in again.design.scenarios] == ["soft", "stiff"] and again.design.robust == "mean"
     assert again.robot.mount.damping_N_s_m == pytest.approx(summary["design"]["robot.mount.damping_N_s_m"]["final"])
