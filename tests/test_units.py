@@ -106,3 +106,15 @@ def test_the_groups_of_two_designs_are_drawn_in_mm_left_and_up_as_the_shooter_se
     assert not any(SI_LABEL.search(t) for t in axis_labels(figs))
     plots.close(figs)
     assert plots.groups_plot({"a": SimpleNamespace(metrics={})}) == {}   # no target: no plot
+
+
+def test_the_side_by_side_table_flags_an_unsettled_run_and_omits_a_single_shots_group():
+    from designopt.reports import metrics_table_md
+    def design(settled, rounds):
+        return {"settle_time_s": 0.08 if not settled else 0.05, "settled": settled, "muzzle_error_rad": [1e-4] * rounds,
+                "dispersion_extreme_spread_mm": 0.0 if rounds == 1 else 12.0}
+    one = metrics_table_md(design(False, 1), design(True, 1))
+    assert "| settle_time [s] | not settled by 0.08 | 0.05 |" in one and not any("dispersion" in r for r in one)
+    three = metrics_table_md(design(True, 3), design(True, 3), {"metrics": design(False, 3)})
+    assert "| settle_time [s] | not settled by 0.08 | 0.05 | 0.05 | - |" in three   # no change against a cut run
+    assert "| dispersion_extreme_spread [mm] | 12 | 12 | 12 | +0.0 % |" in three
