@@ -157,10 +157,11 @@ def overlay_plots(baseline, optimized):
         for ax, name, scale, unit in ((axes[0], "pitch", 1e3, "mrad"), (axes[1], "x", 1e3, "mm")):
             dev = traj.x[model.index(name)] - run.model.q_rest[rm.index(name)]
             ax.plot(1e3 * traj.t, scale * dev, style, label=label)
-            ax.set_ylabel(f"{name} [{unit}]")
+            ax.set_ylabel(f"{name} [{unit}]" + (f"\n({_SIGN[name]})" if name in _SIGN else ""))
             ax.grid(alpha=0.3)
     axes[0].legend()
-    axes[0].set_title("Baseline and optimized design under the burst")
+    rounds = baseline.metrics.get("rounds", 1)
+    axes[0].set_title("Baseline and optimized design under " + (f"a {rounds}-round burst" if rounds > 1 else "a single shot"))
     axes[1].set_xlabel("time [ms]")
     fig.tight_layout()
     return {"pitch_x.png": fig}

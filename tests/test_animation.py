@@ -130,3 +130,17 @@ def test_animate_refuses_what_it_cannot_draw_or_write(run_dir, tmp_path, capsys,
     err = capsys.readouterr().err
     assert all(n in err for n in needles), err
     assert "Traceback" not in err and not list(tmp_path.glob("**/*.gif")) and not list(tmp_path.glob("**/*.avi"))
+
+
+def test_the_drawing_points_build_when_the_geometry_is_symbolic(paper):
+    """A compiled model's values are symbols (robot_run.model_values): the drawing points must not
+    branch on them (a Python max() did)."""
+    import casadi as ca
+    from designopt.robot_run import model_values
+    cfg, _, numeric = paper
+    robot, _, c, values = model_values(cfg)
+    f = ca.Function("points", [robot.q, c], [robot.points["turret_base"], robot.points["muzzle"]])
+    q = np.zeros(robot.n)
+    for got, name in zip(f(q, values), ("turret_base", "muzzle")):
+        want = ca.Function("p", [numeric.q], [numeric.points[name]])(q)
+        assert np.allclose(np.asarray(got), np.asarray(want), atol=1e-12), name

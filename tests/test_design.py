@@ -310,7 +310,8 @@ def test_a_run_stopped_early_and_resumed_reaches_the_uninterrupted_optimum(small
     stopped = json.loads((first / "summary.json").read_text())
     path = "robot.mount.damping_N_s_m"
     assert stopped["iterations"] == 2 and stopped["design"][path]["final"] != pytest.approx(uninterrupted.theta[0], rel=1e-3)
-    assert main(["optimize", "--resume", str(first), "--out", str(resumed), "-q"]) == 0
+    # the resumed run is the config the first one ran, its max_iter of 2 included: lifted here
+    assert main(["optimize", "--resume", str(first), "--out", str(resumed), "--set", "design.max_iter=50", "-q"]) == 0
     done = json.loads((resumed / "summary.json").read_text())
     assert done["success"] and done["design"][path]["final"] == pytest.approx(uninterrupted.theta[0], rel=1e-4)
     assert done["objective_final"] == pytest.approx(uninterrupted.objective, rel=1e-3)

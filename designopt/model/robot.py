@@ -768,7 +768,7 @@ def _drawing_points(geo: Geometry, platform: Body, r1, R1, R_beam, contacts, hub
     from the axle height up to as far above the platform's centre of mass (an assumption: the
     paper gives no body shape), the turret as a post from the deck to the trunnion."""
     r_w, half = geo.wheel_radius_m, geo.track_m / 2
-    deck = max(2 * platform.cg_m[2] - r_w, r_w)
+    deck = ca.fmax(2 * platform.cg_m[2] - r_w, r_w)   # (values may be symbols: a compiled model's inputs)
     corners = {f"chassis_{fb}_{side}_{level}": r1 + R1 @ ca.vertcat(x, y, z)
                for fb, x in (("front", geo.front_axle_x_m), ("rear", geo.rear_axle_x_m))
                for side, y in (("left", half), ("right", -half))
