@@ -261,6 +261,7 @@ def _export_arguments(p: argparse.ArgumentParser):
     p.add_argument("--force", action="store_true", help="overwrite an existing --out file")
     p.add_argument("--digits", type=_digits, default=6, metavar="N",
                    help="significant digits of the design values in yaml, csv and md (default 6; json: full precision)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no closing line (warnings stay)")
 
 
 def _animate_arguments(p: argparse.ArgumentParser):

@@ -387,5 +387,6 @@ def run_export_command(args) -> int:
         print(text, end="")
     else:
         path = write_new_file(args.out, text, force=args.force)
-        print(f"designopt export: {fmt} of {source.config_file} -> {path}")
+        if not getattr(args, "quiet", False):
+            print(f"designopt export: {fmt} of {source.config_file} -> {path}")
     return 0

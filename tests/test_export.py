@@ -272,7 +272,7 @@ def test_out_writes_the_file_and_refuses_to_overwrite_without_force(capsys, opti
     line = rejected(capsys, optimize_run, "--format", "md", "--out", out)
     assert str(out) in line and "--force" in line
     assert out.read_text() == stdout_text
-    export(capsys, optimize_run, "--format", "md", "--out", out, "--force")
+    assert export(capsys, optimize_run, "--format", "md", "--out", out, "--force", "-q") == ""   # -q: no closing line
     assert out.read_text().startswith("Design parameters of")
 
 
