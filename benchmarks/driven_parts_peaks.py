@@ -9,7 +9,7 @@ and prints each peak's relative change as JSON.
 import json
 
 from designopt.config import load_config
-from designopt.robot_run import simulate
+from designopt.simulation.robot_run import simulate
 
 CONFIG = "configs/paper_single_15deg.yaml"
 PEAKS = ("x_max_m", "z_max_m", "roll_max_rad", "pitch_max_rad")

@@ -18,7 +18,7 @@ without designopt, on the same model and the same objective:
       each design point from the config with the design values put in;
   (b) the same SLSQP, each function value the same solve_ivp loop calling the project's own
       CasADi Functions (rhs, its Jacobian, guards, transitions) of a numeric coupled model built
-      at each design point by ``designopt.robot_run.build_coupled`` (``casadi_peer``).
+      at each design point by ``designopt.simulation.robot_run.build_coupled`` (``casadi_peer``).
 
 The NLP is designopt's (designopt.problems.optimize.DesignProblem): variables s = theta / scale
 (scale: the start value) within the bounds; objective sum_k w_k J_k / J_k(baseline) over the
@@ -47,7 +47,7 @@ Reported: wall time (the whole optimize call for designopt, model building inclu
 IPOPT time; everything for scipy, the baseline simulation included), objective, status,
 simulations (scipy), the ratios scipy / designopt, the cost of designopt's full design gradient
 over one simulation (``F.jacobian_at(theta)`` vs ``F(theta)``, F = DesignProblem(cfg).F, a new
-theta each call, medians), and every optimum re-evaluated by ``designopt.robot_run.simulate``
+theta each call, medians), and every optimum re-evaluated by ``designopt.simulation.robot_run.simulate``
 (one yardstick for all: its objective from the peaks over its output samples, normalized by its
 baseline). Aims stated in the issue: >= 30x less wall time than (a), >= 5x less than (b), at the
 same or better objective, a gradient <= 3 simulations. No assertion is made on any time; whether
@@ -75,15 +75,17 @@ ROOT = HERE.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(HERE))
 
-from designopt import robot_run  # noqa: E402
-from designopt.config import load_config  # noqa: E402
-from designopt.hybrid import HybridSystem  # noqa: E402
-from designopt.problems.design import WHEEL_LOADS  # noqa: E402
-from designopt.problems.optimize import DesignProblem, optimize, term_value  # noqa: E402
-from designopt.schema import replace_path  # noqa: E402
-
 import numpy_model as NM  # noqa: E402
 import simulate as S  # noqa: E402
+
+from designopt.config import load_config  # noqa: E402
+from designopt.engine.hybrid import HybridSystem  # noqa: E402
+from designopt.problems.design import WHEEL_LOADS  # noqa: E402
+from designopt.problems.optimize import DesignProblem  # noqa: E402
+from designopt.problems.solve import optimize
+from designopt.problems.terms import term_value
+from designopt.schema import replace_path  # noqa: E402
+from designopt.simulation import robot_run  # noqa: E402
 
 #: objective terms the scipy peers compute (designopt's peak terms of the coordinates)
 PEER_TERMS = ("pitch", "x")
@@ -354,7 +356,7 @@ def gradient_cost(problem: DesignProblem, repeats: int):
 # ============================================================================== yardstick
 
 def yardstick(cfg, paths, weights, theta, norm=None):
-    """designopt.robot_run.simulate at a design: its terms, objective (normalized by ``norm``)."""
+    """designopt.simulation.robot_run.simulate at a design: its terms, objective (normalized by ``norm``)."""
     m = robot_run.simulate(with_design(cfg, paths, theta) if theta is not None else cfg).metrics
     terms = {"pitch": m["pitch_max_rad"], "x": m["x_max_m"]}
     norm = norm or terms

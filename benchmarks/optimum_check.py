@@ -37,10 +37,11 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from designopt.config import load_config  # noqa: E402
-from designopt.problems.optimize import latin_hypercube, simulated_objective, simulated_violations  # noqa: E402
-from designopt.robot_run import simulate  # noqa: E402
-from designopt.rundir import RunDir  # noqa: E402
+from designopt.io.rundir import RunDir  # noqa: E402
+from designopt.problems.solve import latin_hypercube  # noqa: E402
+from designopt.problems.terms import simulated_objective, simulated_violations
 from designopt.schema import replace_path  # noqa: E402
+from designopt.simulation.robot_run import simulate  # noqa: E402
 
 
 def evaluate(config_path: str, paths, theta, weights, norm):

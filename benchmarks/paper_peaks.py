@@ -12,7 +12,7 @@ import json
 import sys
 
 from designopt.config import load_config
-from designopt.robot_run import simulate
+from designopt.simulation.robot_run import simulate
 
 CONFIGS = ("paper_single_15deg", "paper_burst3_15deg", "paper_experiment_0deg")
 PEAKS = ("x_max_m", "z_max_m", "roll_max_rad", "pitch_max_rad")

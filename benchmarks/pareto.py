@@ -44,11 +44,11 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from designopt.config import load_config  # noqa: E402
-from designopt.problems.optimize import SIMULATED_TERM  # noqa: E402
+from designopt.io.rundir import RunDir  # noqa: E402
 from designopt.problems.pareto import hypervolume_2d, nondominated  # noqa: E402
-from designopt.robot_run import simulate  # noqa: E402
-from designopt.rundir import RunDir  # noqa: E402
+from designopt.problems.terms import SIMULATED_TERM  # noqa: E402
 from designopt.schema import replace_path  # noqa: E402
+from designopt.simulation.robot_run import simulate  # noqa: E402
 
 SMALL = """extends: {base}
 robot:

@@ -50,11 +50,11 @@ ROOT = HERE.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(HERE))
 
+import numpy_model as NM  # noqa: E402
+
 from designopt.config import load_config  # noqa: E402
 from designopt.model import coupled as C  # noqa: E402
 from designopt.model import robot as R  # noqa: E402
-
-import numpy_model as NM  # noqa: E402
 
 PEAK_COORDS = (("x", 1e3, "mm"), ("z", 1e3, "mm"), ("pitch", 1e3, "mrad"), ("roll", 1e3, "mrad"))
 
@@ -67,7 +67,7 @@ class OverBudget(Exception):
 
 def build_designopt(cfg, *, rtol=None, atol=None, compile=False):
     """The coupled model; ``compile``: on the value-independent C libraries (robot_run.model_values)."""
-    from designopt.robot_run import model_values
+    from designopt.simulation.robot_run import model_values
     rm = R.build_robot(cfg.robot, cfg.ground, azimuth_rad=np.radians(cfg.aim.azimuth_deg),
                        elevation_rad=np.radians(cfg.aim.elevation_deg))
     p = ca.SX.sym("p", 0)

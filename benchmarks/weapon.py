@@ -21,7 +21,7 @@ sys.path.insert(0, str(ROOT))
 from designopt.config import load_config  # noqa: E402
 from designopt.problems.calibration import calibrate  # noqa: E402
 from designopt.schema import get_path, replace_path  # noqa: E402
-from designopt.weapon_run import WeaponModel  # noqa: E402
+from designopt.simulation.weapon_run import WeaponModel  # noqa: E402
 
 
 def timed(fn, repeats):

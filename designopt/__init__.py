@@ -4,4 +4,6 @@ A model is data (a YAML config bound to typed parameter sets with units) plus pu
 functions that build CasADi expressions; problems compose models; the CLI is thin.
 """
 
-__version__ = "0.1.0"
+from designopt.version import __version__
+
+__all__ = ["__version__"]

@@ -3,9 +3,9 @@ an exit status (0 success, 2 bad input, 3 a failed computation, 4 an optimizer t
 converge, 130/143 interrupted). Library code raises them; only the CLI prints them.
 
 - ``ConfigError`` (designopt.schema): a config value, located by file and key path: exit 2;
-- ``RunDirError`` (designopt.rundir): the run directory: exit 2;
+- ``RunDirError`` (designopt.io.rundir): the run directory: exit 2;
 - ``CannotStand`` (designopt.model.robot): no admissible rest state: exit 2;
-- ``SimulationError`` (designopt.hybrid): an integrator or event search failed: exit 3;
+- ``SimulationError`` (designopt.engine.hybrid): an integrator or event search failed: exit 3;
 - ``CommandFailed`` (here): a computation that ran but did not succeed, with its status.
 """
 from __future__ import annotations

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 import yaml
 
-from designopt.animation import robot_frames
 from designopt.cli import main
 from designopt.config import load_config
-from designopt.robot_run import build_robot_model
+from designopt.io.animation import robot_frames
+from designopt.simulation.robot_run import build_robot_model
 
 ROOT = Path(__file__).resolve().parents[1]
 SINGLE = ROOT / "configs" / "paper_single_15deg.yaml"
@@ -136,7 +136,8 @@ def test_the_drawing_points_build_when_the_geometry_is_symbolic(paper):
     """A compiled model's values are symbols (robot_run.model_values): the drawing points must not
     branch on them (a Python max() did)."""
     import casadi as ca
-    from designopt.robot_run import model_values
+
+    from designopt.simulation.robot_run import model_values
     cfg, _, numeric = paper
     robot, _, c, values = model_values(cfg)
     f = ca.Function("points", [robot.q, c], [robot.points["turret_base"], robot.points["muzzle"]])

@@ -434,8 +434,8 @@ def test_weapon_report_shows_the_paper_model_and_measured_values(weapon_run):
     """report.md of a weapon run: every compared quantity in its engineering unit, its computed value
     (summary.json's), the paper's model value (the calibration target) and its measured value, each
     with the error against it; the plots embedded."""
-    from designopt.weapon_cmd import WEAPON_REPORTED
-    from designopt.weapon_run import PAPER_MEASURED, PAPER_VALUES
+    from designopt.cli.weapon_cmd import WEAPON_REPORTED
+    from designopt.simulation.weapon_run import PAPER_MEASURED, PAPER_VALUES
     s = weapon_run.summary
     report = (weapon_run.out / "report.md").read_text()
     rows = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]]

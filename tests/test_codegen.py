@@ -13,7 +13,7 @@ import pytest
 
 from designopt.config import load_config
 from designopt.schema import replace_path
-from designopt.weapon_run import WeaponModel
+from designopt.simulation.weapon_run import WeaponModel
 
 ROOT = Path(__file__).resolve().parents[1]
 PATHS = ["weapon.ballistics.burn_coefficient", "weapon.gas_system.discharge_coefficient",
@@ -133,8 +133,8 @@ def test_idas_runs_on_the_compiled_dae_too(cfg, cache_dir, monkeypatch):
 def _every_value_moved(cfg):
     """``cfg`` with every model parameter moved by 2 % (alternating sign, tied twins kept equal)
     and the aim turned: values a library built for ``cfg`` has never seen."""
-    from designopt.problems.parameters import TIED, model_parameters
     from designopt.schema import get_path
+    from designopt.simulation.parameters import TIED, model_parameters
     for i, path in enumerate(model_parameters(cfg)):
         cfg = replace_path(cfg, path, get_path(cfg, path) * (1 + 0.02 * (-1) ** i))
     for key, twins in TIED.items():
@@ -146,7 +146,7 @@ def _every_value_moved(cfg):
 @pytest.fixture(scope="module")
 def coupled_cache(cache_dir):
     """The coupled model's libraries, built at -O0 (what is tested is the code, not its speed)."""
-    from designopt.robot_run import simulate
+    from designopt.simulation.robot_run import simulate
     base = replace_path(load_config(ROOT / "configs" / "paper_single_15deg.yaml")[0], "simulation.duration_s", 0.08)
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("DESIGNOPT_CACHE", str(cache_dir))
@@ -162,9 +162,9 @@ def test_one_library_serves_every_value_of_the_coupled_model(coupled_cache, cach
     another (no compiler on the PATH, no warning) and gives the interpreted run of the same
     value-independent right-hand side bit for bit (1e-12), and the interpreted model with its
     values built in to integration tolerance (the arithmetic differs by round-off, so the steps do)."""
-    from designopt import robot_run
     from designopt.model import coupled
-    from designopt.robot_run import IMPULSES, build_robot_model, model_values, robot_metrics
+    from designopt.simulation import robot_run
+    from designopt.simulation.robot_run import IMPULSES, build_robot_model, model_values, robot_metrics
     moved = _every_value_moved(coupled_cache)
     monkeypatch.setenv("DESIGNOPT_CACHE", str(cache_dir))
     monkeypatch.setenv("DESIGNOPT_OPT", "-O0")
@@ -198,7 +198,8 @@ def test_a_single_run_on_auto_takes_a_cached_library_and_never_builds_one(couple
     """integration.compile auto in a single simulate: the libraries in the cache when there are, no
     build (no compiler on the PATH is needed); an empty cache: interpreted, with one line saying how
     to build them, and nothing written to the cache."""
-    from designopt import hybrid, robot_run
+    from designopt.engine import hybrid
+    from designopt.simulation import robot_run
     monkeypatch.delenv("DESIGNOPT_COMPILE", raising=False)
     monkeypatch.setenv("DESIGNOPT_OPT", "-O0")
     monkeypatch.setenv("PATH", str(tmp_path))
@@ -245,7 +246,7 @@ def test_compile_auto_is_decided_by_the_command_or_the_environment(monkeypatch):
     """integration.compile auto: compiled where one model is integrated many times (a design
     model), on the cached libraries only for a single run; $DESIGNOPT_COMPILE (set to 1 by optimize, pareto,
     sensitivity and calibrate, to 0 by this suite) decides it everywhere; true and false stand."""
-    from designopt.hybrid import compiles
+    from designopt.engine.hybrid import compiles
     monkeypatch.delenv("DESIGNOPT_COMPILE", raising=False)
     assert compiles("auto", many=True) is True and compiles("auto", many=False) == "cached"
     for env, want in (("1", True), ("0", False)):

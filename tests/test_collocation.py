@@ -16,8 +16,8 @@ import pytest
 
 from designopt.config import Design, DesignConstraints, DesignVariable, load_config
 from designopt.problems import collocation as col
-from designopt.robot_run import simulate
 from designopt.schema import get_path, replace_path
+from designopt.simulation.robot_run import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 MOUNT, DAMPER = "robot.mount.stiffness_N_m", "robot.suspension.front.damping_N_s_m"
@@ -166,7 +166,7 @@ def test_collocation_optimum_is_the_shooting_optimum():
     shooting 22613.4 N/m, objective 0.996413; collocation 22613.5 N/m in 4 passes, 0.996406 by
     the full model (the fourth pass's step is below refresh_tol: a fixed point, though the full
     model's merit of it, within rtol's noise, was not lower)."""
-    from designopt.problems.optimize import optimize
+    from designopt.problems.solve import optimize
     cfg = replace_path(replace_path(_config(), "integration.rtol", 1e-6), "integration.atol", 1e-7)
     shooting = optimize(cfg, echo=False)
     assert shooting.success, shooting.status

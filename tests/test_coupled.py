@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from designopt.config import load_config
-from designopt.robot_run import build_coupled, simulate
 from designopt.schema import replace_path
+from designopt.simulation.robot_run import build_coupled, simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 BURST = ROOT / "configs" / "paper_burst3_15deg.yaml"
@@ -153,7 +153,7 @@ def test_with_the_robot_locked_the_carrier_row_is_the_rigid_mounts_blagonravov_e
     the carrier's own mass."""
     from designopt.model import mechanism as mech_model
     from designopt.model.coupled import driven_parts_energy
-    from designopt.robot_run import build_robot_model
+    from designopt.simulation.robot_run import build_robot_model
     cfg = _cfg(SINGLE, weapon__mechanism__driven_parts_momentum=momentum)
     mech = cfg.weapon.mechanism
     rm = build_robot_model(cfg)

@@ -11,8 +11,8 @@ import pytest
 from designopt.config import load_config
 from designopt.problems.design import DesignModel
 from designopt.problems.optimize import DesignProblem
-from designopt.robot_run import simulate
 from designopt.schema import replace_path
+from designopt.simulation.robot_run import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 PATHS = ["robot.suspension.front.stiffness_N_m", "robot.mount.stiffness_N_m"]
@@ -88,6 +88,7 @@ def test_optimize_command_reports_a_non_converged_run_and_keeps_the_last_iterate
     and a message that says what to try; the saved config re-simulated reproduces the optimizer's
     metrics to 0.1 % (the round trip)."""
     import json
+
     from designopt.cli import main
     r, out = _optimize_cli(tmp_path, "  weights: {pitch: 1.0, x: 1.0, pitch_rms: 0.5, muzzle: 0.5}\n  max_iter: 1\n"
                            + CLI_INTEGRATION)
@@ -205,8 +206,10 @@ def test_a_start_stopped_early_below_the_converged_best_is_saved_and_reported(tm
     starts within 1e-3 of the winner (not lower ones), and the lower design is saved as a complete
     config, named in summary.json, report.md and on stderr."""
     import json
+
     from designopt.cli import main
     from designopt.problems import optimize as opt
+    from designopt.problems import solve
 
     def two_starts(problem, points, **_):
         thetas = [np.array([500.0]), np.array([2500.0])]
@@ -220,7 +223,7 @@ def test_a_start_stopped_early_below_the_converged_best_is_saved_and_reported(tm
                                 feasible=True)
         return [done, early]
 
-    monkeypatch.setattr(opt, "_run_starts", two_starts)
+    monkeypatch.setattr(solve, "_run_starts", two_starts)
     cfg_file = tmp_path / "ms.yaml"
     cfg_file.write_text(SMALL.format(base=ROOT / "configs" / "paper_single_15deg.yaml")
                         + "  multistart: {starts: 2, workers: 1}\n")
@@ -241,7 +244,8 @@ def test_finite_difference_second_derivatives_of_an_exact_jacobian_callback():
     the callback (what IPOPT's exact-Hessian mode gets) equals the analytic one to the forward
     differences' truncation (fd_step); with the default 'zero' it is zero."""
     import casadi as ca
-    from designopt.hybrid import ExactJacobianCallback
+
+    from designopt.engine.hybrid import ExactJacobianCallback
 
     class Toy(ExactJacobianCallback):
         n_p, n_out = 2, 2
@@ -300,6 +304,7 @@ def test_a_run_stopped_early_and_resumed_reaches_the_uninterrupted_optimum(small
     restarts cold, so the path differs; the optimum must not), its objective still relative to the
     first run's start."""
     import json
+
     from designopt.cli import main
     _, uninterrupted = small_optimum
     cfg_file = tmp_path / "small.yaml"
@@ -386,7 +391,7 @@ def test_rms_and_sinkage_metrics_equal_the_simulation(design):
 
 def test_latin_hypercube_strata_and_log_scaling():
     """One point per stratum per variable; log-uniform strata where the bounds span >= 10x."""
-    from designopt.problems.optimize import latin_hypercube
+    from designopt.problems.solve import latin_hypercube
     lower, upper = np.array([50.0, -1.0]), np.array([5000.0, 1.0])
     pts = latin_hypercube(lower, upper, 20, seed=3)
     assert pts.shape == (20, 2) and np.all(pts >= lower) and np.all(pts <= upper)

@@ -13,10 +13,11 @@ import pytest
 from designopt.config import load_config
 from designopt.model import dispersion
 from designopt.problems.design import DesignModel
-from designopt.problems.optimize import (SIMULATED_TERM, DesignProblem, check_design, simulated_objective, summarize,
-                                         term_value)
-from designopt.robot_run import simulate
+from designopt.problems.design_config import check_design
+from designopt.problems.optimize import DesignProblem
+from designopt.problems.terms import SIMULATED_TERM, simulated_objective, summarize, term_value
 from designopt.schema import ConfigError, replace_path
+from designopt.simulation.robot_run import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 R, G, V0 = 100.0, 9.81, 866.0
@@ -392,8 +393,8 @@ def test_console_and_target_plot_give_impacts_with_one_sign_and_no_spread_for_on
     """simulate's line and target.png both read (left, up): the plot's x values are the impacts'
     +left offsets, on an axis reversed so that left is drawn left; one round has no group spread
     (not a spread of 0)."""
-    from designopt import plots
-    from designopt.simulate_cmd import dispersion_line
+    from designopt.cli.simulate_cmd import dispersion_line
+    from designopt.io import plots
     one = {"dispersion_range_m": 100.0, "dispersion_impact_horizontal_m": [0.004], "dispersion_impact_vertical_m":
            [0.028], "dispersion_extreme_spread_mm": 0.0, "dispersion_extreme_spread_mil": 0.0,
            "dispersion_mean_radius_mm": 0.0, "dispersion_mean_radius_mil": 0.0}

@@ -283,7 +283,7 @@ def test_failed_write_leaves_the_previous_file_intact(capsys, optimize_run, tmp_
     def fail(*_):
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr("designopt.rundir.os.replace", fail)
+    monkeypatch.setattr("designopt.io.rundir.os.replace", fail)
     line = rejected(capsys, optimize_run, "--out", out, "--force")
     assert str(out) in line and "No space left on device" in line
     assert out.read_text() == "previous\n" and [p.name for p in tmp_path.iterdir() if p.is_file()] == ["design.yaml"]
@@ -406,7 +406,7 @@ def test_bad_input_through_the_real_process(tmp_path, args, needles):
 
 def test_a_value_at_a_bound_is_flagged_for_the_build_team():
     """The bound, not the physics, chose a value that sits at it: csv and md say which bound."""
-    from designopt.export_cmd import at_bound, design_table_md
+    from designopt.cli.export_cmd import at_bound, design_table_md
     row = {"initial": 1.0, "lower": 0.5, "upper": 2.0, "unit": "N/m"}
     assert at_bound(dict(row, final=0.5 + 1e-9)) == "lower" and at_bound(dict(row, final=2.0)) == "upper"
     assert at_bound(dict(row, final=0.51)) == "" and at_bound(dict(row, final=1.99)) == ""

@@ -1,4 +1,4 @@
-"""SIGINT and SIGTERM mean what they say (designopt.interrupts): a run stops within seconds, inside
+"""SIGINT and SIGTERM mean what they say (designopt.engine.interrupts): a run stops within seconds, inside
 IPOPT and inside the CasADi callback that simulates an iterate too, exits 130 / 143 with one line on
 stderr, and leaves a run directory whose files are complete and which says it was interrupted; an
 interrupted optimization saves its last iterate as a config to continue from.
@@ -24,11 +24,11 @@ import casadi as ca
 import numpy as np
 import pytest
 import yaml
-
-from designopt import interrupts
-from designopt.config import load_config
 from test_design import SMALL
 from test_pareto_cleanup import _alive, _workers
+
+from designopt.config import load_config
+from designopt.engine import interrupts
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -207,8 +207,7 @@ def test_an_interrupted_trace_fit_saves_its_last_iterate(tmp_path, monkeypatch, 
     """A trace fit stopped inside IPOPT (RunInterrupted, as a signal makes it): exit 130, the line
     naming the command that continues, and last_iterate.yaml, the config with the fitted
     parameters at the last iterate whose traces are the run directory's copies."""
-    from designopt import trace_cmd
-    from designopt.cli import main
+    from designopt.cli import main, trace_cmd
     from designopt.problems.traces import check_trace_calibration
 
     def interrupted_fit(cfg, cfg_file, **kwargs):
@@ -229,7 +228,7 @@ def test_an_interrupted_trace_fit_saves_its_last_iterate(tmp_path, monkeypatch, 
 
 
 def _interrupted_run(run_dir: Path, summary: dict) -> Path:
-    """A run directory as an interrupt leaves it (designopt.interrupts.write_interrupted_summary)."""
+    """A run directory as an interrupt leaves it (designopt.engine.interrupts.write_interrupted_summary)."""
     run_dir.mkdir()
     (run_dir / "config.yaml").write_text("{}\n")
     (run_dir / "summary.json").write_text(json.dumps({"status": "interrupted", "success": False, "signal": "SIGINT",

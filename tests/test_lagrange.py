@@ -9,16 +9,8 @@ import numpy as np
 import pytest
 
 from designopt.model import kinematics as kin
-from designopt.model.lagrange import (
-    RigidBody,
-    generalized_force,
-    generalized_moment,
-    gravity_potential,
-    kinetic_energy,
-    lagrange_equations,
-    rayleigh_dissipation,
-    spring_potential,
-)
+from designopt.model.lagrange import (RigidBody, generalized_force, generalized_moment, gravity_potential,
+                                      kinetic_energy, lagrange_equations, rayleigh_dissipation, spring_potential)
 
 G = 9.81
 N_SAMPLES = 5

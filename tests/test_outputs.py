@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 from designopt.config import load_config
-from designopt.hybrid import HybridSystem, Peak
+from designopt.engine.hybrid import HybridSystem, Peak
 from designopt.model import rigid_mount as rm
 from designopt.schema import replace_path
 
@@ -67,7 +67,7 @@ def assert_events_kept(t, rows_kind, event_times):
 
 @pytest.fixture(scope="module")
 def weapon():
-    from designopt.weapon_run import WeaponModel, time_history
+    from designopt.simulation.weapon_run import WeaponModel, time_history
     cfg = load_config(WEAPON)[0]
     model = WeaponModel.build(cfg)
     traj = model.simulate(1)
@@ -130,7 +130,7 @@ def test_weapon_rows_hold_every_event_before_and_after_and_every_extremum(weapon
 
 @pytest.fixture(scope="module")
 def robot():
-    from designopt.robot_run import history, simulate
+    from designopt.simulation.robot_run import history, simulate
     cfg = replace_path(load_config(SINGLE)[0], "simulation.duration_s", DURATION_S)
     run = simulate(cfg)
     header, table = history(run)
@@ -221,7 +221,7 @@ def test_a_mount_that_hits_its_stop_is_reported_and_warned(tmp_path):
     meets its rear stop, the summary lists the contact (and the droop stop of the wheel it
     unloads) and `simulate` warns on stderr; with the shipped 12 mm nothing engages. The mount's
     travel is from its free position: the sag under gravity along the bore counts."""
-    from designopt.robot_run import simulate
+    from designopt.simulation.robot_run import simulate
     base = ["firing.rounds=1", f"simulation.duration_s={DURATION_S}", "integration.compile=false"]
     flagship = ROOT / "configs" / "burst3_optimize.yaml"
     free = simulate(load_config(flagship, base)[0]).metrics
@@ -243,7 +243,7 @@ def test_a_run_too_short_to_settle_says_so():
     """settle_time_s is the run's length when x, z or pitch is still outside the settle band at
     its end; `settled` says which: false for a shot cut at 0.08 s (the robot rings for ~0.25 s),
     true for the paper's 0.5 s."""
-    from designopt.robot_run import simulate
+    from designopt.simulation.robot_run import simulate
     short = simulate(load_config(SINGLE, [f"simulation.duration_s={DURATION_S}"])[0]).metrics
     assert not short["settled"] and short["settle_time_s"] == pytest.approx(DURATION_S, rel=1e-9)
     full = simulate(load_config(SINGLE)[0]).metrics
@@ -254,7 +254,7 @@ def test_robot_plots_mark_zero_dofs_signs_and_equal_wheel_loads():
     """dofs.png: a DOF that is zero to round-off is drawn as zero (not autoscaled into a signal),
     the angles carry their sign convention, the paper's figures are named only when asked;
     wheel_loads.png: equal loads keep distinct line styles, and the lift-off line is drawn."""
-    from designopt import plots
+    from designopt.io import plots
     t = np.linspace(0, 0.1, 50)
     dofs = {"x": 1e-3 * np.sin(40 * t), "roll": 1e-19 * np.cos(40 * t), "pitch": 2e-3 * np.sin(30 * t),
             "bolt": 0.1 * t}

@@ -156,7 +156,7 @@ def serial_study(tmp_path_factory):
 def test_serial_study_writes_a_consistent_front(serial_study):
     """No non-dominated point is dominated; the objectives trade off; every point's config
     re-simulated reproduces its objectives to 0.1 %; the outputs are all there."""
-    from designopt.robot_run import simulate
+    from designopt.simulation.robot_run import simulate
     _, out, summary = serial_study
     assert summary["n_points"] == 3 and summary["n_converged"] == 3 and summary["failed"] == []
     front = _front(out)
@@ -184,7 +184,7 @@ def test_serial_study_writes_a_consistent_front(serial_study):
 @pytest.mark.slow
 def test_the_pitch_anchor_is_the_single_objective_optimum(serial_study):
     """Anchor 0 equals `optimize` with the pitch objective alone (same problem, same start)."""
-    from designopt.problems.optimize import optimize
+    from designopt.problems.solve import optimize
     from designopt.schema import replace_path
     tmp, out, _ = serial_study
     cfg = load_config(tmp / "tiny.yaml")[0]
@@ -279,7 +279,7 @@ def test_three_objective_study(tmp_path):
     front is non-dominated; the knee's config re-simulated reproduces its objectives to 0.1 %.
     (All three are monotone in the damper, so each anchor is the global optimum; peak x is not:
     it has two local minima in c_m, and an anchor of x found from the baseline is a local one.)"""
-    from designopt.robot_run import simulate
+    from designopt.simulation.robot_run import simulate
     text = TINY.replace("objectives: [pitch, muzzle]", "objectives: [pitch, muzzle, recoil_travel]").replace(
         "points: 3", "points: 4")  # the 3 anchors and one grid point (e2, e3 at mid-range)
     cfg_file = tmp_path / "tiny3.yaml"

@@ -12,7 +12,6 @@ import time
 from pathlib import Path
 
 import pytest
-
 from test_pareto import TINY, _run
 
 LINUX_PROC = pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="finds child processes in /proc")
@@ -86,7 +85,7 @@ _PARENT = textwrap.dedent("""
     from concurrent.futures import ProcessPoolExecutor
     from multiprocessing import get_context
     from designopt.problems.pareto import ProcessExecutor
-    from designopt.workers import watch_parent
+    from designopt.engine.workers import watch_parent
     if sys.argv[1] == "pareto":
         submit = ProcessExecutor(2).submit
     else:  # the watchdog thread alone (the portable fallback), no parent-death signal
@@ -131,9 +130,9 @@ def test_a_killed_study_leaves_no_worker_running(tmp_path):
 def test_resume_checks_every_finished_point(tmp_path):
     """A record that is not valid JSON or lacks keys is computed again; a point's config that is
     missing, unloadable or of another design is rebuilt from its record; each said once."""
+    from designopt.cli.pareto_cmd import _read_records, point_plain, repair_points
     from designopt.config import load_config
-    from designopt.pareto_cmd import _read_records, point_plain, repair_points
-    from designopt.rundir import RunDir
+    from designopt.io.rundir import RunDir
     cfg_file = tmp_path / "tiny.yaml"
     cfg_file.write_text(TINY)
     cfg = load_config(cfg_file)[0]

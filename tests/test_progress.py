@@ -1,10 +1,10 @@
-"""An optimization's iterations in physical terms (designopt.problems.progress)."""
+"""An optimization's iterations in physical terms (designopt.io.progress)."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from designopt.problems.progress import IterationRecorder
+from designopt.io.progress import IterationRecorder
 
 
 def _recorder(sinks=()):
@@ -55,8 +55,8 @@ def test_quiet_silences_notices_in_the_command_and_leaves_the_environment_as_it_
     import os
     from pathlib import Path
 
-    from designopt import hybrid
     from designopt.cli import main
+    from designopt.engine import hybrid
     monkeypatch.delenv("DESIGNOPT_QUIET", raising=False)
     monkeypatch.setenv("DESIGNOPT_QUIET", "1")
     hybrid._note_once("designopt: a notice that -q silences")

@@ -18,8 +18,9 @@ import numpy as np
 import pytest
 
 from designopt.config import load_config, reference_config
-from designopt.problems.optimize import DesignProblem, simulated_objective
-from designopt.robot_run import simulate
+from designopt.problems.optimize import DesignProblem
+from designopt.problems.terms import simulated_objective
+from designopt.simulation.robot_run import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 #: a single shot on an elastic mount, 0.08 s (its cycle closes at 0.068 s); 2 rounds: the mount's return
@@ -67,7 +68,8 @@ def test_comparison_plots_draw_the_reference_design_beside_start_and_optimum(tmp
     """compare_*.png draw the reference design (design.reference, simulated for them) first, then the
     start and the optimum; a reference that is the start is drawn once, labelled as both."""
     from types import SimpleNamespace
-    from designopt import optimize_cmd
+
+    from designopt.cli import optimize_cmd
     text = small_config(tmp_path).read_text().replace("  reference: {name: paper, set: {robot.mount.mode: rigid}}\n",
                                                       reference)
     (tmp_path / "ref.yaml").write_text(text)

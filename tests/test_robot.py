@@ -15,17 +15,8 @@ import pytest
 from scipy.optimize import brentq
 
 from designopt.model import supports as sup
-from designopt.model.robot import (
-    PAPER_COORDINATES,
-    Dofs,
-    GroundParams,
-    RobotParams,
-    build_robot,
-    coordinates,
-    describe_rest,
-    linear_modes,
-    static_equilibrium,
-)
+from designopt.model.robot import (PAPER_COORDINATES, Dofs, GroundParams, RobotParams, build_robot, coordinates,
+                                   describe_rest, linear_modes, static_equilibrium)
 from designopt.schema import ConfigError, bind, load_yaml
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "robot_paper.yaml"
@@ -474,7 +465,7 @@ def test_both_reference_points_give_the_same_motion_of_the_centre_of_mass(tmp_pa
     body 1's centre of mass (its peak from rest, to the integration tolerance), while the turret
     axis at ground level moves several times less."""
     from designopt.config import load_config
-    from designopt.robot_run import simulate
+    from designopt.simulation.robot_run import simulate
     single = Path(__file__).resolve().parents[1] / "configs" / "paper_single_15deg.yaml"
     peaks = {}
     for point in ("centre_of_mass", "turret_axis_at_ground"):
@@ -500,8 +491,8 @@ def test_check_damps_the_bolt_mode_by_the_mechanism_active_at_rest():
     with its velocities zeroed, the carrier's mass alone) gave 582 Hz and 2e-3."""
     from designopt.config import load_config
     from designopt.model import mechanism as mm
-    from designopt.robot_run import check_report
     from designopt.schema import replace_path
+    from designopt.simulation.robot_run import check_report
     cfg = load_config(Path(__file__).resolve().parents[1] / "configs" / "paper_single_15deg.yaml")[0]
 
     def bolt_mode(cfg):

@@ -15,9 +15,9 @@ import pytest
 
 from designopt.config import load_config
 from designopt.problems.design import WHEEL_LOADS
-from designopt.problems.optimize import check_design, term_value
-from designopt.problems.robust import (RobustDesignProblem, compare_designs, scenario_config, scenario_norms,
-                                       without_scenarios)
+from designopt.problems.design_config import check_design, scenario_config, without_scenarios
+from designopt.problems.robust import RobustDesignProblem, compare_designs, scenario_norms
+from designopt.problems.terms import term_value
 from designopt.schema import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -87,7 +87,7 @@ def test_bad_scenarios_are_config_errors_naming_file_key_and_value(tmp_path, sce
 
 def test_unsupported_combinations_are_refused(tmp_path):
     """Collocation and Pareto studies with scenarios: a ConfigError saying why, not ignored."""
-    from designopt.pareto_cmd import check_pareto
+    from designopt.cli.pareto_cmd import check_pareto
     cfg = load_config(_config(tmp_path, TINY + "  transcription: collocation\n"))[0]
     with pytest.raises(ConfigError, match="shooting transcription only") as err:
         check_design(cfg, "f.yaml")

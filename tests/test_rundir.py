@@ -9,8 +9,8 @@ import pytest
 import yaml
 
 import designopt
-from designopt import rundir
-from designopt.rundir import RunDir, RunDirError, default_run_dir, prepare_run_dir
+from designopt.io import rundir
+from designopt.io.rundir import RunDir, RunDirError, default_run_dir, prepare_run_dir
 
 NOON = datetime(2024, 3, 5, 12, 0, 7, tzinfo=timezone.utc)
 

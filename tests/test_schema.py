@@ -11,19 +11,8 @@ from typing import Literal, Optional
 import pytest
 import yaml
 
-from designopt.schema import (
-    MISSING,
-    ConfigError,
-    apply_overrides,
-    bind,
-    describe,
-    get_path,
-    load_yaml,
-    param,
-    replace_path,
-    section_field,
-    to_plain,
-)
+from designopt.schema import (MISSING, ConfigError, apply_overrides, bind, describe, get_path, load_yaml, param,
+                              replace_path, section_field, to_plain)
 
 
 @dataclass(frozen=True)

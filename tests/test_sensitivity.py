@@ -14,7 +14,7 @@ import pytest
 from designopt.config import load_config
 from designopt.problems import sensitivity as sens
 from designopt.problems.design import DesignModel
-from designopt.problems.optimize import summarize
+from designopt.problems.terms import summarize
 
 ROOT = Path(__file__).resolve().parents[1]
 #: a ground, a suspension and a weapon parameter; the carrier mass is tied to the robot's body 5
@@ -205,7 +205,7 @@ def test_sensitivity_command_refuses_bad_input(tmp_path, section, message):
 
 
 def test_without_salib_the_message_names_the_extra(monkeypatch):
-    from designopt.cli import CommandFailed
+    from designopt.errors import CommandFailed
     for name in ("SALib", "SALib.analyze", "SALib.sample"):
         monkeypatch.setitem(sys.modules, name, None)  # import raises ImportError
     with pytest.raises(CommandFailed, match=r"designopt\[sobol\]") as err:
@@ -219,7 +219,7 @@ def test_the_muzzle_geometry_is_a_parameter_of_the_impact_too(tiny):
     the design model's impact of the shot is the numeric simulation's: the muzzle kinematics take
     the parameters (they held them as free symbols, and `designopt sensitivity` failed on the
     shipped config)."""
-    from designopt.robot_run import simulate
+    from designopt.simulation.robot_run import simulate
     _, cfg = tiny
     dm = DesignModel.build(cfg, ["robot.geometry.muzzle_x_m"])
     raw = dict(zip(dm.metric_names(1), np.asarray(dm.metric_function(1)(dm.theta)).ravel()))

@@ -17,8 +17,7 @@ import numpy as np
 import pytest
 
 from designopt.config import load_config
-from designopt.problems.traces import (Measurements, Trace, displacement_function, read_trace,
-                                       synthetic_trace_csv)
+from designopt.problems.traces import Measurements, Trace, displacement_function, read_trace, synthetic_trace_csv
 from designopt.schema import ConfigError, replace_path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -91,6 +90,7 @@ def test_csv_errors_name_file_line_and_value(tmp_path, text, needles):
 @pytest.fixture(scope="module")
 def tiny():
     from designopt.problems.design import DesignModel
+
     # x is the turret axis at ground level here (robot.dofs.translation_of), the point this twin was
     # sized on: with x at the centre of mass (4x the signal against the same 2 um of noise) the
     # first pass at tol 1e-3 left 3.16 um RMS in x and the sigma estimate missed by 58 % (measured

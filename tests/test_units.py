@@ -8,7 +8,7 @@ import re
 import numpy as np
 import pytest
 
-from designopt import plots
+from designopt.io import plots
 from designopt.units import engineering, metric_label
 
 #: an SI length or angle on a plot axis or in a report's label ("[rad]", "pitch_max_rad", "x_max_m"):
@@ -32,8 +32,8 @@ def test_a_metric_key_names_its_engineering_unit(key, expected):
 
 
 def test_optimize_and_robust_tables_are_in_engineering_units():
-    from designopt.optimize_cmd import check_table_md, scenario_table_md
-    from designopt.reports import metrics_table_md
+    from designopt.cli.optimize_cmd import check_table_md, scenario_table_md
+    from designopt.io.reports import metrics_table_md
     start = {"pitch_max_rad": 2.5e-3, "x_max_m": 7.6e-4, "wheel_load_min_N": 89.2, "settle_time_s": 0.27,
              "muzzle_error_rad": [1e-4, 1.7e-3]}
     optimum = {"pitch_max_rad": 1.2e-3, "x_max_m": 5.0e-4, "wheel_load_min_N": 120.0, "settle_time_s": 0.2,
@@ -109,7 +109,7 @@ def test_the_groups_of_two_designs_are_drawn_in_mm_left_and_up_as_the_shooter_se
 
 
 def test_the_side_by_side_table_flags_an_unsettled_run_and_omits_a_single_shots_group():
-    from designopt.reports import metrics_table_md
+    from designopt.io.reports import metrics_table_md
     def design(settled, rounds):
         return {"settle_time_s": 0.08 if not settled else 0.05, "settled": settled, "muzzle_error_rad": [1e-4] * rounds,
                 "dispersion_extreme_spread_mm": 0.0 if rounds == 1 else 12.0}

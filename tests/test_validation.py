@@ -5,8 +5,6 @@ the exit status, the one-line message and that no run directory was made.
 """
 from __future__ import annotations
 
-import dataclasses
-import math
 import time
 import tracemalloc
 from pathlib import Path

@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 
 from designopt.config import load_config
-from designopt.hybrid import HybridSystem, Phase
+from designopt.engine.hybrid import HybridSystem, Phase
 from designopt.model import ballistics as ib
 from designopt.model import rigid_mount as rm
 from designopt.model.mechanism import driven_momentum_ratio
 from designopt.schema import replace_path
-from designopt.weapon_run import PAPER_VALUES, WeaponModel, energy_balance
+from designopt.simulation.weapon_run import PAPER_VALUES, WeaponModel, energy_balance
 
 ROOT = Path(__file__).resolve().parents[1]
 I = rm.STATES.index
@@ -223,8 +223,8 @@ def test_collocation_agrees_with_cvodes_and_converges_with_the_mesh(cfg, run):
 def test_weapon_table_sets_the_paper_model_beside_what_the_paper_measured():
     """The calibration's targets are the paper's model values (so the model column reads ~0 %);
     the measured column gives the error against the test barrel, the manufacturer and the camera."""
-    from designopt.weapon_cmd import comparison_table
-    from designopt.weapon_run import PAPER_MEASURED
+    from designopt.cli.weapon_cmd import comparison_table
+    from designopt.simulation.weapon_run import PAPER_MEASURED
     metrics = dict(PAPER_VALUES)
     rows = comparison_table(metrics, PAPER_VALUES, measured=PAPER_MEASURED)
     assert "measured" in rows[0]

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from designopt.hybrid import HybridSystem, Peak, Phase
+from designopt.engine.hybrid import HybridSystem, Peak, Phase
 from designopt.model import mechanism as mech_model
 from designopt.model import robot as robot_model
 from designopt.model import weapon as wm

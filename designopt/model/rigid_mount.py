@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from designopt.hybrid import HybridSystem, Peak, Phase
+from designopt.engine.hybrid import HybridSystem, Peak, Phase
 from designopt.model import weapon as wm
 from designopt.model.mechanism import blagonravov_acceleration, rest_travel
 

@@ -107,15 +107,9 @@ import numpy as np
 
 from designopt.model import kinematics as kin
 from designopt.model import supports as sup
-from designopt.model.lagrange import (
-    EquationsOfMotion,
-    RigidBody,
-    generalized_force as point_force,
-    gravity_potential,
-    kinetic_energy,
-    lagrange_equations,
-    rayleigh_dissipation,
-)
+from designopt.model.lagrange import EquationsOfMotion, RigidBody
+from designopt.model.lagrange import generalized_force as point_force
+from designopt.model.lagrange import gravity_potential, kinetic_energy, lagrange_equations, rayleigh_dissipation
 from designopt.schema import param, section_field
 
 __all__ = [
@@ -491,7 +485,7 @@ class RobotModel:
     suspension_force: ca.SX  # 3x1, force along each unit's axis (N, pushing apart)
     signals: dict = field(repr=False)
     #: named world points (3x1 expressions of q, m) of the kinematic chain, for drawing the robot
-    #: (designopt.animation): contacts, hubs, wheel centres, the chassis box, turret, barrel, carrier
+    #: (designopt.io.animation): contacts, hubs, wheel centres, the chassis box, turret, barrel, carrier
     points: dict = field(default_factory=dict, repr=False)
 
     @property

@@ -20,7 +20,6 @@ Contents
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import casadi as ca

@@ -13,10 +13,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from designopt.config import Config
-from designopt.schema import ConfigError, replace_path
 from designopt.problems.least_squares import check_free_parameters, gauss_newton_statistics, solve_least_squares
 from designopt.problems.traces import check_trace_calibration
-from designopt.weapon_run import ROUND_METRICS, WeaponModel
+from designopt.schema import ConfigError, replace_path
+from designopt.simulation.weapon_run import ROUND_METRICS, WeaponModel
 
 METRIC_NAMES = tuple(name for name, _, _ in ROUND_METRICS)
 

@@ -113,11 +113,12 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from designopt import interrupts
 from designopt.config import Config
+from designopt.engine import interrupts
 from designopt.model import coupled, dispersion
-from designopt.robot_run import build_robot_model, simulate
+from designopt.problems.terms import SIMULATED_TERM
 from designopt.schema import replace_path
+from designopt.simulation.robot_run import build_robot_model, simulate
 from designopt.symbolic import symbolic_config
 
 #: objective terms -> the coordinate they measure (None: every suspension unit's compression)
@@ -232,7 +233,7 @@ class Reference:
     """A full coupled simulation at ``theta`` and its states at the collocation points of its mesh."""
 
     theta: np.ndarray
-    run: object                    # designopt.robot_run.RobotRun
+    run: object                    # designopt.simulation.robot_run.RobotRun
     edges: np.ndarray              # element boundaries, 0 .. duration
     times: np.ndarray              # collocation times (element e, point j at e * d + j - 1)
     weights: np.ndarray            # quadrature weight of each point (s)
@@ -721,7 +722,6 @@ def point_metrics(red: ReducedRobot, ref: Reference, q, qdot, q_rest, theta, dur
 def full_metrics(red: ReducedRobot, ref: Reference, duration: float) -> dict:
     """The full simulation's own metrics of the same terms (peaks on its dense output, muzzle
     errors at its events): what the reduced model's are compared with."""
-    from designopt.problems.optimize import SIMULATED_TERM
     m = ref.run.metrics
     out = {}
     for t in point_metrics(red, ref, ref.q, ref.qdot, ref.q_rest, ref.theta, duration):

@@ -5,7 +5,7 @@ weapon) by CasADi symbols, builds the coupled robot-weapon model on them, and so
 state as a rootfinder in the parameters. ``metric_function(rounds)`` is then a CasADi Function
 theta -> metrics whose Jacobian is exact: event times by the implicit-function theorem, peaks by
 the envelope theorem (each extremum is located by Newton's method on its rate, then differentiated
-at fixed time), the rest state by the implicit-function theorem (designopt.hybrid).
+at fixed time), the rest state by the implicit-function theorem (designopt.engine.hybrid).
 
 Peaks are measured from the design's own rest state: |pitch - pitch_rest| peaks at the larger of
 the maximum above and the minimum below it; both candidates are returned (``*_above`` and
@@ -28,9 +28,10 @@ import casadi as ca
 import numpy as np
 
 from designopt.config import Config
-from designopt.hybrid import ExactJacobianCallback, HybridFunction, compiles
+from designopt.engine.hybrid import ExactJacobianCallback, HybridFunction, compiles
 from designopt.model import coupled, dispersion
 from designopt.model import robot as robot_model
+from designopt.simulation.robot_run import build_robot_model, model_values
 from designopt.symbolic import symbolic_config
 
 #: the DOFs whose extremes and RMS the design metrics track
@@ -57,7 +58,6 @@ class DesignModel:
         """The symbolic coupled model; recoil peaks when the mount is elastic, suspension peaks
         when the design limits their travel. ``metrics`` False: without the peaks and quadratures
         the design metrics need (a model for trajectories only, e.g. trace fitting)."""
-        from designopt.robot_run import build_robot_model, model_values
         nominal = coupled.build(build_robot_model(cfg), cfg.weapon, ca.SX.sym("p", 0),
                                 duration_s=cfg.simulation.duration_s)  # checks that the robot stands
         cfg_sym, p, theta = symbolic_config(cfg, list(paths), file="design")

@@ -9,9 +9,9 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from designopt import interrupts
 from designopt.config import Config
-from designopt.problems.progress import IterationRecorder
+from designopt.engine import interrupts
+from designopt.io.progress import IterationRecorder
 from designopt.schema import ConfigError, get_path
 
 
@@ -41,7 +41,7 @@ class LeastSquaresFit:
     success: bool
     iterations: int
     wall_time_s: float
-    history: list = field(default_factory=list)   # progress rows (designopt.problems.progress), one per iteration
+    history: list = field(default_factory=list)   # progress rows (designopt.io.progress), one per iteration
 
 
 def solve_least_squares(F, theta0, lower, upper, target, weight, *, name: str, max_iter: int, tol: float,

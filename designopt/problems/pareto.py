@@ -25,10 +25,10 @@ front (up to IPOPT's tolerance; in practice bit for bit).
 
 Nothing is lost: the client writes every finished point (points/NNN.yaml, the complete config,
 then points/NNN.json, the record, which commits the point) atomically as its future completes.
-``resume`` checks every finished point's files (designopt.pareto_cmd: a record that is not whole
+``resume`` checks every finished point's files (designopt.cli.pareto_cmd: a record that is not whole
 is computed again, a config that is missing or stale is rebuilt from the record), reuses every
 record that matches the planned task and computes only the rest. Worker processes exit when the
-client dies, even by SIGKILL (designopt.workers); SIGINT or SIGTERM stops the study at once
+client dies, even by SIGKILL (designopt.engine.workers); SIGINT or SIGTERM stops the study at once
 (the workers get the signal too, and no running point is waited for: ``run_study``). A failed
 point (an exception, a worker that died twice) is recorded with its status and its chain goes on
 from the last good design.
@@ -52,10 +52,12 @@ from typing import Optional
 
 import numpy as np
 
-from designopt import interrupts
 from designopt.config import Config
+from designopt.engine import interrupts
+from designopt.engine.workers import dask_worker_options, watch_args
+from designopt.problems.optimize import DesignProblem
+from designopt.problems.terms import term_value
 from designopt.schema import replace_path, to_plain
-from designopt.workers import dask_worker_options, watch_args
 
 #: a worker process's design problem, by config digest: built once per worker and shared by every
 #: objective (a task changes only the weights, so a worker never rebuilds the model for a new one)
@@ -84,7 +86,6 @@ def solve_point(cfg: Config, task: dict, norm: dict, log_file: Optional[str] = N
 
     Returns the record: the task, the design, every metric, the objectives, IPOPT's status.
     ``log_file``: IPOPT's log of this point (on the worker's file system)."""
-    from designopt.problems.optimize import DesignProblem, term_value
     key = _digest(cfg)
     t0 = time.perf_counter()
     try:
@@ -137,8 +138,8 @@ class SerialExecutor:
 
 class ProcessExecutor:
     """Worker processes (spawn: fresh interpreters; CasADi objects never cross a process), which
-    exit when this process dies (designopt.workers) and stop on SIGINT and SIGTERM as it does
-    (designopt.interrupts.start_worker)."""
+    exit when this process dies (designopt.engine.workers) and stop on SIGINT and SIGTERM as it does
+    (designopt.engine.interrupts.start_worker)."""
     kind = "process"
     #: seconds an interrupted study gives its workers to stop their points before it kills them
     STOP_GRACE_S = 1.0
@@ -195,7 +196,7 @@ class DaskExecutor:
             raise RuntimeError("executor kind 'dask' needs Dask distributed: pip install 'designopt[dask]'") from None
         self.cluster = None
         if address is None:
-            # its workers exit when this process dies (designopt.workers)
+            # its workers exit when this process dies (designopt.engine.workers)
             self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                         dashboard_address=None, **dask_worker_options())
             self.client = Client(self.cluster)

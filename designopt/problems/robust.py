@@ -18,51 +18,25 @@ baseline, and "worst" compares how much each case is improved or made worse rela
 design, not raw peaks of cases that differ by orders of magnitude. The Jacobian is exact (each
 scenario's HybridFunction); the Hessian quasi-Newton, as in the nominal problem.
 
-Not supported with scenarios (ConfigError in ``check_scenarios``): the collocation transcription,
+Not supported with scenarios (ConfigError in design_config.check_scenarios): the collocation transcription,
 Pareto studies (``designopt pareto``).
 """
 from __future__ import annotations
 
-import dataclasses
 from typing import Optional
 
 import casadi as ca
 import numpy as np
 
-from designopt.config import Config, with_overrides
-from designopt.problems.optimize import DesignProblem, check_design, term_value
-from designopt.schema import ConfigError, replace_path
+from designopt.config import Config
+from designopt.problems.design_config import check_case_config, check_design, scenario_config, without_scenarios
+from designopt.problems.optimize import DesignProblem
+from designopt.problems.terms import SIMULATED_TERM, simulated_objective, simulated_violations, term_value
+from designopt.schema import replace_path
+from designopt.simulation.robot_run import simulate
 
-#: the sections a scenario may change (the robot, its ground, aim, firing, transient and weapon);
-#: not design, pareto, calibration or integration: those are the problem, not the case
-SCENARIO_SECTIONS = ("robot", "ground", "aim", "firing", "simulation", "weapon")
 #: a scenario whose objective is within this (relative) of the worst one sets the worst case
 _SAME_WORST = 1e-3
-
-
-def without_scenarios(cfg: Config) -> Config:
-    """The nominal design config: the same problem on the config's own ground and aim only."""
-    return dataclasses.replace(cfg, design=dataclasses.replace(cfg.design, scenarios=()))
-
-
-def scenario_config(cfg: Config, index: int, file: str = "config") -> Config:
-    """The config of ``cfg.design.scenarios[index]``: its overrides applied to the nominal
-    config's plain data and bound again, so every value is checked as in a config file."""
-    scenario = cfg.design.scenarios[index]
-    why = "a design variable (design.variables): the optimizer chooses it in every scenario"
-    return with_overrides(without_scenarios(cfg), scenario.set, where=f"design.scenarios[{index}].set",
-                          what=f"scenario {scenario.name!r}", sections=SCENARIO_SECTIONS, file=file,
-                          forbidden={v.path: why for v in cfg.design.variables})
-
-
-def check_scenarios(cfg: Config, file: str) -> None:
-    """Reject scenarios `optimize` cannot run (called by check_design when there are any)."""
-    design = cfg.design
-    if design.transcription == "collocation":
-        raise ConfigError(file, "design.transcription", "collocation", "shooting with design.scenarios",
-                          reason="robust design over scenarios is implemented in the shooting transcription only")
-    for i in range(len(design.scenarios)):
-        scenario_config(cfg, i, file)
 
 
 class RobustDesignProblem(DesignProblem):
@@ -177,8 +151,6 @@ def compare_designs(cfg: Config, designs: dict, norms: dict, runs: Optional[dict
     names), the wheel-load minimum, the objective and constraint violations (> 0: violated);
     per design the worst and mean objective and the worst scenario.
     """
-    from designopt.problems.optimize import SIMULATED_TERM, simulated_objective, simulated_violations
-    from designopt.robot_run import simulate
     weights = {t: w for t, w in cfg.design.weights.items() if w > 0}   # relative (simulated_objective)
     keys = sorted({SIMULATED_TERM[t] for t in weights} | {"wheel_load_min_N"})
     paths = [v.path for v in cfg.design.variables]
@@ -213,19 +185,10 @@ def compare_designs(cfg: Config, designs: dict, norms: dict, runs: Optional[dict
 CHECK_METRICS = ("pitch_max_rad", "x_max_m", "wheel_load_min_N", "mount_travel_max_m", "suspension_travel_max_m")
 
 
-def check_case_config(cfg: Config, design_cfg: Config, index: int, file: str = "config") -> Config:
-    """``design_cfg`` (a design of ``cfg``'s study) in the case of ``cfg.design.checks[index]``."""
-    check = cfg.design.checks[index]
-    return with_overrides(design_cfg, check.set, where=f"design.checks[{index}].set", what=f"check {check.name!r}",
-                          sections=SCENARIO_SECTIONS, file=file)
-
-
 def check_cases(cfg: Config, designs: dict) -> dict:
     """design.checks: each design (label -> its config) re-simulated by `simulate` in every check
     case: check -> label -> the CHECK_METRICS, the largest muzzle error, the stop contacts and (for
     a design with the study's design section) the constraints it violates there."""
-    from designopt.problems.optimize import simulated_violations
-    from designopt.robot_run import simulate
     out = {}
     for i, check in enumerate(cfg.design.checks):
         out[check.name] = {}

@@ -7,7 +7,7 @@ Local. At a config's design point theta_0 (the config's own values), the normali
 
 so a 1 % change of p changes J by about e %. dJ/dp is exact: ``DesignModel.metric_function``
 (designopt.problems.design) makes every parameter a CasADi symbol and differentiates through the
-event-driven transient (designopt.hybrid: event times by the implicit-function theorem, peaks by
+event-driven transient (designopt.engine.hybrid: event times by the implicit-function theorem, peaks by
 the envelope theorem, the rest state by its rootfinder). The adjoint through the full weapon
 graph fails, so the Jacobian is taken in forward mode: its cost grows with the number of
 parameters (one CVODES sensitivity direction each); ``LocalSensitivity.timing`` reports it.
@@ -48,7 +48,7 @@ indices by SALib (``pip install designopt[sobol]``): Saltelli's scrambled Sobol'
 of N (D + 2) points, the Saltelli (2010) first-order and Jansen (1999) total-order estimators,
 bootstrap confidence intervals. SALib because it is maintained, widely used, and implements
 exactly these standard estimators with their bootstrap (no home-grown statistics to validate).
-Model runs go through ``designopt.robot_run.simulate`` (worker processes, spawned, when
+Model runs go through ``designopt.simulation.robot_run.simulate`` (worker processes, spawned, when
 ``workers`` > 1). The global ranking is compared with the local one by the linear prediction of
 the first-order index from the exact gradient, S_lin,i = (g_i sigma_i)^2 / sum_j (g_j sigma_j)^2,
 sigma_i = (upper - lower) / sqrt(12) the standard deviation of the uniform range, and Spearman's
@@ -56,7 +56,6 @@ rank correlation between S_lin and ST.
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 import signal
 import time
@@ -67,16 +66,19 @@ from typing import Callable, Optional, Sequence
 
 import numpy as np
 
-from designopt import interrupts
 from designopt.config import Config
+from designopt.engine import interrupts
+from designopt.engine.hybrid import SimulationError
+from designopt.engine.workers import watch_args
+from designopt.errors import CommandFailed
+from designopt.io import progress
 from designopt.model import dispersion
 from designopt.model import robot as robot_model
-from designopt.problems import progress
 from designopt.problems.design import COMPRESSIONS, WHEEL_LOADS, DesignModel
-from designopt.problems.parameters import (MODEL_SECTIONS, NOT_DIFFERENTIABLE, NUMERICAL, TIED,  # noqa: F401
-                                          model_parameters, numeric_leaves)
 from designopt.schema import ConfigError, get_path, replace_path
-from designopt.workers import watch_args
+from designopt.simulation.parameters import (MODEL_SECTIONS, NOT_DIFFERENTIABLE, NUMERICAL, TIED,  # noqa: F401
+                                             model_parameters, numeric_leaves)
+from designopt.simulation.robot_run import require_standing, simulate
 
 _SOBOL_EXTRA = "pip install 'designopt[sobol]' (SALib)"
 
@@ -287,7 +289,6 @@ def _salib():
         from SALib.analyze import sobol as analyze
         from SALib.sample import sobol as sample
     except ImportError:
-        from designopt.errors import CommandFailed
         raise CommandFailed(f"Sobol' indices need SALib: {_SOBOL_EXTRA}", status=2) from None
     return sample, analyze
 
@@ -325,7 +326,6 @@ SIMULATED = {"pitch_peak": "pitch_max_rad", "x_peak": "x_max_m", "recoil_travel_
 
 def simulated_metrics(cfg: Config, paths: Sequence[str], row, outputs: Sequence[str]) -> list[float]:
     """``simulate`` at the parameter values ``row`` (key paths ``paths``): the named summary metrics."""
-    from designopt.robot_run import simulate
     for p, v in zip(paths, row):
         cfg = with_value(cfg, p, float(v))
     m = simulate(cfg).metrics
@@ -334,7 +334,6 @@ def simulated_metrics(cfg: Config, paths: Sequence[str], row, outputs: Sequence[
 
 def _simulate_rows(cfg: Config, paths, rows, outputs) -> np.ndarray:
     """A worker's share of the sample (spawned process: its own CasADi objects); a failed run is NaN."""
-    from designopt.hybrid import SimulationError
     out = np.full((len(rows), len(outputs)), np.nan)
     for i, row in enumerate(rows):
         interrupts.check()   # a signal that aborted the previous run ends the share, not just that run
@@ -424,7 +423,6 @@ def check_sensitivity(cfg: Config, file: str) -> None:
     if cfg.robot is None:
         raise ConfigError(file, "robot", None, "a robot section (and ground)",
                           reason="missing required section; `designopt sensitivity` needs robot: and ground:")
-    from designopt.robot_run import require_standing
     require_standing(cfg, file)
     sens = cfg.sensitivity
     if sens is None:

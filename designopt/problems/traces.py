@@ -37,10 +37,14 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from designopt import interrupts
 from designopt.config import Config
+from designopt.engine import interrupts
+from designopt.engine.hybrid import HybridFunction
+from designopt.model import coupled
+from designopt.problems.design import DesignModel
 from designopt.problems.least_squares import check_free_parameters, gauss_newton_statistics, solve_least_squares
-from designopt.schema import ConfigError
+from designopt.schema import ConfigError, replace_path
+from designopt.simulation.robot_run import build_coupled, build_robot_model, require_standing
 
 #: time units -> factor to s
 TIME_UNITS = {"s": 1.0, "ms": 1e-3}
@@ -180,11 +184,9 @@ def check_trace_calibration(cfg: Config, file: str = "config") -> list[Trace]:
         raise ConfigError(file, "calibration.targets", dict(cal.targets), "no targets with traces",
                           reason="give calibration.traces (robot transient) or calibration.targets (weapon metrics), "
                                  "not both")
-    from designopt.robot_run import require_standing
     check_free_parameters(cfg, file, ("robot.", "ground.", "weapon."))
     require_standing(cfg, file)
     traces = load_traces(cfg, file)
-    from designopt.robot_run import build_robot_model
     try:
         free = build_robot_model(cfg).coordinates
     except ValueError as err:
@@ -225,7 +227,6 @@ class Measurements:
 def displacement_function(dm, meas: Measurements, rounds: int):
     """theta -> the model's displacement from rest of each measurement's quantity at its time
     (a ``HybridFunction`` with sample times: exact Jacobian). ``dm``: a DesignModel."""
-    from designopt.hybrid import HybridFunction
     model = dm.model
     sig = model.signals["settle"]  # robot signals are the same expressions in every phase
     quantities = sorted(set(meas.quantity))
@@ -251,7 +252,6 @@ def displacement_function(dm, meas: Measurements, rounds: int):
 
 def dense_displacements(dm, F, theta, quantities) -> tuple[np.ndarray, dict]:
     """(t, quantity -> displacement from rest) along the numeric pass's dense output at theta (plots)."""
-    from designopt.model import coupled
     model = dm.model
     theta = np.asarray(theta, dtype=float).ravel()
     traj = F.trajectory(theta)
@@ -303,7 +303,6 @@ class TraceFitResult:
         return [float(np.sqrt(np.mean(d[m.column == c] ** 2))) for c in range(len(m.columns))]
 
     def calibrated_config(self, cfg: Config) -> Config:
-        from designopt.schema import replace_path
         for path, value in zip(self.paths, self.final):
             cfg = replace_path(cfg, path, float(value))
         return cfg
@@ -335,7 +334,6 @@ def fit_traces(cfg: Config, cfg_file, *, log_file=None, echo: bool = True, progr
     writes ``<stem>_pass2.log`` beside it); ``echo``: also to stdout; ``progress(pass)``: the sinks
     of that pass's iteration rows (``solve_least_squares``), each pass's rows in ``histories``.
     """
-    from designopt.problems.design import DesignModel
     traces = check_trace_calibration(cfg, str(cfg_file))
     cal = cfg.calibration
     meas = Measurements.of(traces)
@@ -396,7 +394,6 @@ def synthetic_trace_csv(cfg: Config, times_s, sigma: dict, *, seed: int, units: 
     """A SYNTHETIC trace (CSV text, module format): the config's transient sampled at ``times_s``,
     each quantity's displacement from rest plus Gaussian noise N(0, sigma[q]^2) (SI), seeded;
     written in ``units`` (quantity -> unit). ``note`` goes into the comment lines."""
-    from designopt.robot_run import build_coupled
     model = build_coupled(cfg)
     x0 = np.asarray(model.x0([])).ravel()
     traj = model.system.simulate(x0, [], model.schedule(cfg.firing.rounds))

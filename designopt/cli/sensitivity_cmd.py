@@ -6,13 +6,14 @@ import io
 
 import numpy as np
 
-from designopt import __version__, interrupts, plots
+from designopt.cli.export_cmd import unit_of
 from designopt.config import Config
-from designopt.export_cmd import unit_of
-from designopt.problems import progress
+from designopt.engine import interrupts
+from designopt.io import plots, progress
+from designopt.io.rundir import RunDir
 from designopt.problems import sensitivity as sens
-from designopt.rundir import RunDir
 from designopt.units import engineering
+from designopt.version import __version__
 
 #: metrics drawn in the tornado plot (those the model has)
 TORNADO = ("pitch_peak", "x_peak", "muzzle_peak", "wheel_load_min_N", "recoil_travel_m")

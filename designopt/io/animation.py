@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from designopt.io.plots import _pyplot
 from designopt.model.robot import RobotModel
 
 #: coordinates drawn to scale: the weapon's own strokes are large enough to see
@@ -68,7 +69,6 @@ def render(frames: Frames, path, *, fps: int, title: str, wheel_radius_m: float,
 
     The axes, ticks and ground are drawn once; each frame redraws only the robot over that
     background (blitting): a full redraw of the figure per frame took 4x as long."""
-    from designopt.plots import _pyplot
     plt = _pyplot()
 
     fig, (side, front) = plt.subplots(1, 2, figsize=(10.0, 4.6), dpi=dpi, gridspec_kw={"width_ratios": [1.35, 1.0]})
@@ -137,6 +137,7 @@ def _encode(images: list, path, fps: int) -> None:
     path = str(path)
     if path.lower().endswith(".mp4"):
         import subprocess
+
         from matplotlib import rcParams
         height, width, _ = images[0].shape
         cmd = [rcParams["animation.ffmpeg_path"], "-y", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgb24",
@@ -145,6 +146,7 @@ def _encode(images: list, path, fps: int) -> None:
         subprocess.run(cmd, input=b"".join(i.tobytes() for i in images), check=True)
         return
     from PIL import Image
+
     # one palette for every frame (the drawing has few colours): no per-frame dithering flicker
     first = Image.fromarray(images[0]).quantize(colors=64, method=Image.Quantize.MEDIANCUT)
     rest = [Image.fromarray(i).quantize(palette=first, dither=Image.Dither.NONE) for i in images[1:]]

@@ -5,12 +5,13 @@ from pathlib import Path
 
 import numpy as np
 
-from designopt import __version__, interrupts, plots
 from designopt.config import Config
-from designopt.problems import progress
-from designopt.problems.traces import dense_displacements, fit_traces, trace_path, ANGLE_UNITS, LENGTH_UNITS
-from designopt.rundir import RunDir
+from designopt.engine import interrupts
+from designopt.io import plots, progress
+from designopt.io.rundir import RunDir
+from designopt.problems.traces import ANGLE_UNITS, LENGTH_UNITS, dense_displacements, fit_traces, trace_path
 from designopt.schema import to_plain
+from designopt.version import __version__
 
 
 def _report(result, rms0, rms1, labels) -> list[str]:

@@ -13,14 +13,25 @@ import sys
 import tempfile
 from pathlib import Path
 
-from designopt import __version__, interrupts
-from designopt.config import load_config
+from designopt.cli.animate_cmd import run_animate_command
+from designopt.cli.export_cmd import FORMATS, run_export_command
+from designopt.cli.optimize_cmd import resumed_config, run_optimize_command
+from designopt.cli.pareto_cmd import check_pareto, run_pareto_command
+from designopt.cli.sensitivity_cmd import run_sensitivity_command
+from designopt.cli.simulate_cmd import run_simulate_command
+from designopt.cli.weapon_cmd import run_calibrate_command, run_weapon_command
+from designopt.config import Config, load_config
+from designopt.engine import interrupts
+from designopt.engine.hybrid import SimulationError
 from designopt.errors import CommandFailed
-from designopt.export_cmd import FORMATS
-from designopt.hybrid import SimulationError
+from designopt.io.rundir import RunDir, RunDirError, prepare_run_dir
 from designopt.model.robot import CannotStand
-from designopt.rundir import RunDir, RunDirError, prepare_run_dir
-from designopt.schema import ConfigError
+from designopt.problems.calibration import check_calibration
+from designopt.problems.design_config import check_design
+from designopt.problems.sensitivity import check_sensitivity
+from designopt.schema import MISSING, ConfigError, describe, json_schema, reference_markdown
+from designopt.simulation.robot_run import check_report, require_standing
+from designopt.version import __version__
 
 
 def _common(p: argparse.ArgumentParser, *, out=True, json_flag=True, config_optional=False):
@@ -79,29 +90,22 @@ def _require_success(summary: dict, what: str, artifact, advice: str) -> int:
 
 
 def cmd_weapon(args) -> int:
-    from designopt.weapon_cmd import run_weapon_command
     _run_command(args, run_weapon_command)
     return 0
 
 
 def cmd_calibrate(args) -> int:
-    from designopt.problems.calibration import check_calibration
-    from designopt.weapon_cmd import run_calibrate_command
     summary, out = _run_command(args, run_calibrate_command, check_calibration)
     return _require_success(summary, "calibration", out / "calibrated.yaml",
                             "wider bounds, a better start or more calibration.max_iter")
 
 
 def cmd_simulate(args) -> int:
-    from designopt.robot_run import require_standing
-    from designopt.simulate_cmd import run_simulate_command
     _run_command(args, run_simulate_command, require_standing)
     return 0
 
 
 def cmd_optimize(args) -> int:
-    from designopt.optimize_cmd import resumed_config, run_optimize_command
-    from designopt.problems.optimize import check_design
     if (args.config is None) == (args.resume is None):
         raise CommandFailed("optimize takes a CONFIG file or --resume RUN_DIR (one of them)", status=2)
     if args.resume is not None:
@@ -129,7 +133,6 @@ def cmd_optimize(args) -> int:
 
 
 def cmd_pareto(args) -> int:
-    from designopt.pareto_cmd import check_pareto, run_pareto_command
     if args.resume:
         if args.out is None:
             raise RunDirError("--resume needs --out DIR, the study to continue")
@@ -144,37 +147,29 @@ def cmd_pareto(args) -> int:
 
 
 def cmd_sensitivity(args) -> int:
-    from designopt.problems.sensitivity import check_sensitivity
-    from designopt.sensitivity_cmd import run_sensitivity_command
     _run_command(args, run_sensitivity_command, check_sensitivity)
     return 0
 
 
 def cmd_export(args) -> int:
-    from designopt.export_cmd import run_export_command
     return run_export_command(args)
 
 
 def cmd_animate(args) -> int:
-    from designopt.animate_cmd import run_animate_command
     return run_animate_command(args)
 
 
 def cmd_check(args) -> int:
-    from designopt.robot_run import check_report, require_standing
     overrides = list(args.overrides)
     cfg, _ = load_config(args.config, overrides)
     require_standing(cfg, str(args.config))
     # whatever optimize, pareto and sensitivity would refuse of this config's sections, refused here
     file = str(args.config)
     if cfg.design is not None and cfg.design.variables:
-        from designopt.problems.optimize import check_design
         check_design(cfg, file)
     if cfg.pareto is not None:
-        from designopt.pareto_cmd import check_pareto
         check_pareto(cfg, file)
     if cfg.sensitivity is not None:
-        from designopt.problems.sensitivity import check_sensitivity
         check_sensitivity(cfg, file)
     report = check_report(cfg)
     if args.json:
@@ -191,8 +186,6 @@ def cmd_check(args) -> int:
 
 def cmd_schema(args) -> int:
     """A JSON Schema of the config files, for editors' completion and validation."""
-    from designopt.config import Config
-    from designopt.schema import json_schema
     print(json.dumps(json_schema(Config, strict=args.strict, title="designopt config"), indent=1))
     return 0
 
@@ -200,8 +193,6 @@ def cmd_schema(args) -> int:
 def cmd_keys(args) -> int:
     """The config reference: every key with its type and range, unit, default and doc (from the
     declarations the configs are validated against, so it cannot drift from them)."""
-    from designopt.config import Config
-    from designopt.schema import MISSING, describe, reference_markdown
     rows = [r for r in describe(Config) if not args.pattern or args.pattern in r[0]]
     if not rows:
         raise CommandFailed(f"keys: no config key path contains '{args.pattern}' (try a shorter part, e.g. "
@@ -361,7 +352,7 @@ def main(argv=None) -> int:
 def _run_main(args) -> int:
     """The command of ``args``, its anticipated failures turned into their exit status and one line."""
     try:
-        # SIGINT and SIGTERM stop the command wherever it is (designopt.interrupts)
+        # SIGINT and SIGTERM stop the command wherever it is (designopt.engine.interrupts)
         return _report_bugs(interrupts.guarded(COMMANDS[args.command][0]), args)
     except (ConfigError, RunDirError) as err:
         print(f"designopt: {err}", file=sys.stderr)

@@ -237,7 +237,7 @@ def comparison_plots(runs: dict, *, wheel_load_margin_N=None, recoil_limit_m=Non
 
 
 def convergence_plot(rows: list, paths: list, reference: str = "start") -> dict:
-    """An optimization's iterations (designopt.problems.progress rows): the objective, the
+    """An optimization's iterations (designopt.io.progress rows): the objective, the
     largest constraint violation, and each design variable over its value at the start."""
     from matplotlib.ticker import MaxNLocator
     fig, axes = _figure(3, 1, height=2.3)

@@ -8,11 +8,11 @@ from pathlib import Path
 
 import numpy as np
 
-from designopt import animation
 from designopt.config import load_config
 from designopt.errors import CommandFailed
-from designopt.robot_run import build_robot_model
-from designopt.rundir import RunDirError, command_of, write_new_file
+from designopt.io import animation
+from designopt.io.rundir import RunDirError, command_of, write_new_file
+from designopt.simulation.robot_run import build_robot_model
 
 #: the suffixes `--out` may name
 SUFFIXES = ("mp4", "gif")

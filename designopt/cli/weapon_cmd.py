@@ -6,15 +6,18 @@ from typing import Optional
 
 import numpy as np
 
-from designopt import __version__, interrupts, plots
+from designopt.cli.trace_cmd import run_trace_fit_command
 from designopt.config import Config
+from designopt.engine import interrupts
+from designopt.io import plots, progress
+from designopt.io.rundir import RunDir
 from designopt.model import rigid_mount as rm
 from designopt.model import weapon as wm
-from designopt.problems import progress
-from designopt.rundir import RunDir
+from designopt.problems.calibration import calibrate
 from designopt.schema import to_plain
-from designopt.weapon_run import (PAPER_MEASURED, PAPER_VALUES, WeaponModel, energy_balance, output_rows,
-                                  time_history)
+from designopt.simulation.weapon_run import (PAPER_MEASURED, PAPER_VALUES, WeaponModel, energy_balance, output_rows,
+                                             time_history)
+from designopt.version import __version__
 
 
 def comparison_table(metrics: dict, reference: dict, title=("quantity", "computed", "paper", "rel. error"),
@@ -133,9 +136,7 @@ def run_weapon_command(cfg: Config, plain: dict, rundir: RunDir, args, say) -> d
 @interrupts.recorded
 def run_calibrate_command(cfg: Config, plain: dict, rundir: RunDir, args, say) -> dict:
     if cfg.calibration.traces:   # the robot transient fitted to measured traces
-        from designopt.trace_cmd import run_trace_fit_command
         return run_trace_fit_command(cfg, plain, rundir, args, say)
-    from designopt.problems.calibration import calibrate
     sha = rundir.write_provenance(plain, args.config.read_text(), args.argv)
     # a progress line per IPOPT iteration on stderr and history.csv; IPOPT's own log in the run
     # directory, and on the terminal with -v

@@ -23,7 +23,7 @@ from pathlib import Path
 import yaml
 
 from designopt.config import load_config
-from designopt.rundir import RunDirError, command_of, write_new_file
+from designopt.io.rundir import RunDirError, command_of, write_new_file
 from designopt.schema import ConfigError, get_path, replace_path
 
 FORMATS = ("yaml", "json", "csv", "md")
@@ -192,7 +192,7 @@ def _read_summary(file: Path) -> dict:
 
 
 def _interrupted(run_dir: Path, summary: dict) -> RunDirError:
-    """The error for a run an interrupt stopped (summary.json status "interrupted", designopt.interrupts):
+    """The error for a run an interrupt stopped (summary.json status "interrupted", designopt.engine.interrupts):
     it has no result to export; where its last iterate is, and the command that continues it."""
     signal = summary.get("signal") if isinstance(summary.get("signal"), str) else "a signal"
     command = summary.get("continue") if isinstance(summary.get("continue"), str) else None

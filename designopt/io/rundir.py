@@ -21,8 +21,8 @@ import casadi
 import numpy as np
 import yaml
 
-from designopt import __version__
 from designopt.schema import to_plain
+from designopt.version import __version__
 
 _STAMP = "%Y%m%dT%H%M%SZ"
 

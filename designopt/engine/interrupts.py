@@ -13,7 +13,7 @@ result set with a misleading verdict. So here:
   raises ``Interrupted`` once, where the main thread is; a second signal while the run stops is
   recorded only, so it cannot break the writing of the run directory;
 * ``check()`` raises it again where CasADi may have swallowed it: at each integration and each
-  callback evaluation of a simulation (designopt.hybrid), so a simulation stops at its next
+  callback evaluation of a simulation (designopt.engine.hybrid), so a simulation stops at its next
   integrator call, and inside IPOPT the exception leaves the callback as a KeyboardInterrupt, on
   which IPOPT stops at once;
 * ``LastIterate`` (nlpsol's ``iteration_callback``) keeps IPOPT's last iterate and asks IPOPT to stop
@@ -40,7 +40,9 @@ from typing import Callable, Optional
 import casadi as ca
 import numpy as np
 
-from designopt import __version__
+from designopt.engine.workers import watch_parent
+from designopt.schema import replace_path, to_plain
+from designopt.version import __version__
 
 #: the signals that stop a run
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -177,10 +179,9 @@ def guarded(command: Callable[..., int]) -> Callable[..., int]:
 
 
 def start_worker(*watch_args) -> None:
-    """A process pool's initializer: the worker dies with its parent (designopt.workers.watch_parent)
+    """A process pool's initializer: the worker dies with its parent (designopt.engine.workers.watch_parent)
     and stops on SIGINT and SIGTERM as the parent does, a solve raising ``RunInterrupted`` with its
     last iterate, which the pool hands back to the parent. Never raises (that breaks the pool)."""
-    from designopt.workers import watch_parent
     watch_parent(*watch_args)
     try:
         _install()
@@ -324,7 +325,6 @@ def save_last_iterate(err: Interrupted, rundir, plain: dict, command: str, what:
 def save_calibration_iterate(cfg, plain: dict, rundir, err: RunInterrupted) -> RunInterrupted:
     """An interrupted calibration's (weapon or trace fit) last iterate as the config to continue
     from: the calibrated parameters at it, the calibration section as given."""
-    from designopt.schema import replace_path, to_plain
     paths = [fp.path for fp in cfg.calibration.parameters]
     resumed = cfg
     for path, value in zip(paths, err.last_iterate):

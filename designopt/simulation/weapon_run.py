@@ -7,7 +7,7 @@ import casadi as ca
 import numpy as np
 
 from designopt.config import Config
-from designopt.hybrid import HybridFunction, OutputRows, Trajectory, compiles
+from designopt.engine.hybrid import HybridFunction, OutputRows, Trajectory, compiles
 from designopt.model import ballistics as ib_model
 from designopt.model import rigid_mount as rm
 from designopt.symbolic import symbolic_config

@@ -1,7 +1,7 @@
 """IPOPT's iterations in physical terms: one row per iteration, a progress line, and what to plot.
 
 An ``IterationRecorder`` is the nlpsol iteration callback's listener
-(designopt.interrupts.LastIterate ``on_iteration``). From IPOPT's iterate (x, f, g) alone, no
+(designopt.engine.interrupts.LastIterate ``on_iteration``). From IPOPT's iterate (x, f, g) alone, no
 extra model evaluation, it makes a row: the iteration, the elapsed time, the objective (the
 weights' mean of each term over its reference value, so 1 is the reference design or the start),
 the largest constraint violation, each peak term's epigraph value (over its reference value: at a
@@ -22,8 +22,8 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from designopt import plots
-from designopt.rundir import RunDir
+from designopt.io import plots
+from designopt.io.rundir import RunDir
 
 
 @dataclass
@@ -94,7 +94,7 @@ def printer(stream=None, prefix: str = "") -> Callable:
 
 
 class HistoryCSV:
-    """A sink rewriting a CSV file (atomically, designopt.rundir) with every iteration so far."""
+    """A sink rewriting a CSV file (atomically, designopt.io.rundir) with every iteration so far."""
 
     def __init__(self, path):
         self.path = Path(path)

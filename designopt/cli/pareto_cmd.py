@@ -10,17 +10,20 @@ import time
 
 import yaml
 
-from designopt import __version__, interrupts, plots
+from designopt.cli.export_cmd import unit_of
 from designopt.config import Config, load_config
-from designopt.export_cmd import unit_of
-from designopt.problems.optimize import DesignProblem, check_design, term_value
-from designopt.problems.pareto import (Progress, Study, analyse, default_workers, make_executor, run_study,
-                                       seed_problem)
-from designopt.reports import comparison_images, metrics_table_md
-from designopt.robot_run import simulate
-from designopt.rundir import RunDir, RunDirError
+from designopt.engine import interrupts
+from designopt.io import plots
+from designopt.io.reports import comparison_images, metrics_table_md
+from designopt.io.rundir import RunDir, RunDirError
+from designopt.problems.design_config import check_design
+from designopt.problems.optimize import DesignProblem
+from designopt.problems.pareto import Progress, Study, analyse, default_workers, make_executor, run_study, seed_problem
+from designopt.problems.terms import term_value
 from designopt.schema import ConfigError, get_path, replace_path, to_plain
+from designopt.simulation.robot_run import simulate
 from designopt.units import engineering
+from designopt.version import __version__
 
 #: the SI unit of each objective term
 TERM_UNITS = {"pitch": "rad", "x": "m", "pitch_rms": "rad", "x_rms": "m", "muzzle": "rad", "recoil_travel": "m",

@@ -7,18 +7,19 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from designopt import __version__, interrupts, plots
+from designopt.cli.export_cmd import design_table_md, unit_of
 from designopt.config import Config, load_config, reference_config
-from designopt.export_cmd import design_table_md, unit_of
-from designopt.problems import progress
-from designopt.problems.optimize import optimize
-from designopt.problems.robust import check_cases, compare_designs, without_scenarios
-from designopt.robot_run import simulate, stop_warnings
-from designopt.rundir import RunDir, RunDirError
+from designopt.engine import interrupts
+from designopt.io import plots, progress
+from designopt.io.reports import comparison_images, metrics_table_md
+from designopt.io.rundir import RunDir, RunDirError
+from designopt.problems.design_config import without_scenarios
+from designopt.problems.robust import check_cases, compare_designs
+from designopt.problems.solve import optimize
 from designopt.schema import ConfigError, get_path, load_yaml, replace_path, to_plain
-from designopt.reports import comparison_images, metrics_table_md
+from designopt.simulation.robot_run import simulate, stop_warnings
 from designopt.units import metric_label
-
+from designopt.version import __version__
 
 #: design metric (designopt.problems.optimize.summarize) -> the `simulate` metric it must reproduce
 ROUND_TRIP = {"pitch_peak": "pitch_max_rad", "x_peak": "x_max_m", "pitch_rms": "pitch_rms_rad", "x_rms": "x_rms_m",

@@ -45,8 +45,7 @@ from typing import Optional, Sequence
 import casadi as ca
 import numpy as np
 
-from designopt import interrupts
-
+from designopt.engine import interrupts
 
 #: the event search integrates a phase in this many chunks of its maximum duration, stopping at the
 #: first chunk with a crossing (so it never integrates far past the event)

@@ -1,12 +1,14 @@
 """The `simulate` command: run the transient, then write the run directory."""
 from __future__ import annotations
 
-from designopt import __version__, interrupts, plots
 from designopt.config import Config
+from designopt.engine import interrupts
+from designopt.io import plots
+from designopt.io.rundir import RunDir
 from designopt.model import robot as robot_model
 from designopt.model import weapon as wm
-from designopt.robot_run import history, output_rows, simulate, stop_warnings
-from designopt.rundir import RunDir
+from designopt.simulation.robot_run import history, output_rows, simulate, stop_warnings
+from designopt.version import __version__
 
 
 @interrupts.recorded

@@ -9,14 +9,14 @@ from typing import Optional
 import casadi as ca
 import numpy as np
 
-from designopt import __version__
 from designopt.config import Config
-from designopt.hybrid import OutputRows, Trajectory, compiles
+from designopt.engine.hybrid import OutputRows, Trajectory, compiles
 from designopt.model import coupled, dispersion
 from designopt.model import robot as robot_model
-from designopt.problems.parameters import TIED, model_parameters
 from designopt.schema import ConfigError
+from designopt.simulation.parameters import TIED, model_parameters
 from designopt.symbolic import symbolic_config
+from designopt.version import __version__
 
 #: the DOFs whose peaks (from the static equilibrium) the summary reports, with units
 PEAK_DOFS = (("x", "m"), ("z", "m"), ("roll", "rad"), ("pitch", "rad"), ("recoil", "m"), ("y", "m"), ("yaw", "rad"))

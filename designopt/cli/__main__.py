@@ -1,0 +1,5 @@
+import sys
+
+from designopt.cli.main import main
+
+sys.exit(main())

@@ -1,0 +1,187 @@
+"""Solve a config's design problem: its transcription (shooting, or collocation), its starts (the
+configured one and a Latin hypercube, in worker processes), the best start as a DesignResult."""
+from __future__ import annotations
+
+import math
+import multiprocessing
+import os
+import signal
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed, wait
+from multiprocessing import get_context
+from typing import Optional
+
+import numpy as np
+
+from designopt.config import Config
+from designopt.engine import interrupts
+from designopt.engine.workers import watch_args
+from designopt.io.progress import WorkerProgress
+from designopt.problems.collocation import solve_collocation
+from designopt.problems.optimize import DesignProblem, DesignResult, StartResult
+from designopt.problems.robust import RobustDesignProblem
+from designopt.problems.terms import simulated_objective
+
+
+def latin_hypercube(lower, upper, n: int, seed: int = 0) -> np.ndarray:
+    """n points (rows) of a Latin hypercube over [lower, upper]: one point in each of n equal
+    strata per variable, strata paired at random; log-uniform where upper / lower >= 10 (> 0)."""
+    lower, upper = np.asarray(lower, float), np.asarray(upper, float)
+    rng = np.random.default_rng(seed)
+    u = (np.stack([rng.permutation(n) for _ in lower], axis=1) + rng.random((n, lower.size))) / n
+    log = (lower > 0) & (upper / np.where(lower > 0, lower, 1) >= 10)
+    out = lower + u * (upper - lower)
+    out[:, log] = np.exp(np.log(lower[log]) + u[:, log] * (np.log(upper[log]) - np.log(lower[log])))
+    return out
+
+
+#: starts whose objective is within this of the best "reached the best value"
+_SAME_OPTIMUM = 1e-3
+
+
+def design_problem(cfg: Config, norm: Optional[dict] = None) -> DesignProblem:
+    """The design problem of a config: robust over design.scenarios when it lists any
+    (designopt.problems.robust), else the nominal one."""
+    if cfg.design is not None and cfg.design.scenarios:
+        return RobustDesignProblem(cfg, norm)
+    return DesignProblem(cfg, norm)
+
+
+def _solve_in_worker(cfg: Config, norm: dict, theta_start, log_file, report: Optional[WorkerProgress] = None,
+                     k: int = 0, n: int = 1) -> StartResult:
+    """A worker process's start k of n: its own model (CasADi objects do not cross processes), its
+    progress sinks built here from ``report``."""
+    interrupts.check()   # a start queued to a worker the interrupt already reached is not begun
+    try:
+        return design_problem(cfg, norm).solve(theta_start, echo=False, log_file=log_file,
+                                               progress=report.sinks(k, n) if report else ())
+    except Exception as err:  # a start that fails is reported, the others go on
+        return StartResult(start=np.asarray(theta_start, float), theta=np.asarray(theta_start, float),
+                           objective=float("nan"), status="Error", success=False, iterations=0, wall_time_s=0.0,
+                           feasible=False, error=f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}")
+
+
+def _run_starts(problem: DesignProblem, points: np.ndarray, *, echo, log_dir, say, progress=(),
+                worker_progress: Optional[WorkerProgress] = None) -> list[StartResult]:
+    """The multi-start runs: in this process (the first's IPOPT log on the terminal if ``echo``, its
+    iterations to the ``progress`` sinks) or in worker processes (each reporting as
+    ``worker_progress`` says)."""
+    ms = problem.cfg.design.multistart
+    workers = ms.workers or os.cpu_count() or 1
+    log = (lambda k: None) if log_dir is None else (
+        lambda k: log_dir / ("ipopt.log" if k == 0 else f"ipopt_start_{k:02d}.log"))
+    results: list = [None] * len(points)
+    if len(points) == 1 or workers == 1:
+        try:
+            for k, pt in enumerate(points):
+                results[k] = problem.solve(pt, echo=echo and k == 0, log_file=log(k),
+                                           progress=progress if k == 0 else ())
+                say(f"start {k + 1}/{len(points)}: {results[k].status}, objective {results[k].objective:.5g}")
+        except KeyboardInterrupt as err:
+            raise _interrupted_starts(err, {}, results, points) from None
+        return results
+    # spawn: a fresh interpreter per worker (fork would copy CasADi and SUNDIALS state)
+    with ProcessPoolExecutor(max_workers=min(workers, len(points)), mp_context=get_context("spawn"),
+                             initializer=interrupts.start_worker, initargs=watch_args()) as pool:
+        futures = {pool.submit(_solve_in_worker, problem.cfg, problem.norm, pt, log(k), worker_progress, k,
+                               len(points)): k
+                   for k, pt in enumerate(points)}
+        try:
+            for fut in as_completed(futures):
+                k = futures[fut]
+                results[k] = fut.result()
+                say(f"start {k + 1}/{len(points)}: {results[k].status}, objective {results[k].objective:.5g}"
+                    + (f" ({results[k].error})" if results[k].error else ""))
+        except (Exception, KeyboardInterrupt) as err:
+            interrupt = interrupts.as_interrupt(err)
+            if interrupt is None:
+                raise
+            raise _interrupted_starts(interrupt, futures, results, points) from None
+    return results
+
+
+#: seconds an interrupted multi-start waits for its workers' last iterates
+_WORKERS_STOP_S = 10.0
+
+
+def _interrupted_starts(err, futures: dict, results: list, points: np.ndarray) -> interrupts.RunInterrupted:
+    """An interrupted multi-start (``err``: this process's interrupt, or a start's): the workers
+    stop too (each solve hands back its last iterate), and the best point known, a finished
+    start's or a stopped one's (lowest objective), is the last iterate; the configured start if
+    none is known."""
+    if not isinstance(err, interrupts.Interrupted):   # a KeyboardInterrupt without our handlers
+        err = interrupts.Interrupted(signal.SIGINT)
+    if futures:
+        interrupts.forward_to_workers(err.signum)
+        for fut in futures:
+            fut.cancel()   # starts not begun yet
+        wait(futures, timeout=_WORKERS_STOP_S)
+        for worker in multiprocessing.active_children():   # they have handed back what they had: no need to wait
+            worker.kill()
+    known = [(r.objective, r.theta, r.iterations) for r in results if r is not None and r.feasible]
+    stopped_starts = [err] + [fut.exception(timeout=0) for fut in futures if fut.done() and not fut.cancelled()]
+    for stopped in stopped_starts:
+        if isinstance(stopped, interrupts.RunInterrupted) and stopped.iterations > 0:
+            known.append((stopped.objective, stopped.last_iterate, stopped.iterations))
+    known = [k for k in known if np.isfinite(k[0])]
+    objective, theta, iterations = min(known, key=lambda k: k[0]) if known else (math.nan, points[0], 0)
+    return interrupts.RunInterrupted(err.signum, theta, iterations, objective)
+
+
+def optimize(cfg: Config, *, log_file=None, echo=True, say=print, progress=(), notice=None,
+             worker_progress: Optional[WorkerProgress] = None) -> DesignResult:
+    """Solve the design problem of ``cfg`` (its transcription, its starts); the best start wins:
+    lowest objective among converged feasible starts, else among feasible ones, else all.
+    ``progress``: sinks of the first start's iterations when it runs in this process (shooting;
+    designopt.io.progress); ``worker_progress``: the same for starts in worker processes;
+    ``notice``: where the collocation's pass lines go (default: stdout if ``echo``)."""
+    problem = design_problem(cfg)
+    design = cfg.design
+    t0 = time.perf_counter()
+    collocation_report = None
+    if design.transcription == "collocation":
+        col = solve_collocation(cfg, problem.paths, theta0=problem.theta0, scale=problem.scale, lower=problem.lower,
+                                upper=problem.upper, norm=problem.norm, weights=problem.weights, echo=echo,
+                                log_file=log_file, notice=notice)
+        final = problem.evaluate(col.theta)
+        best = StartResult(start=problem.theta0, theta=col.theta, objective=problem.objective(final),
+                           status=col.status, success=col.success, iterations=col.iterations,
+                           wall_time_s=col.wall_time_s, feasible=problem.feasible(final))
+        starts = [best]
+        collocation_report = {"passes": col.passes, "n_variables": col.n_variables,
+                              "reduction_error": col.reduction_error, "history": col.history}
+    else:
+        points = np.vstack([problem.theta0[None, :], latin_hypercube(
+            problem.lower, problem.upper, design.multistart.starts - 1, design.multistart.seed)]) \
+            if design.multistart.starts > 1 else problem.theta0[None, :]
+        log_dir = None if log_file is None else log_file.parent
+        starts = _run_starts(problem, points, echo=echo, log_dir=log_dir,
+                             say=say if design.multistart.starts > 1 else (lambda *_: None), progress=progress,
+                             worker_progress=worker_progress)
+        ranked = ([r for r in starts if r.success and r.feasible] or [r for r in starts if r.feasible]
+                  or [r for r in starts if np.isfinite(r.objective)] or starts)
+        best = min(ranked, key=lambda r: r.objective if np.isfinite(r.objective) else np.inf)
+    wall = time.perf_counter() - t0
+    final = problem.evaluate(best.theta)
+    tol = _SAME_OPTIMUM * max(abs(best.objective), 1e-12)
+    n_best = sum(1 for r in starts if r.feasible and np.isfinite(r.objective) and abs(r.objective - best.objective) <= tol)
+    # a start that stopped early (an iteration or time limit) below the converged best: a better
+    # design without IPOPT's certificate; the command saves it and says so
+    lower = [k for k, r in enumerate(starts) if r.feasible and not r.success and r.objective < best.objective - tol]
+    return DesignResult(
+        paths=problem.paths, lower=problem.lower, upper=problem.upper, initial=problem.theta0, final=best.theta,
+        objective_initial=problem.objective(problem.baseline), objective_final=problem.objective(final),
+        metrics_initial=problem.baseline, metrics_final=final, status=best.status,
+        success=best.success and best.feasible, iterations=best.iterations, wall_time_s=wall,
+        transcription=design.transcription, active_bounds=problem.active_bounds(best.theta),
+        active_constraints=problem.active_constraints(final), starts=[r.to_dict() for r in starts], n_best=n_best,
+        lower_unconverged=lower,
+        normalization={t: problem.norm[t] for t in problem.weights}, weights=dict(problem.weights),
+        collocation=collocation_report,
+        violated={k: v for k, v in problem.violations(final).items() if v > 0 and not problem.feasible(final)},
+        reference=None if problem.reference is None else {
+            "name": design.reference.name, "set": dict(design.reference.set), "metrics": problem.reference,
+            "objective": simulated_objective(problem.reference, problem.weights, problem.norm)},
+        scenario_normalization=({name: {t: p.norm[t] for t in problem.weights} for name, p in problem.scenarios.items()}
+                                if design.scenarios else None),
+        history=best.history, best_start=next(k for k, r in enumerate(starts) if r is best))
