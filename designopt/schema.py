@@ -24,7 +24,6 @@ import difflib
 import functools
 import math
 import re
-import reprlib
 import types
 from collections.abc import Mapping
 from pathlib import Path
@@ -33,27 +32,10 @@ from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 import numpy as np
 import yaml
 
+from designopt.errors import ConfigError
+
 MISSING = dataclasses.MISSING  # the `default` of required keys, also in `describe` rows
 _META_KEY = "designopt.schema"
-
-
-class ConfigError(Exception):
-    """A config problem located by file and dotted key path; `str()` is one line.
-
-    `value` is what the config held (None when not applicable, e.g. a missing key) and
-    `expected` says what would have been accepted. `reason`, when given, replaces the default
-    "got <value>; expected <expected>" wording (unknown key, missing key, YAML syntax).
-    """
-
-    def __init__(self, file, key: str, value: Any = None, expected: str = "", reason: str | None = None):
-        # All positional, so the exception survives pickling (multiprocessing workers).
-        super().__init__(file, key, value, expected, reason)
-        self.file, self.key, self.value, self.expected, self.reason = file, key, value, expected, reason
-
-    def __str__(self) -> str:
-        detail = self.reason or f"got {_short_repr(self.value)}; expected {self.expected}"
-        where = f"{self.file}: {self.key}" if self.key else str(self.file)
-        return f"config error: {where}: {detail}".replace("\n", " ")
 
 
 # --------------------------------------------------------------------------- declaration
@@ -346,17 +328,6 @@ def _num(x) -> str:
     if isinstance(x, float) and x.is_integer() and abs(x) < 1e16:
         return str(int(x))
     return repr(x)
-
-
-_REPR = reprlib.Repr()   # attributes, not keywords: Python 3.11's Repr takes none
-_REPR.maxlevel, _REPR.maxdict, _REPR.maxlist, _REPR.maxtuple, _REPR.maxstring, _REPR.maxother = 3, 6, 6, 6, 60, 60
-
-
-def _short_repr(value, limit: int = 80) -> str:
-    """At most ``limit`` characters, computed without rendering the whole value (an aliased YAML
-    value can be huge once expanded)."""
-    text = _REPR.repr(value)
-    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _unknown_key(file, key: str, name, valid: list[str], value) -> ConfigError:

@@ -46,6 +46,7 @@ import casadi as ca
 import numpy as np
 
 from designopt.engine import interrupts
+from designopt.errors import SimulationError
 
 #: the event search integrates a phase in this many chunks of its maximum duration, stopping at the
 #: first chunk with a crossing (so it never integrates far past the event)
@@ -102,10 +103,6 @@ def _note_once(line: str) -> None:
 def _cflags() -> tuple:
     opt = os.environ.get("DESIGNOPT_OPT")
     return _CFLAGS if not opt else (opt,) + _CFLAGS[1:]
-
-
-class SimulationError(RuntimeError):
-    """An integration or event search failed; the message names the phase, time and state."""
 
 
 @dataclass(frozen=True)

@@ -21,14 +21,11 @@ import casadi
 import numpy as np
 import yaml
 
+from designopt.errors import RunDirError
 from designopt.schema import to_plain
 from designopt.version import __version__
 
 _STAMP = "%Y%m%dT%H%M%SZ"
-
-
-class RunDirError(Exception):
-    """A run directory cannot be used; the message is one line for the CLI."""
 
 
 def default_run_dir(config_path, root="results", *, now: datetime | None = None) -> Path:

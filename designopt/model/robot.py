@@ -105,6 +105,7 @@ from typing import Literal, Optional
 import casadi as ca
 import numpy as np
 
+from designopt.errors import CannotStand
 from designopt.model import kinematics as kin
 from designopt.model import supports as sup
 from designopt.model.lagrange import EquationsOfMotion, RigidBody
@@ -775,11 +776,6 @@ def _drawing_points(geo: Geometry, platform: Body, r1, R1, R_beam, contacts, hub
 
 
 # =========================================================================== rest state
-
-
-class CannotStand(ValueError):
-    """The robot has no admissible rest state (no equilibrium, a wheel off the ground, a unit or the
-    mount beyond its travel, too deep a sinkage): a property of the config, reported as bad input."""
 
 
 def _at_rest(expr, model: RobotModel) -> ca.SX:
