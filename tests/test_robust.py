@@ -87,7 +87,7 @@ def test_bad_scenarios_are_config_errors_naming_file_key_and_value(tmp_path, sce
 
 def test_unsupported_combinations_are_refused(tmp_path):
     """Collocation and Pareto studies with scenarios: a ConfigError saying why, not ignored."""
-    from designopt.cli.pareto_cmd import check_pareto
+    from designopt.problems.pareto import check_pareto
     cfg = load_config(_config(tmp_path, TINY + "  transcription: collocation\n"))[0]
     with pytest.raises(ConfigError, match="shooting transcription only") as err:
         check_design(cfg, "f.yaml")

@@ -16,7 +16,7 @@ from pathlib import Path
 from designopt.cli.animate_cmd import run_animate_command
 from designopt.cli.export_cmd import FORMATS, run_export_command
 from designopt.cli.optimize_cmd import resumed_config, run_optimize_command
-from designopt.cli.pareto_cmd import check_pareto, run_pareto_command
+from designopt.cli.pareto_cmd import run_pareto_command
 from designopt.cli.sensitivity_cmd import run_sensitivity_command
 from designopt.cli.simulate_cmd import run_simulate_command
 from designopt.cli.weapon_cmd import run_calibrate_command, run_weapon_command
@@ -28,6 +28,7 @@ from designopt.io.rundir import RunDir, RunDirError, prepare_run_dir
 from designopt.model.robot import CannotStand
 from designopt.problems.calibration import check_calibration
 from designopt.problems.design_config import check_design
+from designopt.problems.pareto import check_pareto
 from designopt.problems.sensitivity import check_sensitivity
 from designopt.schema import MISSING, ConfigError, describe, json_schema, reference_markdown
 from designopt.simulation.robot_run import check_report, require_standing

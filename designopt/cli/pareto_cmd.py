@@ -16,39 +16,13 @@ from designopt.engine import interrupts
 from designopt.io import plots
 from designopt.io.reports import comparison_images, metrics_table_md
 from designopt.io.rundir import RunDir, RunDirError
-from designopt.problems.design_config import check_design
 from designopt.problems.optimize import DesignProblem
 from designopt.problems.pareto import Progress, Study, analyse, default_workers, make_executor, run_study, seed_problem
-from designopt.problems.terms import term_value
+from designopt.problems.terms import TERM_UNITS, term_value
 from designopt.schema import ConfigError, get_path, replace_path, to_plain
 from designopt.simulation.robot_run import simulate
 from designopt.units import engineering
 from designopt.version import __version__
-
-#: the SI unit of each objective term
-TERM_UNITS = {"pitch": "rad", "x": "m", "pitch_rms": "rad", "x_rms": "m", "muzzle": "rad", "recoil_travel": "m",
-              "suspension_travel": "m", "dispersion_spread": "m", "dispersion_mean_radius": "m"}
-
-
-def check_pareto(cfg: Config, file: str) -> None:
-    check_design(cfg, file)
-    if cfg.pareto is None:
-        raise ConfigError(file, "pareto", None, "a pareto section (objectives, points)",
-                          reason="missing required section; `designopt pareto` needs pareto.objectives")
-    if len(cfg.pareto.objectives) == 3:
-        m = int(round(math.sqrt(max(cfg.pareto.points - 3, 0))))
-        if m < 1 or 3 + m * m != cfg.pareto.points:
-            valid = ", ".join(str(3 + g * g) for g in range(1, 6))
-            raise ConfigError(file, "pareto.points", cfg.pareto.points, f"3 + m^2 ({valid}, ...)",
-                              reason="a three-objective front is 3 anchors plus an m x m grid of epsilon bounds")
-    if cfg.design.transcription != "shooting":
-        raise ConfigError(file, "design.transcription", cfg.design.transcription, "shooting",
-                          reason="Pareto points are solved by the shooting transcription")
-    if cfg.design.scenarios:
-        raise ConfigError(file, "design.scenarios", [sc.name for sc in cfg.design.scenarios], "an empty list",
-                          reason="Pareto fronts over robust (multi-scenario) designs are not implemented; "
-                                 "`designopt optimize` solves the robust design")
-
 
 #: the keys of a point's record (points/NNN.json) and of its task, as designopt.problems.pareto writes them
 RECORD_KEYS = ("task", "theta", "status", "success", "feasible", "iterations", "wall_time_s", "objectives", "metrics")

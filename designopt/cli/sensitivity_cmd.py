@@ -125,42 +125,24 @@ def _report(cfg: Config, local: sens.LocalSensitivity, sobol_block) -> list[str]
 
 @interrupts.recorded
 def run_sensitivity_command(cfg: Config, plain: dict, rundir: RunDir, args, say) -> dict:
-    settings = cfg.sensitivity
-    paths = list(settings.parameters) if settings is not None and settings.parameters else None
-    scales = dict(settings.scales) if settings is not None else {}
-    sobol_cfg = settings.sobol if settings is not None else None
-    # the local ranking must cover the global ranges
-    include = [r.path for r in sobol_cfg.ranges] if sobol_cfg is not None else []
-    if sobol_cfg is not None:
-        sens._salib()  # before any work: a clear message naming the extra
     sha = rundir.write_provenance(plain, args.config.read_text(), args.argv)
-    say("designopt sensitivity: exact Jacobian through the transient ...")
-    local = sens.local_sensitivities(cfg, paths, scales, include)
-    local_block = _local_json(local)
-    rundir.write_json("sensitivities.json", local_block)
-    rundir.write_text("sensitivities.csv", _csv_text(local))
-    shown = [m for m in TORNADO if m in local.metrics and local.ranking(m)]
-    if shown:  # (every metric 0 or every parameter unused: nothing to draw)
-        figs = plots.tornado_plot({m: local.ranking(m)[:TOP] for m in shown},
-                                  {m: _value_text(m, local.metrics[m]["value"]) for m in shown})
-        for name, fig in figs.items():
-            rundir.save_figure(name, fig, dpi=110)
-        plots.close(figs)
-    sobol_block = None
-    if sobol_cfg is not None:
-        outputs = [o for o in sens.SIMULATED if o in local.metrics]
-        names = [r.path for r in sobol_cfg.ranges]
-        bounds = [(r.lower, r.upper) for r in sobol_cfg.ranges]
-        say(f"designopt sensitivity: Sobol' indices, {sobol_cfg.samples * (len(names) + 2)} model runs ...")
-        # a progress line (runs done, elapsed, ETA) on stderr, not with -q
-        lines = (lambda *_: None) if getattr(args, "quiet", False) else progress.notice
-        evaluate = sens.model_evaluator(cfg, names, outputs, sobol_cfg.workers, say=lines)
-        res = sens.sobol_indices(names, bounds, evaluate, outputs, samples=sobol_cfg.samples, seed=sobol_cfg.seed,
-                                 resamples=sobol_cfg.resamples, confidence_level=sobol_cfg.confidence_level)
-        sobol_block = (res, sens.compare_rankings(local, res))
-        if res.failed:
-            say(f"designopt sensitivity: WARNING: {res.failed} of {res.runs} model runs failed; the Sobol' indices of "
-                "the affected outputs are NaN (narrow the ranges)")
+    shown = []
+
+    def on_local(local):
+        # the local ranking's files before the Sobol' runs begin: an interrupt there keeps them
+        rundir.write_json("sensitivities.json", _local_json(local))
+        rundir.write_text("sensitivities.csv", _csv_text(local))
+        shown[:] = [m for m in TORNADO if m in local.metrics and local.ranking(m)]
+        if shown:  # (every metric 0 or every parameter unused: nothing to draw)
+            figs = plots.tornado_plot({m: local.ranking(m)[:TOP] for m in shown},
+                                      {m: _value_text(m, local.metrics[m]["value"]) for m in shown})
+            for name, fig in figs.items():
+                rundir.save_figure(name, fig, dpi=110)
+            plots.close(figs)
+
+    # Sobol' progress (runs done, elapsed, ETA) on stderr, not with -q
+    lines = (lambda *_: None) if getattr(args, "quiet", False) else progress.notice
+    local, sobol_block = sens.rank_parameters(cfg, say=say, notice=lines, on_local=on_local)
     summary = {
         "design_point": {p: float(v) for p, v in zip(local.paths, local.values)},
         "metrics": {n: {"value": m["value"], "active": m["active"], "gap_to_runner_up": m["gap"],

@@ -55,9 +55,10 @@ import numpy as np
 from designopt.config import Config
 from designopt.engine import interrupts
 from designopt.engine.workers import dask_worker_options, watch_args
+from designopt.problems.design_config import check_design
 from designopt.problems.optimize import DesignProblem
 from designopt.problems.terms import term_value
-from designopt.schema import replace_path, to_plain
+from designopt.schema import ConfigError, replace_path, to_plain
 
 #: a worker process's design problem, by config digest: built once per worker and shared by every
 #: objective (a task changes only the weights, so a worker never rebuilds the model for a new one)
@@ -577,3 +578,25 @@ def analyse(study: Study, records: dict, reference=None) -> dict:
 
 def default_workers(requested: Optional[int]) -> int:
     return requested or os.cpu_count() or 1
+
+
+def check_pareto(cfg: Config, file: str) -> None:
+    """Reject a config `pareto` cannot run (its design section as `optimize` would, then the
+    pareto section), before anything is written."""
+    check_design(cfg, file)
+    if cfg.pareto is None:
+        raise ConfigError(file, "pareto", None, "a pareto section (objectives, points)",
+                          reason="missing required section; `designopt pareto` needs pareto.objectives")
+    if len(cfg.pareto.objectives) == 3:
+        m = int(round(math.sqrt(max(cfg.pareto.points - 3, 0))))
+        if m < 1 or 3 + m * m != cfg.pareto.points:
+            valid = ", ".join(str(3 + g * g) for g in range(1, 6))
+            raise ConfigError(file, "pareto.points", cfg.pareto.points, f"3 + m^2 ({valid}, ...)",
+                              reason="a three-objective front is 3 anchors plus an m x m grid of epsilon bounds")
+    if cfg.design.transcription != "shooting":
+        raise ConfigError(file, "design.transcription", cfg.design.transcription, "shooting",
+                          reason="Pareto points are solved by the shooting transcription")
+    if cfg.design.scenarios:
+        raise ConfigError(file, "design.scenarios", [sc.name for sc in cfg.design.scenarios], "an empty list",
+                          reason="Pareto fronts over robust (multi-scenario) designs are not implemented; "
+                                 "`designopt optimize` solves the robust design")

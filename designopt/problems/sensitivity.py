@@ -432,3 +432,35 @@ def check_sensitivity(cfg: Config, file: str) -> None:
         check_parameters(cfg, [path], file, "sensitivity.scales")
     if sens.sobol is not None:
         check_parameters(cfg, [r.path for r in sens.sobol.ranges], file, "sensitivity.sobol.ranges")
+
+
+def rank_parameters(cfg: Config, *, say=lambda *_: None, notice=lambda *_: None, on_local=None):
+    """`designopt sensitivity`'s study of ``cfg``: the exact local sensitivities of every metric
+    (``cfg.sensitivity.parameters``, or every numeric parameter, and the Sobol' ranges), then,
+    with ``cfg.sensitivity.sobol``, Sobol' indices by `simulate` over the ranges. Returns (local,
+    None or (SobolResult, compare_rankings)). ``on_local(local)`` is called before the Sobol'
+    runs; ``say`` gets the stage lines, ``notice`` the Sobol' progress lines."""
+    settings = cfg.sensitivity
+    paths = list(settings.parameters) if settings is not None and settings.parameters else None
+    scales = dict(settings.scales) if settings is not None else {}
+    sobol_cfg = settings.sobol if settings is not None else None
+    include = [r.path for r in sobol_cfg.ranges] if sobol_cfg is not None else []   # the local covers the ranges
+    if sobol_cfg is not None:
+        _salib()  # before any work: a clear message naming the extra
+    say("designopt sensitivity: exact Jacobian through the transient ...")
+    local = local_sensitivities(cfg, paths, scales, include)
+    if on_local is not None:
+        on_local(local)
+    if sobol_cfg is None:
+        return local, None
+    outputs = [o for o in SIMULATED if o in local.metrics]
+    names = [r.path for r in sobol_cfg.ranges]
+    bounds = [(r.lower, r.upper) for r in sobol_cfg.ranges]
+    say(f"designopt sensitivity: Sobol' indices, {sobol_cfg.samples * (len(names) + 2)} model runs ...")
+    evaluate = model_evaluator(cfg, names, outputs, sobol_cfg.workers, say=notice)
+    res = sobol_indices(names, bounds, evaluate, outputs, samples=sobol_cfg.samples, seed=sobol_cfg.seed,
+                        resamples=sobol_cfg.resamples, confidence_level=sobol_cfg.confidence_level)
+    if res.failed:
+        say(f"designopt sensitivity: WARNING: {res.failed} of {res.runs} model runs failed; the Sobol' indices of "
+            "the affected outputs are NaN (narrow the ranges)")
+    return local, (res, compare_rankings(local, res))

@@ -54,6 +54,11 @@ def impact_points(values: dict, rounds: int) -> list:
     return [(values[f"dispersion_horizontal_m_{k}"], values[f"dispersion_vertical_m_{k}"]) for k in range(rounds)]
 
 
+#: the SI unit of each objective term
+TERM_UNITS = {"pitch": "rad", "x": "m", "pitch_rms": "rad", "x_rms": "m", "muzzle": "rad", "recoil_travel": "m",
+              "suspension_travel": "m", "dispersion_spread": "m", "dispersion_mean_radius": "m"}
+
+
 #: objective term -> the `designopt simulate` metric that measures it (list: the largest entry)
 SIMULATED_TERM = {"pitch": "pitch_max_rad", "x": "x_max_m", "pitch_rms": "pitch_rms_rad", "x_rms": "x_rms_m",
                   "muzzle": "muzzle_error_rad", "recoil_travel": "recoil_max_m",
