@@ -555,6 +555,11 @@ def test_calibration_reports_each_iteration_in_physical_terms(twin):
         assert float(rows[-1][path]) == pytest.approx(p["final"], rel=1e-9)
     assert float(rows[-1]["objective"]) < 1e-3
     assert (twin.out / "convergence.png").read_bytes()[:4] == b"\x89PNG"
+    # report.md: the targets in engineering units beside what was achieved, the convergence plot
+    report = (twin.out / "report.md").read_text()
+    achieved = twin.summary["achieved"]
+    assert f"| p_max [MPa] | {1e-6 * twin.summary['targets']['p_max_Pa']:.6g} |" in report
+    assert f"| {1e3 * achieved['bolt_stroke_m']:.6g} |" in report and "![convergence](convergence.png)" in report
 
 
 @pytest.mark.slow

@@ -17,6 +17,7 @@ from designopt.problems.calibration import calibrate
 from designopt.schema import to_plain
 from designopt.simulation.weapon_run import (PAPER_MEASURED, PAPER_VALUES, WeaponModel, energy_balance, output_rows,
                                              time_history)
+from designopt.units import metric_label
 from designopt.version import __version__
 
 
@@ -153,15 +154,17 @@ def run_calibrate_command(cfg: Config, plain: dict, rundir: RunDir, args, say) -
     rundir.write_yaml("calibrated.yaml", {k: v for k, v in calibrated_plain.items() if v is not None})
     rows = ["| metric | target | initial | calibrated | rel. error |", "|---|---:|---:|---:|---:|"]
     for name, target in result.targets.items():
-        rows.append(f"| {name} | {target:.6g} | {result.achieved_initial[name]:.6g} | {result.achieved[name]:.6g} "
-                    f"| {100 * (result.achieved[name] - target) / target:.4f} % |")
+        label, unit, f = metric_label(name)   # in engineering units (summary.json: SI)
+        rows.append(f"| {label} [{unit}] | {f * target:.6g} | {f * result.achieved_initial[name]:.6g} "
+                    f"| {f * result.achieved[name]:.6g} | {100 * (result.achieved[name] - target) / target:.4f} % |")
     prows = ["| parameter | lower | initial | calibrated | upper |", "|---|---:|---:|---:|---:|"]
     for i, path in enumerate(result.paths):
         prows.append(f"| {path} | {result.lower[i]:.6g} | {result.initial[i]:.6g} | {result.final[i]:.8g} "
                      f"| {result.upper[i]:.6g} |")
-    rundir.write_text("calibration.md", "\n".join(
+    rundir.write_text("report.md", "\n".join(
         ["# Calibration", "", f"IPOPT status: {result.status}, {result.iterations} iterations, "
-         f"{result.wall_time_s:.1f} s.", "", *rows, "", *prows, ""]))
+         f"{result.wall_time_s:.1f} s.", "", *rows, "", *prows, "",
+         *(["![convergence](convergence.png)", ""] if (rundir.path / "convergence.png").exists() else [])]))
     summary = {
         "status": result.status, "success": result.success, "iterations": result.iterations,
         "wall_time_s": result.wall_time_s, "objective_initial": result.objective_initial,
