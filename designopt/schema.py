@@ -581,6 +581,14 @@ def replace_path(obj, path: str, value, *, file: str = "<key path>"):
     return rebuild(obj, 0, "")
 
 
+def with_values(obj, paths, values):
+    """A copy of `obj` with each of `paths` set to the number in `values` (a design, a fit, a
+    Pareto point, an iterate: a config at a point of its parameter space)."""
+    for path, value in zip(paths, values):
+        obj = replace_path(obj, path, float(value))
+    return obj
+
+
 def apply_overrides(data: dict, overrides: list[str], *, file: str = "--set") -> dict:
     """A copy of `data` with each `key.path=value` override applied in order.
 

@@ -12,7 +12,7 @@ import pytest
 import yaml
 
 from designopt.schema import (MISSING, ConfigError, apply_overrides, bind, describe, get_path, load_yaml, param,
-                              replace_path, section_field, to_plain)
+                              replace_path, section_field, to_plain, with_values)
 
 
 @dataclass(frozen=True)
@@ -390,6 +390,14 @@ def test_replace_path_returns_a_new_object():
     assert changed.weapon.propellant is config.weapon.propellant  # untouched branches are shared
     assert replace_path(config, "weights.mass", 0.1).weights == {"recoil": 0.3, "mass": 0.1}
     assert config.weights["mass"] == 0.7
+
+
+def test_with_values_sets_each_path_to_its_number():
+    import numpy as np
+    config = full_config()
+    changed = with_values(config, ["weapon.parts[0].mass_kg", "weights.mass"], np.array([9.0, 0.1]))
+    assert changed.weapon.parts[0].mass_kg == 9.0 and type(changed.weights["mass"]) is float
+    assert changed.weights == {"recoil": 0.3, "mass": 0.1} and config.weapon.parts[0].mass_kg == 2.5
 
 
 @pytest.mark.parametrize(

@@ -19,7 +19,7 @@ from designopt.io.rundir import RunDir, RunDirError
 from designopt.problems.optimize import DesignProblem
 from designopt.problems.pareto import Progress, Study, analyse, default_workers, make_executor, run_study, seed_problem
 from designopt.problems.terms import TERM_UNITS, term_value
-from designopt.schema import ConfigError, get_path, replace_path, to_plain
+from designopt.schema import ConfigError, get_path, to_plain, with_values
 from designopt.simulation.robot_run import simulate
 from designopt.units import engineering
 from designopt.version import __version__
@@ -73,8 +73,7 @@ def _record_problem(rec, index: int, n_design: int | None) -> str | None:
 
 def point_config(cfg: Config, paths, theta) -> Config:
     """The study's config with a point's design."""
-    for path, value in zip(paths, theta):
-        cfg = replace_path(cfg, path, float(value))
+    cfg = with_values(cfg, paths, theta)
     return cfg
 
 

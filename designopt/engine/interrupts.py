@@ -41,7 +41,7 @@ import casadi as ca
 import numpy as np
 
 from designopt.engine.workers import watch_parent
-from designopt.schema import replace_path, to_plain
+from designopt.schema import to_plain, with_values
 from designopt.version import __version__
 
 #: the signals that stop a run
@@ -327,8 +327,7 @@ def save_calibration_iterate(cfg, plain: dict, rundir, err: RunInterrupted) -> R
     from: the calibrated parameters at it, the calibration section as given."""
     paths = [fp.path for fp in cfg.calibration.parameters]
     resumed = cfg
-    for path, value in zip(paths, err.last_iterate):
-        resumed = replace_path(resumed, path, float(value))
+    resumed = with_values(resumed, paths, err.last_iterate)
     resumed_plain = dict(to_plain(resumed), calibration=plain.get("calibration"))
     return save_last_iterate(err, rundir, resumed_plain, "calibrate",
                              f"IPOPT stopped after {err.iterations} iteration{'s' if err.iterations != 1 else ''}; "

@@ -15,7 +15,7 @@ import numpy as np
 from designopt.config import Config
 from designopt.problems.least_squares import check_free_parameters, gauss_newton_statistics, solve_least_squares
 from designopt.problems.traces import check_trace_calibration
-from designopt.schema import ConfigError, replace_path
+from designopt.schema import ConfigError, with_values
 from designopt.simulation.weapon_run import ROUND_METRICS, WeaponModel
 
 METRIC_NAMES = tuple(name for name, _, _ in ROUND_METRICS)
@@ -41,9 +41,7 @@ class CalibrationResult:
     history: list = field(default_factory=list)   # a progress row per IPOPT iteration
 
     def calibrated_config(self, cfg: Config) -> Config:
-        for path, value in zip(self.paths, self.final):
-            cfg = replace_path(cfg, path, float(value))
-        return cfg
+        return with_values(cfg, self.paths, self.final)
 
 
 def check_calibration(cfg: Config, file: str = "config") -> None:

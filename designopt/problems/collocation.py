@@ -117,7 +117,7 @@ from designopt.config import Config
 from designopt.engine import interrupts
 from designopt.model import coupled, dispersion
 from designopt.problems.terms import SIMULATED_TERM
-from designopt.schema import replace_path
+from designopt.schema import with_values
 from designopt.simulation.robot_run import build_robot_model, simulate
 from designopt.symbolic import symbolic_config
 
@@ -251,9 +251,7 @@ class Reference:
 
 
 def design_config(cfg: Config, paths, theta) -> Config:
-    for path, value in zip(paths, theta):
-        cfg = replace_path(cfg, path, float(value))
-    return cfg
+    return with_values(cfg, paths, theta)
 
 
 def mesh(run, cfg: Config) -> np.ndarray:

@@ -61,7 +61,7 @@ from designopt.problems.design import COMPRESSIONS, TRACKED, WHEEL_LOADS, Design
 from designopt.problems.design_config import check_design, design_start
 from designopt.problems.terms import (PEAK_TERMS, TERM_KEY, impact_points, reference_norm, simulate_reference,
                                       summarize, term_value)
-from designopt.schema import replace_path
+from designopt.schema import with_values
 
 #: the scale of the droop-stop constraints' rows (m): about the units' static compression
 _DROOP_SCALE_M = 1e-3
@@ -420,8 +420,6 @@ class DesignResult:
 
     def config(self, cfg: Config, theta=None) -> Config:
         theta = self.final if theta is None else theta
-        for path, value in zip(self.paths, theta):
-            cfg = replace_path(cfg, path, float(value))
-        return cfg
+        return with_values(cfg, self.paths, theta)
 
 

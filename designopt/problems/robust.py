@@ -32,7 +32,7 @@ from designopt.config import Config
 from designopt.problems.design_config import check_case_config, check_design, scenario_config, without_scenarios
 from designopt.problems.optimize import DesignProblem
 from designopt.problems.terms import SIMULATED_TERM, simulated_objective, simulated_violations, term_value
-from designopt.schema import replace_path
+from designopt.schema import with_values
 from designopt.simulation.robot_run import simulate
 
 #: a scenario whose objective is within this (relative) of the worst one sets the worst case
@@ -159,9 +159,7 @@ def compare_designs(cfg: Config, designs: dict, norms: dict, runs: Optional[dict
         base = scenario_config(cfg, i)
         table[sc.name] = {}
         for label, theta in designs.items():
-            case = base
-            for path, value in zip(paths, theta):
-                case = replace_path(case, path, float(value))
+            case = with_values(base, paths, theta)
             run = simulate(case)
             if runs is not None:
                 runs.setdefault(sc.name, {})[label] = run

@@ -43,7 +43,7 @@ from designopt.engine.hybrid import HybridFunction
 from designopt.model import coupled
 from designopt.problems.design import DesignModel
 from designopt.problems.least_squares import check_free_parameters, gauss_newton_statistics, solve_least_squares
-from designopt.schema import ConfigError, replace_path
+from designopt.schema import ConfigError, with_values
 from designopt.simulation.robot_run import build_coupled, build_robot_model, require_standing
 
 #: time units -> factor to s
@@ -303,9 +303,7 @@ class TraceFitResult:
         return [float(np.sqrt(np.mean(d[m.column == c] ** 2))) for c in range(len(m.columns))]
 
     def calibrated_config(self, cfg: Config) -> Config:
-        for path, value in zip(self.paths, self.final):
-            cfg = replace_path(cfg, path, float(value))
-        return cfg
+        return with_values(cfg, self.paths, self.final)
 
 
 def _noisy_objective_options(tol: float) -> dict:
