@@ -56,13 +56,13 @@ def test_quiet_silences_notices_in_the_command_and_leaves_the_environment_as_it_
     from pathlib import Path
 
     from designopt.cli import main
-    from designopt.engine import hybrid
+    from designopt.engine import codegen
     monkeypatch.delenv("DESIGNOPT_QUIET", raising=False)
     monkeypatch.setenv("DESIGNOPT_QUIET", "1")
-    hybrid._note_once("designopt: a notice that -q silences")
+    codegen._note_once("designopt: a notice that -q silences")
     assert "silences" not in capsys.readouterr().err
     monkeypatch.delenv("DESIGNOPT_QUIET")
-    hybrid._note_once("designopt: a notice without -q")
+    codegen._note_once("designopt: a notice without -q")
     assert "without -q" in capsys.readouterr().err
     config = Path(__file__).resolve().parents[1] / "configs" / "paper_single_15deg.yaml"
     assert main(["check", str(config), "-q"]) == 0

@@ -1,0 +1,222 @@
+"""Compiled right-hand sides: each phase's integrator DAE (with its derivatives) generated as C,
+built once per model structure (a content hash names the library in $DESIGNOPT_CACHE or
+~/.cache/designopt), loaded with casadi.external; whether a command compiles (``compiles``)."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import Optional
+
+import casadi as ca
+import numpy as np
+
+#: C compiler and flags for ``compile=True`` (overridden by $DESIGNOPT_CC and by $DESIGNOPT_OPT, e.g.
+#: -O0 for a quick build of code that runs slower). -O1: the coupled model's three libraries
+#: (value-independent, 2.9 MB of C each) built in 144 s and simulated the paper burst in 2.2 s
+#: warm; -O2 232 s and 2.25 s; -O0 40 s and 3.4 s (README, Performance; 2-core machine, load 5-7)
+_CC = "gcc"
+_CFLAGS = ("-O1", "-fPIC", "-shared")
+#: what ``_dae_source`` generates (part of the cache key: change it when the generated code changes)
+_RECIPE = "dae + blockwise jac + fwd1, v2 (constant trailing parameters)"
+#: seconds one library of the coupled model takes to build on an idle 2-core machine (the estimate the
+#: first build announces): the flagship's two took 31 s and 26 s at -O1 idle; one took 147 s at load 8
+_BUILD_ESTIMATE_S = 30
+
+
+def compiles(mode, many: bool):
+    """How integration.compile ``mode`` (True, False or "auto") compiles: True (build what is not
+    cached), False (interpreted) or "cached" (the cached libraries, else interpreted). auto:
+    $DESIGNOPT_COMPILE ("1" True, "0" False) if set (the CLI sets 1 for the commands that
+    integrate one model many times), else True where the caller integrates this model many times
+    (``many``: a design model), "cached" for a single run (a library costs minutes to build once)."""
+    if mode == "auto":
+        env = os.environ.get("DESIGNOPT_COMPILE", "").strip()
+        if env in ("0", "1"):
+            return env == "1"
+        return True if many else "cached"
+    return bool(mode)
+
+
+_NOTED: set = set()
+
+
+def _quiet() -> bool:
+    """``designopt -q``: notices off (warnings stay); inherited by worker processes."""
+    return os.environ.get("DESIGNOPT_QUIET") == "1"
+
+
+def _note_once(line: str) -> None:
+    """``line`` on stderr, once per process (not with -q)."""
+    if line not in _NOTED and not _quiet():
+        _NOTED.add(line)
+        print(line, file=sys.stderr)
+
+
+def _cflags() -> tuple:
+    opt = os.environ.get("DESIGNOPT_OPT")
+    return _CFLAGS if not opt else (opt,) + _CFLAGS[1:]
+
+
+def _blockwise_jacobian(g: ca.Function, ins, outs, n_diff: Optional[int] = None) -> ca.Function:
+    """``g.jacobian()`` (same name, scheme and sparsity) with each block ``jacobian(out_i, in_j)``.
+
+    The integrator's Newton matrix of an interpreted DAE is ``jacobian(ode, x)``; built the same
+    way here, the compiled one agrees with it to the last bit, so compiled and interpreted runs take
+    the same steps (``g.jacobian()`` of all inputs at once differs by round-off, which changes the
+    step sequence, and event times and sensitivities then differ at tolerance level).
+    ``n_diff``: only the first n_diff parameters (input 3) are differentiated; the blocks of the
+    others are structurally zero, because they are constants wherever the library is used (the
+    model's values, ``HybridSystem``'s ``values``): d/dc of 140 values in every Newton matrix made
+    the compiled simulation slower than the interpreted one (measured, issue 12).
+    """
+    J = g.jacobian()
+    extra = [ca.SX.sym(J.name_in(g.n_in() + k), J.sparsity_in(g.n_in() + k)) for k in range(g.n_out())]
+    blocks = []
+    for o in outs:
+        for j, i in enumerate(ins):
+            if j == 3 and n_diff is not None:
+                b = ca.horzcat(ca.jacobian(o, i[:n_diff]), ca.SX(o.numel(), i.numel() - n_diff))
+            else:
+                b = ca.jacobian(o, i)
+            blocks.append(b)
+    for k, b in enumerate(blocks):
+        if n_diff is None and b.sparsity() != J.sparsity_out(k):
+            raise RuntimeError(f"Jacobian block {J.name_out(k)} of {g.name()} has an unexpected sparsity")
+    return ca.Function(J.name(), list(ins) + extra, blocks, J.name_in(), J.name_out())
+
+
+def _forward_derivative(g: ca.Function, ins, outs, n_diff: Optional[int] = None) -> ca.Function:
+    """``g.forward(1)`` (same name and scheme); with ``n_diff``, the seeds of the parameters after
+    the first n_diff are ignored (constants, as in ``_blockwise_jacobian``)."""
+    F = g.forward(1)
+    if n_diff is None:
+        return F
+    args = F.sx_in()
+    arg_in, seeds = args[:g.n_in()], args[g.n_in() + g.n_out():]
+    var = ca.vertcat(*[a if j != 3 else a[:n_diff] for j, a in enumerate(arg_in)])
+    seed = ca.vertcat(*[ca.vec(s) if j != 3 else s[:n_diff] for j, s in enumerate(seeds)])
+    fwd = [ca.jtimes(o, var, seed) if o.numel() else ca.SX(o.sparsity()) for o in g.call(arg_in)]
+    return ca.Function(F.name(), args, fwd, F.name_in(), F.name_out())
+
+
+def _with_constants(F: ca.Function, constants: np.ndarray) -> ca.Function:
+    """Integrator ``F`` of a value-independent DAE with its trailing parameters fixed to
+    ``constants`` (the model's values and the state scale): inputs x0 and p, output xf."""
+    x0 = ca.MX.sym("x0", F.sparsity_in("x0"))
+    p = ca.MX.sym("p", F.size1_in("p") - constants.size)
+    return ca.Function(F.name(), [x0, p], [F(x0=x0, p=ca.vertcat(p, ca.DM(constants)))["xf"]], ["x0", "p"], ["xf"])
+
+
+def _dae_function(fname: str, dae: dict) -> ca.Function:
+    """An integrator DAE as a Function with the full dyn_in/dyn_out scheme (what ``ca.integrator`` takes)."""
+    none = ca.SX(0, 1)
+    ins = [ca.SX.sym("t"), dae["x"], ca.SX.sym("z", 0, 1), dae["p"], ca.SX.sym("u", 0, 1)]
+    return ca.Function(fname, ins, [dae["ode"], none, none, none], ca.dyn_in(), ca.dyn_out())
+
+
+def _dae_source(fd: ca.Function, n_diff: Optional[int] = None) -> str:
+    """C source of a DAE Function with the derivatives its integrators use (``_RECIPE``).
+
+    CasADi looks an external's derivatives up in its library by name, so they go into the same
+    file: the Jacobian (the integrator's Newton matrix, and the transposed products of adjoint
+    sensitivities, see ``_load_dae``) and the first forward derivative (forward sensitivities).
+    That is all first-order sensitivities need (cvodes runs without second-order correction).
+    Sensitivities of sensitivities (a Hessian through an integrator, or idas's forward
+    sensitivities, which use its second-order correction) would need the derivatives of these too
+    and fail with "Derivatives cannot be calculated for fwd1_dae_...": nothing here takes them,
+    and the model's second derivatives are NaN in places (the interpreted ones fail as well).
+    ``n_diff``: derivatives by the first n_diff parameters only (``_blockwise_jacobian``).
+    """
+    ins = fd.sx_in()
+    outs = fd.call(ins)
+    cg = ca.CodeGenerator(f"{fd.name()}.c")
+    for g in (fd, _blockwise_jacobian(fd, ins, outs, n_diff), _forward_derivative(fd, ins, outs, n_diff)):
+        cg.add(g)
+    return cg.dump()
+
+
+def _build_library(exe: str, source: str, lib: Path) -> Optional[str]:
+    """Compile ``source`` to the shared library ``lib`` atomically; None, or why it failed."""
+    try:
+        with tempfile.TemporaryDirectory(prefix="designopt-cg-") as work:
+            c_file = Path(work) / f"{lib.stem}.c"
+            c_file.write_text(source)
+            handle, tmp = tempfile.mkstemp(prefix=f".{lib.name}.", suffix=".tmp", dir=lib.parent)
+            os.close(handle)
+            try:
+                run = subprocess.run([exe, *_cflags(), str(c_file), "-o", tmp, "-lm"], capture_output=True, text=True)
+                if run.returncode != 0:
+                    return f"{Path(exe).name} failed: " + (run.stderr.strip().splitlines() or
+                                                          [f"exit status {run.returncode}"])[-1]
+                os.replace(tmp, lib)
+            finally:
+                if os.path.exists(tmp):
+                    os.unlink(tmp)
+    except (OSError, subprocess.SubprocessError) as err:
+        return _last_line(err)
+    return None
+
+
+def _build_locked(exe: str, fd: ca.Function, lib: Path, n_diff: Optional[int] = None) -> Optional[str]:
+    """Generate and compile ``fd``'s library unless another process has, under a lock file beside
+    it (so concurrent runs build each library once); None, or why it failed."""
+    try:
+        import fcntl
+    except ImportError:   # not POSIX: concurrent builds race harmlessly (atomic replace)
+        fcntl = None
+    lock_file = lib.with_suffix(".lock")
+    try:
+        with open(lock_file, "a") as lock:
+            if fcntl is not None:
+                fcntl.flock(lock, fcntl.LOCK_EX)
+            try:
+                if lib.exists() and _load_dae(fd.name(), lib) is not None:
+                    return None
+                return _build_library(exe, _dae_source(fd, n_diff), lib)
+            finally:
+                # a waiter holding the old file then finds the library (or builds it again)
+                lock_file.unlink(missing_ok=True)
+    except (OSError, RuntimeError) as err:
+        return _last_line(err)
+
+
+def _last_line(err: BaseException) -> str:
+    text = str(err).strip()
+    return text.splitlines()[-1] if text else type(err).__name__
+
+
+def _load_dae(fname: str, lib) -> Optional[ca.Function]:
+    """The compiled DAE ``fname`` of library ``lib`` (None if it cannot be loaded), wrapped so that
+    CasADi differentiates it with the same arithmetic as the interpreted SX DAE, and compiled and
+    interpreted runs take the very same integrator steps.
+
+    The integrator's Newton matrix is the MX Jacobian of this wrapper: ``ad_weight`` 1 makes it
+    reverse sweeps, which (the external's reverse mode disabled) are answered from the generated
+    blockwise ``jac_`` function, bit-identical to the interpreted ``jacobian(ode, x)``; forward
+    directions (forward sensitivities) go through the generated ``fwd1_`` (``jac_penalty`` -1:
+    never through the Jacobian), bit-identical to the interpreted forward mode. Adjoint
+    sensitivities use the transposed Jacobian. (By default CasADi would build the Newton matrix
+    from reverse directions, which differ from ``jacobian(ode, x)`` by round-off; the step
+    sequence then differs and so do the results, at tolerance level.)
+    """
+    try:
+        fe = ca.external(fname, str(lib), {"enable_reverse": False, "jac_penalty": -1})
+    except RuntimeError:
+        return None
+    args = fe.mx_in()
+    return ca.Function(f"{fname}_compiled", args, fe.call(args), fe.name_in(), fe.name_out(), {"ad_weight": 1})
+
+
+class _Lazy(dict):
+    """phase name -> an integrator, created by ``make(name)`` on first use."""
+
+    def __init__(self, make):
+        super().__init__()
+        self._make = make
+
+    def __missing__(self, key):
+        value = self[key] = self._make(key)
+        return value

@@ -1,0 +1,202 @@
+"""The CasADi integrators of a HybridSystem's phases: the time-scaled DAE of each phase, compiled
+(designopt.engine.codegen) or interpreted, built on first use."""
+from __future__ import annotations
+
+import hashlib
+import io
+import math
+import os
+import platform
+import shutil
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Optional
+
+import casadi as ca
+import numpy as np
+
+from designopt.engine.codegen import (_BUILD_ESTIMATE_S, _CC, _RECIPE, _build_locked, _cflags, _dae_function,
+                                      _last_line, _load_dae, _note_once, _quiet, _with_constants)
+from designopt.engine.records import _CHUNKS, Phase
+
+
+class PhaseIntegrators:
+    """HybridSystem's integrator construction (a mixin: the state lives on the HybridSystem)."""
+
+    def _compile(self, ph: Phase) -> None:
+        p, dae = self._scaled_dae(ph)
+        constants = None   # appended to every call's p: the values of a value-independent library
+        if self.compile and self.method != "collocation":
+            if self._compiled is None:   # first phase: build every phase's library at once
+                self._compiled = self._compile_daes()
+            if self._compiled.get(ph.name) is not None:
+                dae = self._compiled[ph.name]
+                if self.values is not None:
+                    constants = np.concatenate([self.values, ph.values_tail, self.x_scale])
+        elif self.values is not None and self.method != "collocation":
+            # interpreted, from the same value-independent DAE a library is generated from (the
+            # reference compiled runs are compared with bit for bit)
+            dae = self._scaled_dae(ph, values=True)[1]
+            constants = np.concatenate([self.values, ph.values_tail, self.x_scale])
+        grid = list(np.linspace(0, 1, ph.samples + 1)[1:])
+        chunk = ph.max_duration_s / _CHUNKS
+        if self.method == "collocation":
+            # Radau IIA collocation (order 5) on a fixed mesh: elements no longer than max_step_s
+            # (over the phase's maximum duration, so shorter segments get finer elements); the
+            # mesh is finest in the short in-bore phases, i.e. refined around each shot
+            def make(name, out_grid, elements, strict=True):
+                return ca.integrator(name, "collocation", dae, 0.0, out_grid, {
+                    "number_of_finite_elements": max(1, int(elements)), "interpolation_order": 3,
+                    "collocation_scheme": "radau", "rootfinder": "newton",
+                    "rootfinder_options": {"abstol": 1e-10, "max_iter": 30, "error_on_fail": strict}})
+            n_end = math.ceil(ph.max_duration_s / ph.max_step_s)
+            n_search = math.ceil(chunk / ph.samples / ph.max_step_s)
+            self._factory[ph.name] = {
+                "end": lambda: make(f"{ph.name}_end", [1.0], n_end),
+                "piece": lambda span: make(f"{ph.name}_piece", [1.0], math.ceil(span / ph.max_step_s)),
+                # the search may cross a split (a kink) inside an element, where Newton can fail: its
+                # samples past the first crossing are discarded and the crossing itself is refined by
+                # the strict short integrator, whose last element then ends on the kink
+                "search": lambda: make(f"{ph.name}_search", grid, n_search, strict=False),
+                # refinements: a finer mesh is tried where Newton fails on the coarse one (contact onsets)
+                "short": lambda: [make(f"{ph.name}_short{i}", [1.0], max(n_search, 2) * 4 ** i) for i in range(3)],
+            }
+        else:
+            opts = {"reltol": self.rtol, "abstol": self.atol, "max_num_steps": 100_000,
+                    "max_step_size": ph.max_step_s / ph.max_duration_s}
+            if self.method == "cvodes":
+                opts["second_order_correction"] = False
+                opts["fsens_err_con"] = True
+            # the search integrates chunks of max_duration / _CHUNKS: its step bound in tau is larger
+            search_opts = dict(opts, max_step_size=ph.max_step_s / chunk)
+
+            def make(kind, out_grid, options):
+                F = ca.integrator(f"{ph.name}_{kind}", self.method, dae, 0.0, out_grid, options)
+                return F if constants is None else _with_constants(F, constants)
+            self._factory[ph.name] = {
+                "end": lambda: make("end", [1.0], opts),
+                # a graph piece of about ``span`` seconds: its step bound in tau sized for that span
+                "piece": lambda span: make("piece", [1.0], dict(opts, max_step_size=ph.max_step_s / span)),
+                # ``count`` consecutive graph pieces of one length, about ``span`` seconds each, in one
+                # call: the state at the end of each (``_advance_run``)
+                "run": lambda span, count: make(f"run{count}", [float(i) for i in range(1, count + 1)],
+                                                dict(opts, max_step_size=ph.max_step_s / span)),
+                "search": lambda: make("search", grid, search_opts),
+                # output refinement (``output_rows``): a stretch of a few samples, on the search's grid,
+                # its steps bounded by a sixteenth of the stretch only
+                "dense": lambda: make("dense", grid, dict(opts, max_step_size=1 / 16)),
+                "short": lambda: [make("short", [1.0], {k: v for k, v in opts.items() if k != "max_step_size"})],
+            }
+        self._chunk[ph.name] = chunk
+        xp = ca.SX.sym("x", self.n_x)
+        for i, guard in [(-1, ph.guard)] + list(enumerate(ph.splits)):
+            g = guard(xp, p)
+            self._rate[(ph.name, i)] = ca.Function(f"{ph.name}_grate{i + 1}", [xp, p],
+                                                   [g, ca.jtimes(g, xp, ph.rhs(xp, p)), ph.rhs(xp, p)])
+        for pk in self.peaks:
+            if ph.name in pk.phases:
+                e = pk.expr(xp, p)
+                de = ca.jtimes(e, xp, ph.rhs(xp, p))
+                self._peak_rate[(pk.name, ph.name)] = ca.Function(
+                    f"{pk.name}_{ph.name}_rate", [xp, p], [e, de, ca.jtimes(de, xp, ph.rhs(xp, p))])
+
+    def _scaled_dae(self, ph: Phase, values: bool = False):
+        """(p, the integrator DAE of ``ph``): scaled state, time-scaled, duration as the parameter
+        after p. ``values``: from ``rhs_values``, with the model's values c and the state scale
+        as the parameters after the duration (a DAE that holds no number of the config)."""
+        xs = ca.SX.sym("xs", self.n_x)        # scaled state
+        p = ca.SX.sym("p", self.n_p)
+        dur = ca.SX.sym("duration")
+        if values:
+            c = ca.SX.sym("c", self.values.size + len(ph.values_tail))
+            scale = ca.SX.sym("x_scale", self.n_x)
+            f = ph.rhs_values(xs * scale, p, c)
+            return p, {"x": xs, "p": ca.vertcat(p, dur, c, scale), "ode": dur * f / scale}
+        scale = ca.DM(self.x_scale)
+        f = ph.rhs(xs * scale, p)
+        return p, {"x": xs, "p": ca.vertcat(p, dur), "ode": dur * f / scale}
+
+    def _compile_daes(self) -> dict[str, Optional[ca.Function]]:
+        """Every phase's integrator DAE compiled to C (``_CFLAGS``) and loaded by ``casadi.external``.
+
+        A library is named by a hash of what its C source is generated from (the serialized DAE,
+        the code-generation recipe ``_RECIPE``, casadi version, machine, compiler and flags), so
+        phases with the same right-hand side (the carrier's return, the lock time and the
+        settling all move the robot with the carrier in battery or returning) share one, and a
+        warm cache costs neither differentiation nor code generation. Libraries live in
+        $DESIGNOPT_CACHE (default ~/.cache/designopt). Missing ones are generated and compiled in
+        parallel, each under a temporary name then moved into place (atomic), and each under a
+        lock file, so that concurrent processes (Pareto workers, test workers) build it once. A
+        phase whose library cannot be built (no compiler, compiler error) stays interpreted
+        (None); one line on stderr says so.
+        """
+        cc = os.environ.get("DESIGNOPT_CC", _CC)
+        cache = Path(os.environ.get("DESIGNOPT_CACHE") or Path.home() / ".cache" / "designopt")
+        out: dict[str, Optional[ca.Function]] = {}
+        todo: dict[str, tuple] = {}   # fname -> (DAE Function, library, phases)
+        # with values, the derivatives by p and the duration only: c and the scale are constants
+        n_diff = self.n_p + 1 if self.values is not None else None
+        # one hash per DAE: phases with one rhs_values share theirs, the others have their own
+        named: dict = {}   # rhs_values id or phase name -> (fname, DAE, loaded library or None)
+        for ph in self.phases.values():
+            which = id(ph.rhs_values) if self.values is not None else ph.name
+            shared = named.get(which)
+            if shared is None:
+                dae = self._scaled_dae(ph, values=self.values is not None)[1]
+                key = hashlib.sha256("\0".join([_RECIPE, ca.__version__, platform.machine(), cc, *_cflags(),
+                                                 str(n_diff), _dae_function("dae", dae).serialize()]).encode())
+                fname = f"dae_{key.hexdigest()[:20]}"   # a C identifier
+                lib = cache / f"{fname}.so"
+                shared = named[which] = (fname, dae, _load_dae(fname, lib) if lib.exists() else None)
+            fname, dae, out[ph.name] = shared
+            if out[ph.name] is None:   # missing, or unreadable (e.g. truncated by a crash)
+                entry = todo.setdefault(fname, (_dae_function(fname, dae), cache / f"{fname}.so", [], n_diff))
+                entry[2].append(ph.name)
+        if not todo:
+            return out
+        if not self._build:   # a single run: interpreted rather than minutes of gcc first
+            _note_once("designopt: interpreted: this model's C library is not built yet (integration.compile "
+                       "auto builds it in optimize, pareto, sensitivity and calibrate; true builds it here, "
+                       "about 30 s once on an idle machine, then every run of this model is 2-4x faster)")
+            return out
+        failures = []
+        exe = shutil.which(cc)
+        if exe is None:
+            failures.append(f"compiler {cc!r} not found")
+        else:
+            try:
+                cache.mkdir(parents=True, exist_ok=True)
+            except OSError as err:
+                failures.append(_last_line(err))
+            else:
+                workers = max(1, min(len(todo), os.cpu_count() or 1))
+                started = time.perf_counter()
+                # one line: what is built and for how long, completed by the time it took
+                print(f"designopt: compiling {len(todo)} right-hand side librar{'y' if len(todo) == 1 else 'ies'} "
+                      f"of this model to C ({Path(exe).name} {_cflags()[0]}, {workers} at a time, roughly "
+                      f"{_BUILD_ESTIMATE_S * math.ceil(len(todo) / workers):.0f} s on an idle 2-core machine, several times "
+                      f"that when it is busy; once "
+                      f"{'for its structure, whatever its values' if self.values is not None else 'for its values'}: "
+                      f"cached in {cache}) ...", end="", file=sys.stderr if not _quiet() else io.StringIO(),
+                      flush=True)
+                with ThreadPoolExecutor(max_workers=workers) as pool:
+                    jobs = {fname: pool.submit(_build_locked, exe, fd, lib, n_d)
+                            for fname, (fd, lib, _, n_d) in todo.items()}
+                for fname, (_, lib, names, _) in todo.items():
+                    error = jobs[fname].result()
+                    loaded = _load_dae(fname, lib) if error is None else None
+                    if error is None and loaded is None:
+                        error = f"cannot load {lib}"
+                    if error is not None:
+                        failures.append(error)
+                    for name in names:
+                        out[name] = loaded
+                print(f" {'failed' if failures else 'done'} in {time.perf_counter() - started:.0f} s",
+                      file=sys.stderr if not _quiet() else io.StringIO(), flush=True)
+        if failures:
+            n = sum(v is None for v in out.values())
+            print(f"designopt: warning: {n} of {len(out)} phase(s) not compiled, using the interpreted "
+                  f"right-hand side ({failures[0]})", file=sys.stderr)
+        return out
