@@ -21,8 +21,8 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from designopt import config as _config
 from designopt.config import Config
+from designopt.config import load_config as _load_config
 from designopt.problems import sensitivity as sens
 from designopt.problems.calibration import CalibrationResult
 from designopt.problems.calibration import calibrate as _calibrate
@@ -41,7 +41,7 @@ __all__ = ["load_config", "simulate", "optimize", "pareto", "sensitivity", "cali
 
 def load_config(path, overrides: Sequence[str] = ()) -> Config:
     """Read, merge (``extends:``), override (``"key.path=value"``, as ``--set``) and validate a config."""
-    return _config.load_config(path, list(overrides))[0]
+    return _load_config(path, list(overrides))[0]
 
 
 @dataclass

@@ -44,6 +44,8 @@ def imports(path: Path):
     tree = ast.parse(path.read_text(encoding="utf-8"))
     top = {id(node) for node in tree.body}
     for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.module == "designopt":
+            yield "designopt", node.lineno, id(node) in top   # the package itself runs: the library API
         if isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] == "designopt":
             for alias in node.names:   # `from designopt.io import plots` imports the module designopt.io.plots
                 sub = f"{node.module}.{alias.name}"
