@@ -348,7 +348,7 @@ def test_natural_frequencies_and_their_exact_derivatives(design):
     """The natural-frequency constraint: the frequencies equal `check`'s linearization with the
     carrier held, and their eigenvalue derivatives (through the rest state's rootfinder) match
     central differences."""
-    from designopt.model import robot as robot_model
+    from designopt.model import robot_rest
     cfg, dm = design
     nf = dm.natural_frequency_function()
     theta = dm.theta
@@ -356,7 +356,7 @@ def test_natural_frequencies_and_their_exact_derivatives(design):
     # the same eigenproblem by robot.linear_modes on the numeric model, bolt held at rest
     rm = dm.model.robot
     nominal = simulate(cfg).model
-    modes = robot_model.linear_modes(nominal.robot, nominal.q_rest)
+    modes = robot_rest.linear_modes(nominal.robot, nominal.q_rest)
     # linear_modes keeps the carrier; its robot-like modes must be among ours (the carrier's own
     # mode on the return spring is what holding it removes)
     for label in ("z", "pitch", "roll"):

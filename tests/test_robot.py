@@ -15,8 +15,8 @@ import pytest
 from scipy.optimize import brentq
 
 from designopt.model import supports as sup
-from designopt.model.robot import (PAPER_COORDINATES, Dofs, GroundParams, RobotParams, build_robot, coordinates,
-                                   describe_rest, linear_modes, static_equilibrium)
+from designopt.model.robot import PAPER_COORDINATES, Dofs, GroundParams, RobotParams, build_robot, coordinates
+from designopt.model.robot_rest import describe_rest, linear_modes, static_equilibrium
 from designopt.schema import ConfigError, bind, load_yaml
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "robot_paper.yaml"

@@ -23,9 +23,8 @@ from designopt.cli.weapon_cmd import run_calibrate_command, run_weapon_command
 from designopt.config import Config, load_config
 from designopt.engine import interrupts
 from designopt.engine.hybrid import SimulationError
-from designopt.errors import CommandFailed
+from designopt.errors import CannotStand, CommandFailed
 from designopt.io.rundir import RunDir, RunDirError, prepare_run_dir
-from designopt.model.robot import CannotStand
 from designopt.problems.calibration import check_calibration
 from designopt.problems.design_config import check_design
 from designopt.problems.pareto import check_pareto

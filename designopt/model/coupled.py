@@ -38,6 +38,7 @@ import numpy as np
 from designopt.engine.hybrid import HybridSystem, Peak, Phase
 from designopt.model import mechanism as mech_model
 from designopt.model import robot as robot_model
+from designopt.model import robot_rest
 from designopt.model import weapon as wm
 from designopt.model.rigid_mount import BORE_PHASES, MAX_DURATION, MAX_STEP, SAMPLES
 
@@ -94,7 +95,7 @@ LINEARIZED_MECHANISM = ("return spring", "front-stop contact (stiffness and its 
 def rest_state(rm: robot_model.RobotModel, mech) -> dict:
     """The robot's static equilibrium with the weapon ready (robot.static_equilibrium; raises
     robot.CannotStand when there is none): the initial state of every transient."""
-    return robot_model.static_equilibrium(rm, Q_extra=static_carrier_load(rm, mech))
+    return robot_rest.static_equilibrium(rm, Q_extra=static_carrier_load(rm, mech))
 
 
 def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duration_s: float,

@@ -11,8 +11,10 @@ import numpy as np
 
 from designopt.config import Config
 from designopt.engine.hybrid import OutputRows, Trajectory, compiles
+from designopt.errors import CannotStand
 from designopt.model import coupled, dispersion
 from designopt.model import robot as robot_model
+from designopt.model import robot_rest
 from designopt.schema import ConfigError
 from designopt.simulation.parameters import TIED, model_parameters
 from designopt.symbolic import symbolic_config
@@ -40,7 +42,7 @@ def require_standing(cfg: Config, file: str) -> None:
     require_robot(cfg, file)
     try:
         coupled.rest_state(build_robot_model(cfg), cfg.weapon.mechanism)
-    except robot_model.CannotStand as err:
+    except CannotStand as err:
         why = str(err) if str(err).startswith("the robot cannot stand") else f"the robot cannot stand: {err}"
         raise ConfigError(file, "robot", None, reason=why) from None
 
@@ -296,7 +298,7 @@ def check_report(cfg: Config) -> dict:
     rest = coupled.rest_state(rm, cfg.weapon.mechanism)
     # the mechanism with its velocity terms: the front stop's damping and friction act on the bolt mode
     mech = cfg.weapon.mechanism   # and the driven parts' mass on the carrier, as the transient has it
-    modes = robot_model.linear_modes(rm, rest["q_rest"], Q_extra=coupled.carrier_load(rm, mech),
+    modes = robot_rest.linear_modes(rm, rest["q_rest"], Q_extra=coupled.carrier_load(rm, mech),
                                      T_extra=coupled.driven_parts_energy(rm, mech))
     robot_modes = [i for i, lab in enumerate(modes.labels) if lab in ("x", "y", "z", "roll", "pitch", "yaw")]
     freqs = [float(modes.frequencies_hz[i]) for i in robot_modes]
@@ -317,8 +319,8 @@ def check_report(cfg: Config) -> dict:
                                                        for i in robot_modes if modes.labels[i] in ("z", "pitch")),
             "every_wheel_loaded_at_rest": min(rest["wheel_loads"].values()) > 0,
         },
-        "text": robot_model.describe_rest(rest, modes) + "\nlinearized at rest (stiffness and damping): "
-                + ", ".join(robot_model.LINEARIZED + coupled.LINEARIZED_MECHANISM),
-        "linearized_elements": list(robot_model.LINEARIZED + coupled.LINEARIZED_MECHANISM),
+        "text": robot_rest.describe_rest(rest, modes) + "\nlinearized at rest (stiffness and damping): "
+                + ", ".join(robot_rest.LINEARIZED + coupled.LINEARIZED_MECHANISM),
+        "linearized_elements": list(robot_rest.LINEARIZED + coupled.LINEARIZED_MECHANISM),
         "designopt_version": __version__,
     }
