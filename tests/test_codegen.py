@@ -198,12 +198,12 @@ def test_a_single_run_on_auto_takes_a_cached_library_and_never_builds_one(couple
     """integration.compile auto in a single simulate: the libraries in the cache when there are, no
     build (no compiler on the PATH is needed); an empty cache: interpreted, with one line saying how
     to build them, and nothing written to the cache."""
-    from designopt.engine import hybrid
+    from designopt.engine import codegen
     from designopt.simulation import robot_run
     monkeypatch.delenv("DESIGNOPT_COMPILE", raising=False)
     monkeypatch.setenv("DESIGNOPT_OPT", "-O0")
     monkeypatch.setenv("PATH", str(tmp_path))
-    monkeypatch.setattr(hybrid, "_NOTED", set())
+    monkeypatch.setattr(codegen, "_NOTED", set())
     auto = replace_path(coupled_cache, "integration.compile", "auto")
     monkeypatch.setenv("DESIGNOPT_CACHE", str(cache_dir))
     cached = robot_run.simulate(auto)
