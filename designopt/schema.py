@@ -557,6 +557,21 @@ def out_of_range(obj, path: str, value: float, *, file: str = "<key path>") -> s
     return _expected(dataclasses.replace(t, optional=False), field.meta)
 
 
+def declared_unit(cls, path: str) -> str:
+    """The unit the declarations give the key at ``path`` of section class ``cls`` (its ``param(unit=)``):
+    ``declared_unit(Config, "robot.suspension.front.stiffness_N_m")`` -> "N/m"; "-" for none or no such key."""
+    unit = None
+    for token in _tokens(path, "<key path>"):
+        if isinstance(token, int):
+            continue   # an item of a tuple of sections: its class is already the current one
+        field = next((f for f in _fields_of(cls) if f.name == token), None) if cls is not None else None
+        if field is None:
+            return "-"
+        t = field.type.item if field.type.kind == "tuple" else field.type
+        cls, unit = (t.cls if t.kind == "section" else None), field.meta.unit
+    return unit or "-"
+
+
 def replace_path(obj, path: str, value, *, file: str = "<key path>"):
     """A copy of `obj` with the value at `path` replaced; `obj` is left unchanged.
 

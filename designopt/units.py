@@ -17,10 +17,17 @@ def engineering(unit: str) -> tuple[str, float]:
     return ENGINEERING.get(unit, (unit, 1.0))
 
 
+def si_unit(key: str):
+    """(name, SI unit) of a key that ends in its unit (``wheel_load_min_N`` -> ("wheel_load_min", "N")),
+    else (key, None)."""
+    for suffix, unit in _SUFFIXES:
+        if key.endswith(suffix):
+            return key[: -len(suffix)], unit
+    return key, None
+
+
 def metric_label(key: str) -> tuple[str, str, float]:
     """(name, engineering unit, factor from SI) of a metric key that ends in its SI unit:
     ``pitch_max_rad`` -> ("pitch_max", "mrad", 1e3); a key without a unit suffix -> (key, "-", 1)."""
-    for suffix, unit in _SUFFIXES:
-        if key.endswith(suffix):
-            return (key[: -len(suffix)], *engineering(unit))
-    return key, "-", 1.0
+    name, unit = si_unit(key)
+    return (name, *engineering(unit)) if unit else (key, "-", 1.0)

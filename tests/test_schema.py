@@ -496,3 +496,13 @@ def test_extends_list_merges_in_order(tmp_path):
     (tmp_path / "b.yaml").write_text("x: {q: 2, r: 2}\n")
     (tmp_path / "c.yaml").write_text("extends: [a.yaml, b.yaml]\nx: {r: 3}\n")
     assert load_yaml(tmp_path / "c.yaml") == {"x": {"p": 1, "q": 2, "r": 3}, "list": [1]}
+
+
+def test_declared_unit_is_the_param_unit_at_a_key_path():
+    from designopt.config import Config
+    from designopt.schema import declared_unit
+    assert declared_unit(Config, "robot.suspension.front.stiffness_N_m") == "N/m"
+    assert declared_unit(Config, "robot.tires.hertz_coefficient_N_m1_5") == "N/m^1.5"
+    assert declared_unit(Config, "weapon.ballistics.burn_coefficient") == "Pa^nu s"   # no suffix to guess from
+    assert declared_unit(Config, "design.variables[0].lower") == declared_unit(Config, "design.variables.lower")
+    assert declared_unit(Config, "robot.nothing_here") == "-" and declared_unit(Config, "robot.suspension") == "-"

@@ -22,9 +22,9 @@ from pathlib import Path
 
 import yaml
 
-from designopt.config import load_config
+from designopt.config import Config, load_config
 from designopt.io.rundir import RunDirError, command_of, write_new_file
-from designopt.schema import ConfigError, get_path, replace_path
+from designopt.schema import ConfigError, declared_unit, get_path, replace_path
 
 FORMATS = ("yaml", "json", "csv", "md")
 CSV_HEADER = ("path", "unit", "baseline", "optimized", "change_percent", "lower", "upper", "at_bound")
@@ -41,13 +41,8 @@ _RUN_KINDS = "a run directory of `designopt optimize` (summary.json, optimized.y
 
 
 def unit_of(path: str) -> str:
-    """The unit a config key path names by its suffix (`stiffness_N_m` -> "N/m"); "-" if none."""
-    leaf = path.rsplit(".", 1)[-1]
-    for suffix, unit in (("_N_s_m", "N s/m"), ("_N_m1_5", "N/m^1.5"), ("_N_m", "N/m"), ("_kg", "kg"), ("_m", "m"),
-                         ("_deg", "deg"), ("_Pa", "Pa"), ("_N", "N")):
-        if leaf.endswith(suffix):
-            return unit
-    return "-"
+    """The unit the config declares for a key path (`robot.suspension.front.stiffness_N_m` -> "N/m"); "-" if none."""
+    return declared_unit(Config, path)
 
 
 def change_percent(baseline: float, optimized: float) -> float:

@@ -12,6 +12,7 @@ from designopt.engine import interrupts
 from designopt.io import plots, progress
 from designopt.io.rundir import RunDir
 from designopt.problems import sensitivity as sens
+from designopt.problems.terms import metric_unit
 from designopt.units import engineering
 from designopt.version import __version__
 
@@ -24,7 +25,7 @@ TOP = 12
 def _local_json(local: sens.LocalSensitivity) -> dict:
     metrics = {}
     for name, m in local.metrics.items():
-        metrics[name] = {"value": m["value"], "unit": sens.UNITS.get(name, "rad"), "active": m["active"],
+        metrics[name] = {"value": m["value"], "unit": metric_unit(name), "active": m["active"],
                          "gap_to_runner_up": m["gap"],
                          "ranking": [{"path": p, "elasticity": e} for p, e in local.ranking(name)],
                          "gradient": dict(zip(local.paths, m["gradient"].tolist())),
@@ -61,7 +62,7 @@ def _csv_text(local: sens.LocalSensitivity) -> str:
 
 def _value_text(metric: str, value: float, digits: int = 4) -> str:
     """A summary metric in its engineering unit (sensitivities.json keeps SI)."""
-    unit, factor = engineering(sens.UNITS.get(metric, "rad"))
+    unit, factor = engineering(metric_unit(metric))
     return f"{factor * value:.{digits}g} {unit}"
 
 

@@ -138,9 +138,6 @@ def summary_definitions(raw_names: Sequence[str], rounds: int) -> dict:
     return out
 
 
-#: summary metric -> unit
-UNITS = {"pitch_peak": "rad", "x_peak": "m", "recoil_travel_m": "m", "suspension_travel_m": "m", "pitch_rms": "rad",
-         "x_rms": "m", "wheel_load_min_N": "N", "static_sinkage_max_m": "m", "muzzle_peak": "rad"}
 
 
 def summarize_with_gradient(raw: dict, jac: dict, rounds: int) -> dict:

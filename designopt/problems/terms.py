@@ -13,6 +13,7 @@ from designopt.model import dispersion
 from designopt.model import robot as robot_model
 from designopt.problems.design import COMPRESSIONS, TRACKED, WHEEL_LOADS
 from designopt.simulation.robot_run import simulate
+from designopt.units import si_unit
 
 #: terms taken as epigraph variables (peaks: non-smooth maxima over time or rounds)
 PEAK_TERMS = ("pitch", "x", "muzzle", "recoil_travel", "suspension_travel", "dispersion_spread")
@@ -57,6 +58,12 @@ def impact_points(values: dict, rounds: int) -> list:
 #: the SI unit of each objective term
 TERM_UNITS = {"pitch": "rad", "x": "m", "pitch_rms": "rad", "x_rms": "m", "muzzle": "rad", "recoil_travel": "m",
               "suspension_travel": "m", "dispersion_spread": "m", "dispersion_mean_radius": "m"}
+
+
+def metric_unit(name: str) -> str:
+    """The SI unit of a design metric (``summarize``'s names): the unit its name ends in
+    (``wheel_load_min_N``), else its term's (``pitch_peak``, ``x_rms``: TERM_UNITS)."""
+    return si_unit(name)[1] or TERM_UNITS[name.removesuffix("_peak")]
 
 
 #: objective term -> the `designopt simulate` metric that measures it (list: the largest entry)
