@@ -13,7 +13,8 @@ import pytest
 
 from designopt.cli import main
 from designopt.config import Config, load_config
-from designopt.schema import ConfigError, _fields_of, load_yaml
+from designopt.schema import ConfigError, load_yaml
+from designopt.schema.declare import _fields_of
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 OPTIMIZE = CONFIGS / "burst3_optimize.yaml"

@@ -29,7 +29,7 @@ UNITS = ("front_left", "front_right", "rear")
 # robot of tens to hundreds of kilograms (the paper's: 130 kg, wheelbase 0.72 m, track 0.62 m,
 # wheel radius 0.125 m, Tables 1-2), every length within 3 m, every rate within 1e8 N/m and every
 # damper within 1e5 N s/m (100x and 300x the paper's suspension), so that a value typed in mm,
-# g or N/mm for m, kg or N/m is refused with the unit slip named (schema._unit_slip).
+# g or N/mm for m, kg or N/m is refused with the unit slip named (designopt.schema.binding._unit_slip).
 @dataclass(frozen=True, kw_only=True)
 class Body:
     """Mass, principal inertia about the centre of mass (body axes) and centre of mass of a body."""
