@@ -28,8 +28,9 @@ from designopt.problems.calibration import CalibrationResult
 from designopt.problems.calibration import calibrate as _calibrate
 from designopt.problems.calibration import check_calibration
 from designopt.problems.design_config import check_design
-from designopt.problems.optimize import DesignProblem, DesignResult
+from designopt.problems.optimize import DesignProblem
 from designopt.problems.pareto import Progress, Study, analyse, check_pareto, default_workers, make_executor, run_study
+from designopt.problems.results import DesignResult
 from designopt.problems.solve import optimize as _optimize
 from designopt.problems.traces import TraceFitResult, check_trace_calibration, fit_traces
 from designopt.simulation import robot_run

@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 
 from designopt.config import load_config
-from designopt.problems.traces import Measurements, Trace, displacement_function, read_trace, synthetic_trace_csv
+from designopt.problems.trace_files import Trace, read_trace
+from designopt.problems.traces import Measurements, displacement_function, synthetic_trace_csv
 from designopt.schema import ConfigError, replace_path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -248,7 +249,7 @@ def test_calibrate_with_traces_writes_its_run_directory(twin):
     cal = load_config(out / "calibrated.yaml")[0]
     assert cal.ground.k_x_N_m == pytest.approx(s["parameters"]["ground.k_x_N_m"]["final"])
     assert cal.ground.k_z_N_m1_5 == pytest.approx(s["parameters"]["ground.k_z_N_m1_5"]["final"])
-    from designopt.problems.traces import load_traces
+    from designopt.problems.trace_files import load_traces
     assert load_traces(cal, out / "calibrated.yaml")[0].columns.keys() == {"x", "z"}
     rows = np.loadtxt(out / "fit.csv", delimiter=",", skiprows=1)
     assert rows.shape == (2 * TIMES_S.size, 6)

@@ -8,7 +8,7 @@ import re
 import numpy as np
 import pytest
 
-from designopt.io import plots
+from designopt.io import plots, study_plots
 from designopt.units import engineering, metric_label
 
 #: an SI length or angle on a plot axis or in a report's label ("[rad]", "pitch_max_rad", "x_max_m"):
@@ -61,7 +61,7 @@ def test_pareto_axes_are_in_engineering_units_and_the_data_scaled_alike():
     shown = {"pitch": engineering("rad"), "x": engineering("m")}
     records = {0: {"objectives": {"pitch": 1e-3, "x": 3e-4}, "theta": [1.0, 2.0]},
                1: {"objectives": {"pitch": 2e-3, "x": 1e-4}, "theta": [2.0, 3.0]}}
-    figs = plots.pareto_plots(records, [0, 1], 1, ["pitch", "x"], shown, {"pitch": 3e-3, "x": 4e-4},
+    figs = study_plots.pareto_plots(records, [0, 1], 1, ["pitch", "x"], shown, {"pitch": 3e-3, "x": 4e-4},
                               ["robot.a_N_m", "robot.b_N_s_m"], lambda p: "N/m")
     ax = figs["front.png"].axes[0]
     assert (ax.get_xlabel(), ax.get_ylabel()) == ("pitch [mrad]", "x [mm]")
@@ -97,7 +97,7 @@ def test_the_groups_of_two_designs_are_drawn_in_mm_left_and_up_as_the_shooter_se
         return SimpleNamespace(metrics={"dispersion_impact_horizontal_m": h, "dispersion_impact_vertical_m": v,
                                         "dispersion_range_m": 100.0, "dispersion_extreme_spread_mm": 1.0,
                                         "dispersion_mean_radius_mm": 0.5})
-    figs = plots.groups_plot({"baseline": run([0.004, -0.003], [0.03, 0.19]), "optimum": run([0.002, 0.001], [0.02, 0.05])})
+    figs = study_plots.groups_plot({"baseline": run([0.004, -0.003], [0.03, 0.19]), "optimum": run([0.002, 0.001], [0.02, 0.05])})
     ax = figs["compare_target.png"].axes[0]
     groups = {ln.get_label().split(":")[0]: ln for ln in ax.get_lines() if not ln.get_label().startswith("_")}
     assert set(groups) == {"baseline", "optimum"}
@@ -105,7 +105,7 @@ def test_the_groups_of_two_designs_are_drawn_in_mm_left_and_up_as_the_shooter_se
     assert ax.xaxis_inverted() and [t.get_text() for t in ax.texts] == ["1", "2", "1", "2"]
     assert not any(SI_LABEL.search(t) for t in axis_labels(figs))
     plots.close(figs)
-    assert plots.groups_plot({"a": SimpleNamespace(metrics={})}) == {}   # no target: no plot
+    assert study_plots.groups_plot({"a": SimpleNamespace(metrics={})}) == {}   # no target: no plot
 
 
 def test_the_side_by_side_table_flags_an_unsettled_run_and_omits_a_single_shots_group():

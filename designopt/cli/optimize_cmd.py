@@ -10,7 +10,7 @@ import yaml
 from designopt.cli.export_cmd import design_table_md, unit_of
 from designopt.config import Config, load_config, reference_config
 from designopt.engine import interrupts
-from designopt.io import plots, progress
+from designopt.io import plots, progress, study_plots
 from designopt.io.reports import comparison_images, metrics_table_md
 from designopt.io.rundir import RunDir, RunDirError
 from designopt.problems.design_config import without_scenarios
@@ -223,9 +223,9 @@ def _write_results(cfg: Config, rundir: RunDir, args, say, sha: str, result) -> 
             designs = {"reference": reference_config(cfg), **designs}
         summary["checks"] = check_cases(cfg, designs)
     rundir.write_json("summary.json", summary)
-    figs = plots.overlay_plots(baseline_run, optimized_run)
+    figs = study_plots.overlay_plots(baseline_run, optimized_run)
     limits = cfg.design.constraints
-    figs.update(plots.comparison_plots(compared_runs(cfg, result, baseline_run, optimized_run),
+    figs.update(study_plots.comparison_plots(compared_runs(cfg, result, baseline_run, optimized_run),
                                        wheel_load_margin_N=cfg.design.wheel_load_margin_N,
                                        recoil_limit_m=limits.recoil_travel_max_m))
     if result.history:   # the best start's iterations (history_start_NN.csv: each start's, from workers)
@@ -326,7 +326,7 @@ def robust_comparison(cfg: Config, result, rundir: RunDir, say) -> dict:
     worst_nominal, worst_robust = (block["by_design"][d]["worst"] for d in ROBUST_DESIGNS[1:])
     # the three designs side by side in the robust optimum's worst scenario
     case = block["by_design"]["robust_optimal"]["worst_scenario"]
-    figs = plots.comparison_plots(runs[case], wheel_load_margin_N=cfg.design.wheel_load_margin_N,
+    figs = study_plots.comparison_plots(runs[case], wheel_load_margin_N=cfg.design.wheel_load_margin_N,
                                   recoil_limit_m=cfg.design.constraints.recoil_travel_max_m)
     block["worst_case_plots"] = {"scenario": case, "files": [f"worst_case_{name}" for name in figs]}
     for name, fig in figs.items():

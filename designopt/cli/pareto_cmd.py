@@ -13,7 +13,7 @@ import yaml
 from designopt.cli.export_cmd import unit_of
 from designopt.config import Config, load_config
 from designopt.engine import interrupts
-from designopt.io import plots
+from designopt.io import plots, study_plots
 from designopt.io.reports import comparison_images, metrics_table_md
 from designopt.io.rundir import RunDir, RunDirError
 from designopt.problems.optimize import DesignProblem
@@ -226,7 +226,7 @@ def _write_outputs(cfg, study, problem, records, result, rundir, wall, computed,
     }
     rundir.write_json("summary.json", summary)
     shown = {o: engineering(TERM_UNITS[o]) for o in objs}   # report and axes in mrad and mm; front.csv in SI
-    figs = plots.pareto_plots(records, front, result["knee_index"], objs, shown, baseline, problem.paths,
+    figs = study_plots.pareto_plots(records, front, result["knee_index"], objs, shown, baseline, problem.paths,
                               unit_of)
     knee = result["knee_index"]
     side_by_side = []
@@ -234,7 +234,7 @@ def _write_outputs(cfg, study, problem, records, result, rundir, wall, computed,
         say(f"designopt pareto: re-simulating the baseline and the knee (point {knee}) for the report")
         knee_label = f"knee (point {knee})"
         runs = {"baseline": simulate(cfg), knee_label: simulate(point_config(cfg, problem.paths, records[knee]["theta"]))}
-        figs.update(plots.comparison_plots(runs, wheel_load_margin_N=cfg.design.wheel_load_margin_N,
+        figs.update(study_plots.comparison_plots(runs, wheel_load_margin_N=cfg.design.wheel_load_margin_N,
                                            recoil_limit_m=cfg.design.constraints.recoil_travel_max_m))
         side_by_side = [f"## The knee against the baseline (re-simulated by `designopt simulate points/{knee:03d}.yaml`)",
                         "", *metrics_table_md(runs["baseline"].metrics, runs[knee_label].metrics,

@@ -9,7 +9,8 @@ from designopt.config import Config
 from designopt.engine import interrupts
 from designopt.io import plots, progress
 from designopt.io.rundir import RunDir
-from designopt.problems.traces import ANGLE_UNITS, LENGTH_UNITS, dense_displacements, fit_traces, trace_path
+from designopt.problems.trace_files import ANGLE_UNITS, LENGTH_UNITS, trace_path
+from designopt.problems.traces import dense_displacements, fit_traces
 from designopt.schema import to_plain
 from designopt.version import __version__
 

@@ -18,7 +18,8 @@ from designopt.engine import interrupts
 from designopt.engine.workers import watch_args
 from designopt.io.progress import WorkerProgress
 from designopt.problems.collocation import solve_collocation
-from designopt.problems.optimize import DesignProblem, DesignResult, StartResult
+from designopt.problems.optimize import DesignProblem
+from designopt.problems.results import DesignResult, StartResult
 from designopt.problems.robust import RobustDesignProblem
 from designopt.problems.terms import simulated_objective
 
