@@ -14,10 +14,11 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from designopt.config import Design, DesignConstraints, DesignVariable, load_config
+from designopt.config import load_config
 from designopt.problems import collocation as col
 from designopt.schema import get_path, replace_path
 from designopt.simulation.robot_run import simulate
+from designopt.study_config import Design, DesignConstraints, DesignVariable
 
 ROOT = Path(__file__).resolve().parents[1]
 MOUNT, DAMPER = "robot.mount.stiffness_N_m", "robot.suspension.front.damping_N_s_m"

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import dataclasses
 
-from designopt.config import DISPERSION_TERMS, Config, reference_config, with_overrides
+from designopt.config import Config, reference_config, with_overrides
 from designopt.schema import ConfigError, get_path, out_of_range, replace_path
 from designopt.simulation.parameters import MODEL_SECTIONS, NOT_DIFFERENTIABLE, NUMERICAL
 from designopt.simulation.robot_run import require_standing
+from designopt.study_config import DISPERSION_TERMS
 
 
 def check_design(cfg: Config, file: str) -> None:

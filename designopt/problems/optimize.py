@@ -51,7 +51,7 @@ from typing import Optional
 import casadi as ca
 import numpy as np
 
-from designopt.config import OBJECTIVE_TERMS, Config
+from designopt.config import Config
 from designopt.engine import interrupts
 from designopt.io.progress import IterationRecorder
 from designopt.model import dispersion
@@ -61,6 +61,7 @@ from designopt.problems.design_config import check_design, design_start
 from designopt.problems.results import StartResult
 from designopt.problems.terms import (PEAK_TERMS, TERM_KEY, impact_points, reference_norm, simulate_reference,
                                       summarize, term_value)
+from designopt.study_config import OBJECTIVE_TERMS
 
 #: the scale of the droop-stop constraints' rows (m): about the units' static compression
 _DROOP_SCALE_M = 1e-3
