@@ -17,7 +17,7 @@ Issue 5's acceptance:
   designopt.problems.optimize), the wheel-load margin as a constraint, 2 worker processes for
   the evaluations. Aim: a larger hypervolume at less than 1/20 of its wall time.
 
-Both hypervolumes are computed by designopt.problems.pareto.hypervolume_2d in the objectives
+Both hypervolumes are computed by designopt.problems.pareto_front.hypervolume_2d in the objectives
 normalized by the baseline design's values, against the study's reference point (1.1 x the
 anchors' worst): one yardstick. NSGA-II's objectives come from `simulate` (peak |pitch|, peak
 |x| etc. as designopt.problems.optimize.SIMULATED_TERM maps them). Default config: the small
@@ -45,7 +45,7 @@ sys.path.insert(0, str(ROOT))
 
 from designopt.config import load_config  # noqa: E402
 from designopt.io.rundir import RunDir  # noqa: E402
-from designopt.problems.pareto import hypervolume_2d, nondominated  # noqa: E402
+from designopt.problems.pareto_front import hypervolume_2d, nondominated  # noqa: E402
 from designopt.problems.terms import SIMULATED_TERM  # noqa: E402
 from designopt.schema import replace_path  # noqa: E402
 from designopt.simulation.robot_run import simulate  # noqa: E402

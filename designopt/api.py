@@ -23,13 +23,14 @@ import numpy as np
 
 from designopt.config import Config
 from designopt.config import load_config as _load_config
+from designopt.engine.executors import default_workers, make_executor
 from designopt.problems import sensitivity as sens
 from designopt.problems.calibration import CalibrationResult
 from designopt.problems.calibration import calibrate as _calibrate
 from designopt.problems.calibration import check_calibration
 from designopt.problems.design_config import check_design
 from designopt.problems.optimize import DesignProblem
-from designopt.problems.pareto import Progress, Study, analyse, check_pareto, default_workers, make_executor, run_study
+from designopt.problems.pareto import Progress, Study, analyse, check_pareto, run_study
 from designopt.problems.results import DesignResult
 from designopt.problems.solve import optimize as _optimize
 from designopt.problems.traces import TraceFitResult, check_trace_calibration, fit_traces

@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 
 from designopt.config import load_config
-from designopt.problems.pareto import Study, hypervolume, hypervolume_2d, knee_index, nondominated
+from designopt.problems.pareto import Study
+from designopt.problems.pareto_front import hypervolume, hypervolume_2d, knee_index, nondominated
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -84,7 +84,7 @@ _PARENT = textwrap.dedent("""
     import os, sys, time
     from concurrent.futures import ProcessPoolExecutor
     from multiprocessing import get_context
-    from designopt.problems.pareto import ProcessExecutor
+    from designopt.engine.executors import ProcessExecutor
     from designopt.engine.workers import watch_parent
     if sys.argv[1] == "pareto":
         submit = ProcessExecutor(2).submit

@@ -13,11 +13,12 @@ import yaml
 from designopt.cli.export_cmd import unit_of
 from designopt.config import Config, load_config
 from designopt.engine import interrupts
+from designopt.engine.executors import default_workers, make_executor
 from designopt.io import plots, study_plots
 from designopt.io.reports import comparison_images, metrics_table_md
 from designopt.io.rundir import RunDir, RunDirError
 from designopt.problems.optimize import DesignProblem
-from designopt.problems.pareto import Progress, Study, analyse, default_workers, make_executor, run_study, seed_problem
+from designopt.problems.pareto import Progress, Study, analyse, run_study, seed_problem
 from designopt.problems.terms import TERM_UNITS, term_value
 from designopt.schema import ConfigError, get_path, to_plain, with_values
 from designopt.simulation.robot_run import simulate

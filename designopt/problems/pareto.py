@@ -43,20 +43,17 @@ import os
 import signal
 import sys
 import time
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor
-from concurrent.futures import wait as futures_wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
-from multiprocessing import get_context
 from typing import Optional
 
 import numpy as np
 
 from designopt.config import Config
 from designopt.engine import interrupts
-from designopt.engine.workers import dask_worker_options, watch_args
 from designopt.problems.design_config import check_design
 from designopt.problems.optimize import DesignProblem
+from designopt.problems.pareto_front import hypervolume, knee_index, nondominated
 from designopt.problems.terms import term_value
 from designopt.schema import ConfigError, replace_path, to_plain
 
@@ -108,189 +105,6 @@ def solve_point(cfg: Config, task: dict, norm: dict, log_file: Optional[str] = N
         return {"task": task, "theta": list(task["theta_start"]), "status": "Error", "success": False,
                 "feasible": False, "iterations": 0, "wall_time_s": time.perf_counter() - t0, "objectives": {},
                 "metrics": {}, "error": f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}"}
-
-
-# --------------------------------------------------------------------------- executors
-
-
-class SerialExecutor:
-    kind = "serial"
-
-    def submit(self, fn, *args):
-        fut = Future()
-        try:
-            fut.set_result(fn(*args))
-        except BaseException as err:  # noqa: BLE001 - delivered through the future, like a pool's
-            fut.set_exception(err)
-        return fut
-
-    def wait_first(self, pending):
-        return set(pending)
-
-    def restart(self):
-        pass
-
-    def interrupt(self, signum: int):
-        pass
-
-    def close(self):
-        pass
-
-
-class ProcessExecutor:
-    """Worker processes (spawn: fresh interpreters; CasADi objects never cross a process), which
-    exit when this process dies (designopt.engine.workers) and stop on SIGINT and SIGTERM as it does
-    (designopt.engine.interrupts.start_worker)."""
-    kind = "process"
-    #: seconds an interrupted study gives its workers to stop their points before it kills them
-    STOP_GRACE_S = 1.0
-
-    def __init__(self, workers: int):
-        self.workers = workers
-        self.pool = self._new_pool()
-        self.submitted: set = set()   # the futures not done
-
-    def _new_pool(self) -> ProcessPoolExecutor:
-        return ProcessPoolExecutor(max_workers=self.workers, mp_context=get_context("spawn"),
-                                   initializer=interrupts.start_worker, initargs=watch_args())
-
-    def interrupt(self, signum: int):
-        """The study was interrupted: pass ``signum`` on to the workers (a SIGTERM sent to this
-        process alone), cancel the points not started, give the running ones ``STOP_GRACE_S`` to
-        stop (the signal stops IPOPT at once), then kill the workers. A worker has nothing to
-        save (this process writes every finished point), and the pool would otherwise hold this
-        process's exit until its running points end and its workers have exited."""
-        processes = list((getattr(self.pool, "_processes", None) or {}).values())
-        interrupts.forward_to_workers(signum)
-        running = [fut for fut in list(self.submitted) if not fut.cancel()]
-        self.pool.shutdown(wait=False, cancel_futures=True)
-        futures_wait(running, timeout=self.STOP_GRACE_S)
-        for proc in processes:
-            if proc.exitcode is None:
-                proc.kill()
-
-    def submit(self, fn, *args):
-        fut = self.pool.submit(fn, *args)
-        self.submitted.add(fut)
-        fut.add_done_callback(self.submitted.discard)
-        return fut
-
-    def wait_first(self, pending):
-        return futures_wait(pending, return_when=FIRST_COMPLETED)[0]
-
-    def restart(self):
-        self.pool.shutdown(wait=False, cancel_futures=True)
-        self.pool = self._new_pool()
-
-    def close(self):
-        self.pool.shutdown(wait=False, cancel_futures=True)
-
-
-class DaskExecutor:
-    """A Dask distributed cluster: the scheduler at ``address``, or a local cluster of processes."""
-    kind = "dask"
-
-    def __init__(self, workers: int, address: Optional[str]):
-        try:
-            from dask.distributed import Client, LocalCluster
-        except ImportError:
-            raise RuntimeError("executor kind 'dask' needs Dask distributed: pip install 'designopt[dask]'") from None
-        self.cluster = None
-        if address is None:
-            # its workers exit when this process dies (designopt.engine.workers)
-            self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                        dashboard_address=None, **dask_worker_options())
-            self.client = Client(self.cluster)
-        else:
-            self.client = Client(address)
-
-    def submit(self, fn, *args):
-        return self.client.submit(fn, *args, pure=False)
-
-    def wait_first(self, pending):
-        from dask.distributed import wait
-        return set(wait(list(pending), return_when="FIRST_COMPLETED").done)
-
-    def restart(self):
-        pass
-
-    def interrupt(self, signum: int):
-        pass   # close() ends a local cluster; a remote one releases this client's tasks as it closes
-
-    def close(self):
-        self.client.close()
-        if self.cluster is not None:
-            self.cluster.close()
-
-
-def make_executor(kind: str, workers: int, address: Optional[str] = None):
-    if kind == "serial":
-        return SerialExecutor()
-    if kind == "process":
-        return ProcessExecutor(workers)
-    return DaskExecutor(workers, address)
-
-
-# --------------------------------------------------------------------------- front analysis
-
-
-def nondominated(F: np.ndarray) -> np.ndarray:
-    """Mask of the rows of F (minimized objectives) that no other row dominates."""
-    keep = np.ones(len(F), bool)
-    for i in range(len(F)):
-        others = np.delete(F, i, axis=0)
-        dominated = np.any(np.all(others <= F[i], axis=1) & np.any(others < F[i], axis=1))
-        keep[i] = not dominated
-    return keep
-
-
-def hypervolume_2d(F: np.ndarray, ref) -> float:
-    """Area dominated by the points F (n x 2, minimized) and bounded by ``ref``."""
-    pts = np.array([f for f in F if np.all(f < ref)])
-    if pts.size == 0:
-        return 0.0
-    pts = pts[np.argsort(pts[:, 0])]
-    area, f2_prev = 0.0, ref[1]
-    for f1, f2 in pts:
-        if f2 < f2_prev:
-            area += (ref[0] - f1) * (f2_prev - f2)
-            f2_prev = f2
-    return float(area)
-
-
-def hypervolume(F: np.ndarray, ref) -> float:
-    """Volume dominated by the points F (n x 2 or n x 3, minimized) and bounded by ``ref``.
-
-    Exact: two objectives by the staircase, three by slicing along f3 (between consecutive f3
-    values the dominated region is the 2-D staircase of the points below the slice)."""
-    F, ref = np.atleast_2d(np.asarray(F, float)), np.asarray(ref, float)
-    if F.shape[1] == 2:
-        return hypervolume_2d(F, ref)
-    pts = F[np.all(F < ref, axis=1)]
-    pts = pts[np.argsort(pts[:, 2])]
-    volume = 0.0
-    for i in range(len(pts)):
-        top = pts[i + 1, 2] if i + 1 < len(pts) else ref[2]
-        if top > pts[i, 2]:
-            volume += hypervolume_2d(pts[:i + 1, :2], ref[:2]) * (top - pts[i, 2])
-    return float(volume)
-
-
-def knee_index(F: np.ndarray) -> int:
-    """The point farthest from the line (two objectives) or plane (three) through the extreme
-    points (each minimizing one objective), on the side of the origin, in objectives rescaled to
-    [0, 1] by the front's range (row index into F)."""
-    lo, hi = F.min(axis=0), F.max(axis=0)
-    G = (F - lo) / np.where(hi > lo, hi - lo, 1.0)
-    ext = np.array([G[np.argmin(G[:, j])] for j in range(G.shape[1])])
-    # the normal of the hyperplane through the extreme points: the null space of their differences
-    _, sv, vt = np.linalg.svd(ext[1:] - ext[0])
-    if len(sv) < G.shape[1] - 1 or sv[-1] <= 1e-12 * max(sv[0], 1e-300):
-        return int(np.argmin(G.sum(axis=1)))  # the extremes do not span a hyperplane (e.g. one point)
-    normal = vt[-1]
-    if normal.sum() > 0:
-        normal = -normal  # positive towards the origin (below the chord/plane of a convex front)
-    return int(np.argmax((G - ext[0]) @ normal))
 
 
 # --------------------------------------------------------------------------- the study
@@ -574,10 +388,6 @@ def analyse(study: Study, records: dict, reference=None) -> dict:
             "infeasible": [k for k in idx if records[k]["objectives"] and not records[k]["feasible"]],
             "knee_index": knee, "hypervolume": hv,
             "reference_point": reference}
-
-
-def default_workers(requested: Optional[int]) -> int:
-    return requested or os.cpu_count() or 1
 
 
 def check_pareto(cfg: Config, file: str) -> None:

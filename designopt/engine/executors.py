@@ -1,0 +1,136 @@
+"""Executors for independent tasks (Pareto points today): in this process, in worker processes
+that die with their parent and stop on SIGINT/SIGTERM with it, or on a Dask cluster. One interface:
+``submit(fn, *args)`` -> a future, ``wait_first(pending)``, ``restart()``, ``interrupt(signum)``,
+``close()``."""
+from __future__ import annotations
+
+import os
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor
+from concurrent.futures import wait as futures_wait
+from multiprocessing import get_context
+from typing import Optional
+
+from designopt.engine import interrupts
+from designopt.engine.workers import dask_worker_options, watch_args
+
+
+class SerialExecutor:
+    kind = "serial"
+
+    def submit(self, fn, *args):
+        fut = Future()
+        try:
+            fut.set_result(fn(*args))
+        except BaseException as err:  # noqa: BLE001 - delivered through the future, like a pool's
+            fut.set_exception(err)
+        return fut
+
+    def wait_first(self, pending):
+        return set(pending)
+
+    def restart(self):
+        pass
+
+    def interrupt(self, signum: int):
+        pass
+
+    def close(self):
+        pass
+
+
+class ProcessExecutor:
+    """Worker processes (spawn: fresh interpreters; CasADi objects never cross a process), which
+    exit when this process dies (designopt.engine.workers) and stop on SIGINT and SIGTERM as it does
+    (designopt.engine.interrupts.start_worker)."""
+    kind = "process"
+    #: seconds an interrupted study gives its workers to stop their points before it kills them
+    STOP_GRACE_S = 1.0
+
+    def __init__(self, workers: int):
+        self.workers = workers
+        self.pool = self._new_pool()
+        self.submitted: set = set()   # the futures not done
+
+    def _new_pool(self) -> ProcessPoolExecutor:
+        return ProcessPoolExecutor(max_workers=self.workers, mp_context=get_context("spawn"),
+                                   initializer=interrupts.start_worker, initargs=watch_args())
+
+    def interrupt(self, signum: int):
+        """The study was interrupted: pass ``signum`` on to the workers (a SIGTERM sent to this
+        process alone), cancel the points not started, give the running ones ``STOP_GRACE_S`` to
+        stop (the signal stops IPOPT at once), then kill the workers. A worker has nothing to
+        save (this process writes every finished point), and the pool would otherwise hold this
+        process's exit until its running points end and its workers have exited."""
+        processes = list((getattr(self.pool, "_processes", None) or {}).values())
+        interrupts.forward_to_workers(signum)
+        running = [fut for fut in list(self.submitted) if not fut.cancel()]
+        self.pool.shutdown(wait=False, cancel_futures=True)
+        futures_wait(running, timeout=self.STOP_GRACE_S)
+        for proc in processes:
+            if proc.exitcode is None:
+                proc.kill()
+
+    def submit(self, fn, *args):
+        fut = self.pool.submit(fn, *args)
+        self.submitted.add(fut)
+        fut.add_done_callback(self.submitted.discard)
+        return fut
+
+    def wait_first(self, pending):
+        return futures_wait(pending, return_when=FIRST_COMPLETED)[0]
+
+    def restart(self):
+        self.pool.shutdown(wait=False, cancel_futures=True)
+        self.pool = self._new_pool()
+
+    def close(self):
+        self.pool.shutdown(wait=False, cancel_futures=True)
+
+
+class DaskExecutor:
+    """A Dask distributed cluster: the scheduler at ``address``, or a local cluster of processes."""
+    kind = "dask"
+
+    def __init__(self, workers: int, address: Optional[str]):
+        try:
+            from dask.distributed import Client, LocalCluster
+        except ImportError:
+            raise RuntimeError("executor kind 'dask' needs Dask distributed: pip install 'designopt[dask]'") from None
+        self.cluster = None
+        if address is None:
+            # its workers exit when this process dies (designopt.engine.workers)
+            self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                        dashboard_address=None, **dask_worker_options())
+            self.client = Client(self.cluster)
+        else:
+            self.client = Client(address)
+
+    def submit(self, fn, *args):
+        return self.client.submit(fn, *args, pure=False)
+
+    def wait_first(self, pending):
+        from dask.distributed import wait
+        return set(wait(list(pending), return_when="FIRST_COMPLETED").done)
+
+    def restart(self):
+        pass
+
+    def interrupt(self, signum: int):
+        pass   # close() ends a local cluster; a remote one releases this client's tasks as it closes
+
+    def close(self):
+        self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+
+
+def make_executor(kind: str, workers: int, address: Optional[str] = None):
+    if kind == "serial":
+        return SerialExecutor()
+    if kind == "process":
+        return ProcessExecutor(workers)
+    return DaskExecutor(workers, address)
+
+
+def default_workers(requested: Optional[int]) -> int:
+    return requested or os.cpu_count() or 1
