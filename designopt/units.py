@@ -4,6 +4,8 @@ MPa, kN where a force is thousands of newtons), the same everywhere.
 """
 from __future__ import annotations
 
+import re
+
 #: SI unit -> (engineering unit, factor): engineering value = factor * SI value
 ENGINEERING = {"rad": ("mrad", 1e3), "m": ("mm", 1e3), "Pa": ("MPa", 1e-6)}
 
@@ -19,7 +21,8 @@ def engineering(unit: str) -> tuple[str, float]:
 
 def si_unit(key: str):
     """(name, SI unit) of a key that ends in its unit (``wheel_load_min_N`` -> ("wheel_load_min", "N")),
-    else (key, None)."""
+    or in its unit and a round's index (``muzzle_error_rad_2``), else (key, None)."""
+    key = re.sub(r"_\d+$", "", key)
     for suffix, unit in _SUFFIXES:
         if key.endswith(suffix):
             return key[: -len(suffix)], unit

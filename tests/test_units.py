@@ -118,3 +118,16 @@ def test_the_side_by_side_table_flags_an_unsettled_run_and_omits_a_single_shots_
     three = metrics_table_md(design(True, 3), design(True, 3), {"metrics": design(False, 3)})
     assert "| settle_time [s] | not settled by 0.08 | 0.05 | 0.05 | - |" in three   # no change against a cut run
     assert "| dispersion_extreme_spread [mm] | 12 | 12 | 12 | +0.0 % |" in three
+
+
+def test_every_sensitivity_metric_has_its_si_unit():
+    """The metrics `designopt sensitivity` ranks (a burst of 3, an elastic mount, hub travel) each
+    name their unit: by suffix, by the round's suffix (muzzle_error_rad_2) or by their term."""
+    from designopt.problems.design import COMPRESSIONS
+    from designopt.problems.sensitivity import summary_definitions
+    from designopt.problems.terms import metric_unit
+    raw = ["recoil_above", f"{COMPRESSIONS[0]}_above"]
+    expected = {"pitch_peak": "rad", "x_peak": "m", "recoil_travel_m": "m", "suspension_travel_m": "m",
+                "pitch_rms": "rad", "x_rms": "m", "wheel_load_min_N": "N", "static_sinkage_max_m": "m",
+                "muzzle_peak": "rad", **{f"muzzle_error_rad_{k}": "rad" for k in range(3)}}
+    assert {name: metric_unit(name) for name in summary_definitions(raw, 3)} == expected

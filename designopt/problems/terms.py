@@ -63,7 +63,7 @@ TERM_UNITS = {"pitch": "rad", "x": "m", "pitch_rms": "rad", "x_rms": "m", "muzzl
 def metric_unit(name: str) -> str:
     """The SI unit of a design metric (``summarize``'s names): the unit its name ends in
     (``wheel_load_min_N``), else its term's (``pitch_peak``, ``x_rms``: TERM_UNITS)."""
-    return si_unit(name)[1] or TERM_UNITS[name.removesuffix("_peak")]
+    return si_unit(name)[1] or TERM_UNITS.get(name.removesuffix("_peak"), "-")
 
 
 #: objective term -> the `designopt simulate` metric that measures it (list: the largest entry)

@@ -7,6 +7,7 @@ from __future__ import annotations
 import dataclasses
 
 from designopt.config import Config
+from designopt.schema import replace_path
 
 #: the config sections the coupled model is built from
 MODEL_SECTIONS = ("robot", "ground", "weapon")
@@ -48,3 +49,10 @@ def model_parameters(cfg: Config) -> list[str]:
                 continue
             out.append(path)
     return out
+
+
+def with_value(cfg: Config, path: str, value: float) -> Config:
+    """``cfg`` with ``path`` (and its tied twins) set to ``value``, unvalidated (may be symbolic)."""
+    for p in (path, *TIED.get(path, ())):
+        cfg = replace_path(cfg, p, value)
+    return cfg
