@@ -7,9 +7,12 @@ import io
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import designopt
+import designopt.api
+import designopt.schema
 from designopt.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -54,3 +57,29 @@ def test_the_api_refuses_what_the_commands_refuse(tmp_path):
         designopt.simulate(designopt.load_config(ROOT / "configs" / "bren2_ss109.yaml"))
     with pytest.raises(ConfigError, match="simulation.duration_s"):
         designopt.load_config(ROOT / "configs" / "paper_single_15deg.yaml", ["simulation.duration_s=-1"])
+
+
+@pytest.mark.slow
+def test_optimize_sensitivity_and_calibrate_return_their_results():
+    """The API's studies, each cut to one IPOPT iteration or two parameters: their result objects
+    and what they say (an iterate at IPOPT's limit, elasticities of the named metrics, a fit's
+    parameters within their bounds)."""
+    single = ROOT / "configs" / "paper_single_15deg.yaml"
+    small = ["simulation.duration_s=0.08", "integration.rtol=1e-6", "integration.atol=1e-7"]
+    cfg = designopt.load_config(ROOT / "configs" / "burst3_optimize.yaml",
+                                small + ["firing.rounds=1", "design.max_iter=1", "design.multistart.starts=1"])
+    result = designopt.optimize(cfg)
+    assert isinstance(result, designopt.api.DesignResult) and result.iterations == 1
+    assert result.status == "Maximum_Iterations_Exceeded" and not result.success
+    optimized = result.config(cfg)
+    for path, value in zip(result.paths, result.final):
+        assert designopt.schema.get_path(optimized, path) == pytest.approx(value)
+    ranked = designopt.sensitivity(designopt.load_config(single, small + [
+        "sensitivity.parameters=[robot.suspension.front.stiffness_N_m, ground.k_x_N_m]"]))
+    assert ranked.sobol is None and {p for p, _ in ranked.ranking("pitch_peak")} <= {
+        "robot.suspension.front.stiffness_N_m", "ground.k_x_N_m"}
+    assert all(np.isfinite(e) for _, e in ranked.ranking("x_peak"))
+    fit = designopt.calibrate(designopt.load_config(ROOT / "configs" / "calibrate_bren2.yaml",
+                                                    ["calibration.max_iter=1"]))
+    assert isinstance(fit, designopt.api.CalibrationResult) and fit.iterations == 1
+    assert np.all(fit.lower <= fit.final) and np.all(fit.final <= fit.upper)

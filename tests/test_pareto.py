@@ -183,6 +183,20 @@ def test_serial_study_writes_a_consistent_front(serial_study):
 
 
 @pytest.mark.slow
+def test_the_library_api_computes_the_commands_front(serial_study):
+    """designopt.pareto (no run directory) solves the study `designopt pareto` ran: the same points,
+    the same non-dominated set and knee."""
+    import designopt
+    tmp, out, summary = serial_study
+    result = designopt.pareto(designopt.load_config(tmp / "tiny.yaml", ["pareto.executor.kind=serial"]))
+    assert isinstance(result, designopt.ParetoResult) and result.objectives == ["pitch", "muzzle"]
+    assert result.nondominated == summary["nondominated"] and result.knee_index == summary["knee_index"]
+    command = _front(out)
+    assert result.front() == pytest.approx(np.array([command[k][:2] for k in sorted(command)]), rel=1e-6)
+    assert result.summary()["hypervolume"] == pytest.approx(summary["hypervolume"], rel=1e-6)
+
+
+@pytest.mark.slow
 def test_the_pitch_anchor_is_the_single_objective_optimum(serial_study):
     """Anchor 0 equals `optimize` with the pitch objective alone (same problem, same start)."""
     from designopt.problems.solve import optimize
