@@ -142,7 +142,7 @@ def sensitivity(cfg: Config) -> SensitivityResult:
     return SensitivityResult(local, None if sobol is None else sobol[0])
 
 
-def calibrate(cfg: Config, config_file=None):
+def calibrate(cfg: Config, config_file=None) -> CalibrationResult | TraceFitResult:
     """Fit ``cfg.calibration``: the weapon's parameters to target metrics (CalibrationResult), or,
     with ``calibration.traces``, the robot's and the ground's to measured traces (TraceFitResult;
     ``config_file`` locates the trace files, relative to it)."""
@@ -153,7 +153,3 @@ def calibrate(cfg: Config, config_file=None):
         return fit_traces(cfg, config_file, echo=False)
     check_calibration(cfg, "config")
     return _calibrate(cfg, echo=False)
-
-
-#: result types, for isinstance checks and documentation
-RESULTS = (Simulation, DesignResult, ParetoResult, SensitivityResult, CalibrationResult, TraceFitResult)
