@@ -7,6 +7,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal, Optional
 
+from designopt.design_terms import OBJECTIVE_TERMS, terms_doc
 from designopt.schema import param, section_field
 
 
@@ -58,11 +59,6 @@ class DesignVariable:
             raise ValueError("initial", f"a value within [{self.lower:g}, {self.upper:g}]")
 
 
-#: objective terms of a design, each normalized by the baseline design's value
-OBJECTIVE_TERMS = ("pitch", "x", "pitch_rms", "x_rms", "muzzle", "recoil_travel", "suspension_travel")
-#: shot dispersion on the target (designopt.model.dispersion): the burst's extreme spread and mean radius
-DISPERSION_TERMS = ("dispersion_spread", "dispersion_mean_radius")
-OBJECTIVE_TERMS += DISPERSION_TERMS
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -152,12 +148,7 @@ class Design:
     variables: tuple[DesignVariable, ...] = section_field(doc="design variables (config key paths) with bounds")
     weights: dict[str, float] = param(doc="objective weights (relative: the objective is the weights' mean of the terms, "
                                           "each over the reference design's value, design.reference, or the start's): "
-                                          "pitch and x (peak |.| from rest over the run), pitch_rms and x_rms (RMS "
-                                          "deviation from rest over the run), muzzle (largest angular pointing error "
-                                          "at a projectile's exit), recoil_travel (largest recoil on an elastic mount "
-                                          "from rest), suspension_travel (largest travel of any suspension unit from "
-                                          "rest), dispersion_spread and dispersion_mean_radius (the burst's "
-                                          "extreme spread and mean radius on the target, mm; 2 rounds or more)",
+                                          + terms_doc(),
                                      default={"pitch": 1.0, "x": 1.0}, ge=0)
     reference: Optional[Reference] = section_field(
         doc="the design every result is compared with and the objective normalized by: each term over the "

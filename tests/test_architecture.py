@@ -13,7 +13,7 @@ LAYERS = (
     ("designopt.version", "designopt.errors", "designopt.schema", "designopt.units"),
     ("designopt.engine",),
     ("designopt.model",),
-    ("designopt.config", "designopt.study_config", "designopt.symbolic"),
+    ("designopt.config", "designopt.design_terms", "designopt.study_config", "designopt.symbolic"),
     ("designopt.simulation",),
     ("designopt.io",),
     ("designopt.problems",),

@@ -123,10 +123,11 @@ def test_the_side_by_side_table_flags_an_unsettled_run_and_omits_a_single_shots_
 def test_every_sensitivity_metric_has_its_si_unit():
     """The metrics `designopt sensitivity` ranks (a burst of 3, an elastic mount, hub travel) each
     name their unit: by suffix, by the round's suffix (muzzle_error_rad_2) or by their term."""
-    from designopt.problems.design import COMPRESSIONS
+    from designopt.design_terms import COMPRESSIONS
     from designopt.problems.sensitivity import summary_definitions
     from designopt.problems.terms import metric_unit
-    raw = ["recoil_above", f"{COMPRESSIONS[0]}_above"]
+    raw = [f"{d}_{side}" for d in ("x", "pitch", "recoil") + COMPRESSIONS for side in ("above", "below")]
+    raw += ["x_rms", "pitch_rms"]   # DesignModel.metric_names of such a design
     expected = {"pitch_peak": "rad", "x_peak": "m", "recoil_travel_m": "m", "suspension_travel_m": "m",
                 "pitch_rms": "rad", "x_rms": "m", "wheel_load_min_N": "N", "static_sinkage_max_m": "m",
                 "muzzle_peak": "rad", **{f"muzzle_error_rad_{k}": "rad" for k in range(3)}}

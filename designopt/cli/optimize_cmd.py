@@ -16,18 +16,15 @@ from designopt.io.rundir import RunDir, RunDirError
 from designopt.problems.design_config import without_scenarios
 from designopt.problems.robust import check_cases, compare_designs
 from designopt.problems.solve import optimize
+from designopt.problems.terms import SIMULATED_METRIC
 from designopt.schema import ConfigError, get_path, load_yaml, replace_path, to_plain
 from designopt.simulation.robot_run import simulate, stop_warnings
 from designopt.units import metric_label
 from designopt.version import __version__
 
-#: design metric (designopt.problems.optimize.summarize) -> the `simulate` metric it must reproduce
-ROUND_TRIP = {"pitch_peak": "pitch_max_rad", "x_peak": "x_max_m", "pitch_rms": "pitch_rms_rad", "x_rms": "x_rms_m",
-              "wheel_load_min_N": "wheel_load_min_N", "recoil_travel_m": "recoil_max_m",
-              "mount_travel_m": "mount_travel_max_m",
-              "static_sinkage_max_m": "static_sinkage_max_m", "suspension_travel_m": "suspension_travel_max_m",
-              "dispersion_extreme_spread_mm": "dispersion_extreme_spread_mm",
-              "dispersion_mean_radius_mm": "dispersion_mean_radius_mm"}
+#: design metric (designopt.problems.terms.summarize) -> the `simulate` metric it must reproduce (the
+#: muzzle's: round by round, below)
+ROUND_TRIP = {k: v for k, v in SIMULATED_METRIC.items() if k != "muzzle_peak"}
 #: relative agreement the round trip must reach (issue: 0.1 %)
 ROUND_TRIP_RTOL = 1e-3
 

@@ -28,18 +28,26 @@ import casadi as ca
 import numpy as np
 
 from designopt.config import Config
+from designopt.design_terms import COMPRESSIONS, TERMS
 from designopt.engine.hybrid import ExactJacobianCallback, HybridFunction, compiles
 from designopt.model import coupled, dispersion
 from designopt.model import robot as robot_model
 from designopt.simulation.robot_run import build_robot_model, model_values
 from designopt.symbolic import symbolic_config
 
-#: the DOFs whose extremes and RMS the design metrics track
+#: the DOFs whose extremes and RMS the design metrics always track
 TRACKED = ("x", "pitch")
+#: the coordinates whose RMS deviation from rest the design metrics give (quadrature states)
+RMS_SIGNALS = tuple(dict.fromkeys(TRACKED + tuple(s for t in TERMS.values() if t.kind == "rms" for s in t.signals)))
 #: signals whose minima the design metrics track (no lift-off)
 WHEEL_LOADS = tuple(f"{w}_load" for w in robot_model.WHEELS)
-#: suspension signals whose extremes are tracked when a design limits the suspension travel
-COMPRESSIONS = tuple(f"{u}_compression" for u in robot_model.UNITS)
+
+
+def used_terms(cfg: Config) -> list[str]:
+    """The terms a config's study uses: design.weights' positive ones, then pareto.objectives."""
+    weighted = [t for t, w in cfg.design.weights.items() if w > 0] if cfg.design is not None else []
+    traded = [t for t in (cfg.pareto.objectives if cfg.pareto is not None else ()) if t not in weighted]
+    return weighted + traded
 
 
 @dataclass
@@ -56,18 +64,20 @@ class DesignModel:
     @classmethod
     def build(cls, cfg: Config, paths, *, metrics: bool = True):
         """The symbolic coupled model; recoil peaks when the mount is elastic, suspension peaks
-        when the design limits their travel. ``metrics`` False: without the peaks and quadratures
+        when the design limits their travel, and the peaks of every term the study uses. ``metrics`` False: without the peaks and quadratures
         the design metrics need (a model for trajectories only, e.g. trace fitting)."""
         nominal = coupled.build(build_robot_model(cfg), cfg.weapon, ca.SX.sym("p", 0),
                                 duration_s=cfg.simulation.duration_s)  # checks that the robot stands
         cfg_sym, p, theta = symbolic_config(cfg, list(paths), file="design")
         rm = robot_model.build_robot(cfg_sym.robot, cfg_sym.ground, azimuth_rad=math.radians(cfg.aim.azimuth_deg),
                                      elevation_rad=math.radians(cfg.aim.elevation_deg))
+        # the peaks every design tracks, then the signals of the peak terms the design uses
         extremes = TRACKED + (("recoil",) if "recoil" in rm.coordinates else ())
-        if cfg.design is not None and (cfg.design.constraints.suspension_travel_max_m is not None
-                                       or cfg.design.weights.get("suspension_travel", 0) > 0
-                                       or (cfg.pareto is not None and "suspension_travel" in cfg.pareto.objectives)):
+        if cfg.design is not None and cfg.design.constraints.suspension_travel_max_m is not None:
             extremes += COMPRESSIONS
+        for term in used_terms(cfg):
+            if TERMS[term].kind == "peak":
+                extremes += tuple(s for s in TERMS[term].signals if s not in extremes)
         # units with a hub mass have a droop stop at their free length: their least compression is
         # tracked (located minima, not on the peak grid) for the constraint that it never engages
         droop = tuple(c for c, u in zip(COMPRESSIONS, (cfg.robot.suspension.front,) * 2 + (cfg.robot.suspension.rear,))
@@ -80,7 +90,7 @@ class DesignModel:
                               rest_guess=nominal.rest,
                               extra_peaks=(extremes + WHEEL_LOADS + tuple(c for c in droop if c not in extremes)
                                            if metrics else ()),
-                              quadratures=TRACKED if metrics else (),
+                              quadratures=RMS_SIGNALS if metrics else (),
                               compile=compile_, values=model_values(cfg, cfg_sym, exclude=paths) if compile_ else None)
         return cls(cfg, tuple(paths), theta, model, extremes, droop if metrics else ())
 
@@ -88,7 +98,7 @@ class DesignModel:
         """The outputs of ``metric_function(rounds)``; with ``samples`` sample times, then each
         extreme's deviation from rest at each of them (``{d}_at_{i}``, the peak grid)."""
         names = [f"{d}_{side}" for d in self.extremes for side in ("above", "below")]
-        names += [f"{d}_rms" for d in TRACKED]
+        names += [f"{d}_rms" for d in RMS_SIGNALS]
         names += [f"{w}_min_N" for w in WHEEL_LOADS]
         names += [f"{c}_min_m" for c in self.droop]
         names += [f"{w}_sinkage_m" for w in robot_model.WHEELS]
@@ -161,7 +171,7 @@ class DesignModel:
                     on_grid += [at(x_samples[:, i]) - r for i in range(x_samples.shape[1])]
             end = x_ends[:, -1]
             duration = end[model.index("t")]
-            for d in TRACKED:
+            for d in RMS_SIGNALS:
                 # int (c - r)^2 from the integrals of d = c - c_ref (coupled.build's quadratures)
                 shift = rest[rm.index(d)] - model.q_rest[rm.index(d)]
                 s1, s2 = end[model.index(f"{d}_integral")], end[model.index(f"{d}_sq_integral")]

@@ -5,10 +5,11 @@ from __future__ import annotations
 import dataclasses
 
 from designopt.config import Config, reference_config, with_overrides
+from designopt.design_terms import DISPERSION_TERMS, TERMS
+from designopt.model import robot_params
 from designopt.schema import ConfigError, get_path, out_of_range, replace_path
 from designopt.simulation.parameters import MODEL_SECTIONS, NOT_DIFFERENTIABLE, NUMERICAL
 from designopt.simulation.robot_run import require_standing
-from designopt.study_config import DISPERSION_TERMS
 
 
 def check_design(cfg: Config, file: str) -> None:
@@ -55,6 +56,13 @@ def check_design(cfg: Config, file: str) -> None:
         raise ConfigError(file, "design.weights" if "recoil_travel" in cfg.design.weights else "pareto.objectives",
                           "recoil_travel", "an objective the design can have",
                           reason="the gun does not recoil on a rigid mount (robot.mount.mode: elastic frees it)")
+    free = robot_params.coordinates(cfg.robot)
+    for t in used:   # a term of a locked coordinate would be identically 0
+        locked = [c for c in TERMS[t].signals if c in robot_params.ALL_COORDINATES and c not in free]
+        if locked:
+            raise ConfigError(file, "design.weights" if t in cfg.design.weights else "pareto.objectives", t,
+                              "an objective the design can have",
+                              reason=f"{t} measures {', '.join(locked)}, which this robot locks (robot.dofs)")
     check_dispersion_terms(cfg, file, used)
     if cfg.design.transcription == "collocation" and (limits.natural_frequency_min_Hz is not None
                                                      or limits.natural_frequency_max_Hz is not None):

@@ -2,7 +2,7 @@
 
 The NLP, in scaled design variables s = theta / scale (``DesignProblem``):
 
-    minimize    sum_k w_k J_k / J_k,ref      J over config.OBJECTIVE_TERMS, w relative (sum 1)
+    minimize    sum_k w_k J_k / J_k,ref      J over designopt.design_terms, w relative (sum 1)
     subject to  pitch_above(s), pitch_below(s) <= tau_pitch J_pitch,0       (epigraph of the peak)
                   or, with design.peak_grid_s, +-(pitch(t_i) - rest) <= tau_pitch J_pitch,0 at every t_i
                 x_above(s), x_below(s) <= tau_x J_x,0                          (likewise)
@@ -52,16 +52,16 @@ import casadi as ca
 import numpy as np
 
 from designopt.config import Config
+from designopt.design_terms import OBJECTIVE_TERMS, TERMS
 from designopt.engine import interrupts
 from designopt.io.progress import IterationRecorder
 from designopt.model import dispersion
 from designopt.model import robot as robot_model
-from designopt.problems.design import COMPRESSIONS, TRACKED, WHEEL_LOADS, DesignModel
+from designopt.problems.design import WHEEL_LOADS, DesignModel
 from designopt.problems.design_config import check_design, design_start
 from designopt.problems.results import StartResult
-from designopt.problems.terms import (PEAK_TERMS, TERM_KEY, impact_points, reference_norm, simulate_reference,
-                                      summarize, term_value)
-from designopt.study_config import OBJECTIVE_TERMS
+from designopt.problems.terms import (PEAK_TERMS, impact_points, reference_norm, simulate_reference, summarize,
+                                      term_value)
 
 #: the scale of the droop-stop constraints' rows (m): about the units' static compression
 _DROOP_SCALE_M = 1e-3
@@ -106,7 +106,7 @@ class DesignProblem:
         self.reference = None
         if norm is None:
             norm = {t: max(term_value(self.baseline, t), 1e-12) for t in OBJECTIVE_TERMS
-                    if t not in TERM_KEY or TERM_KEY[t] in self.baseline}
+                    if TERMS[t].summary_key in self.baseline}
             if design.reference is not None:
                 self.reference = simulate_reference(cfg)
                 norm.update(reference_norm(self.reference, norm))
@@ -197,10 +197,11 @@ class DesignProblem:
             out.append(f"lowest natural frequency >= {limits.natural_frequency_min_Hz:g} Hz")
         if limits.natural_frequency_max_Hz is not None and max(freqs) >= limits.natural_frequency_max_Hz * (1 - 10 * _ACTIVE):
             out.append(f"highest natural frequency <= {limits.natural_frequency_max_Hz:g} Hz")
-        for d in TRACKED:
-            if d in self.weights:
-                sides = [s for s in ("above", "below") if metrics[f"{d}_{s}"] >= 0.999 * metrics[f"{d}_peak"]]
-                out.append(f"peak |{d}| set by its extreme {' and '.join(sides)} the rest state")
+        for t in self.weights:   # a peak of one signal: which of its extremes sets it
+            signals = TERMS[t].signals if TERMS[t].kind == "peak" else ()
+            if len(signals) == 1:
+                sides = [s for s in ("above", "below") if metrics[f"{signals[0]}_{s}"] >= 0.999 * term_value(metrics, t)]
+                out.append(f"peak |{signals[0]}| set by its extreme {' and '.join(sides)} the rest state")
         if "muzzle" in self.weights:
             errors = metrics["muzzle_error_rad_by_round"]
             worst = [k for k, e in enumerate(errors) if e >= 0.999 * max(errors)]
@@ -242,31 +243,30 @@ class DesignProblem:
             g.append(expr); lbg.append(lo); ubg.append(hi); labels.append(label)
 
         term = {}
-        for k, t in enumerate(peak_terms):
-            term[t] = tau[k]
-            if t == "dispersion_spread":
+        for k, t in enumerate(peak_terms):   # the epigraph terms (design_terms: peak, muzzle, spread)
+            term[t], kind = tau[k], TERMS[t].kind
+            if kind == "spread":
                 # ES = max over pairs |P_i - P_j|: an epigraph over the smooth squared distances (mm^2)
                 points = impact_points({n: m[i] for n, i in idx.items() if n.startswith("dispersion_")}, self.rounds)
                 for d2 in dispersion.pair_distances_sq(points):
                     add(1e6 * d2 / self.norm[t] ** 2 - tau[k] ** 2, -np.inf, 0.0)
-            elif t == "muzzle":
+            elif kind == "muzzle":
                 for r in range(self.rounds):
                     add(dispersion.pointing_error_row(m[idx[f"muzzle_haversine_{r}"]], tau[k], self.norm[t]),
                         -np.inf, 0.0)
             else:
-                signals = COMPRESSIONS if t == "suspension_travel" else ("recoil",) if t == "recoil_travel" else (t,)
-                for sig in signals:
+                for sig in TERMS[t].signals:
                     if self.grid.size:   # +-deviation at every grid time: smooth where the largest peak moves
                         dev = ca.vertcat(*[m[idx[f"{sig}_at_{i}"]] for i in range(self.grid.size)]) / self.norm[t]
                         add(ca.vertcat(dev, -dev) - tau[k], -np.inf, 0.0)
                         continue
                     for side in ("above", "below"):
                         add(m[idx[f"{sig}_{side}"]] / self.norm[t] - tau[k], -np.inf, 0.0)
-        for t in ("pitch_rms", "x_rms"):
-            term[t] = m[idx[t]] / self.norm[t]
-        if "dispersion_mean_radius_m" in idx:   # a burst (check_dispersion_terms)
-            term["dispersion_mean_radius"] = (1e3 * m[idx["dispersion_mean_radius_m"]]
-                                              / self.norm["dispersion_mean_radius"])
+        for t in self.weights.keys() | term_limits.keys():   # the smooth terms
+            if TERMS[t].kind == "rms":
+                term[t] = m[idx[f"{TERMS[t].signals[0]}_rms"]] / self.norm[t]
+            elif TERMS[t].kind == "mean_radius":   # a burst (check_dispersion_terms)
+                term[t] = 1e3 * m[idx["dispersion_mean_radius_m"]] / self.norm[t]
         for w in WHEEL_LOADS:
             add(m[idx[f"{w}_min_N"]] / self.load_scale, design.wheel_load_margin_N / self.load_scale, np.inf,
                 "wheel_load")
@@ -284,7 +284,7 @@ class DesignProblem:
             back = ca.vertcat(*[m[idx[f"recoil_at_next_round_m_{k}"]] for k in range(self.rounds - 1)])
             add(back / limits.mount_return_max_m, -1.0, 1.0, "mount_return")
         if limits.suspension_travel_max_m is not None:
-            for c in COMPRESSIONS:
+            for c in TERMS["suspension_travel"].signals:
                 for side in ("above", "below"):
                     add(m[idx[f"{c}_{side}"]] / limits.suspension_travel_max_m, -np.inf, 1.0, "suspension_travel")
         if limits.static_sinkage_max_m is not None:

@@ -64,11 +64,13 @@ from typing import Optional, Sequence
 import numpy as np
 
 from designopt.config import Config
+from designopt.design_terms import TERMS
 from designopt.model import dispersion
 from designopt.model import robot as robot_model
-from designopt.problems.design import COMPRESSIONS, WHEEL_LOADS, DesignModel
-from designopt.problems.sobol import (SIMULATED, SobolResult, _salib, linear_first_order, model_evaluator,  # noqa: F401
+from designopt.problems.design import WHEEL_LOADS, DesignModel
+from designopt.problems.sobol import (SobolResult, _salib, linear_first_order, model_evaluator,  # noqa: F401
                                       sobol_indices, spearman)
+from designopt.problems.terms import SIMULATED_METRIC
 from designopt.schema import ConfigError, get_path
 from designopt.simulation.parameters import (MODEL_SECTIONS, NOT_DIFFERENTIABLE, NUMERICAL, TIED,  # noqa: F401
                                              model_parameters, numeric_leaves)
@@ -105,14 +107,12 @@ def summary_definitions(raw_names: Sequence[str], rounds: int) -> dict:
     raw metric), 'angle' (the muzzle error of a round, from its haversine), 'angle-max' (the
     largest over rounds)."""
     have = set(raw_names)
-    out = {"pitch_peak": ("max", ("pitch_above", "pitch_below")),
-           "x_peak": ("max", ("x_above", "x_below"))}
-    if "recoil_above" in have:
-        out["recoil_travel_m"] = ("max", ("recoil_above", "recoil_below"))
-    if f"{COMPRESSIONS[0]}_above" in have:
-        out["suspension_travel_m"] = ("max", tuple(f"{c}_{s}" for c in COMPRESSIONS for s in ("above", "below")))
-    out["pitch_rms"] = ("same", ("pitch_rms",))
-    out["x_rms"] = ("same", ("x_rms",))
+    out = {}
+    for t in TERMS.values():   # the terms of designopt.design_terms the raw metrics have
+        raw = (tuple(f"{s}_{side}" for s in t.signals for side in ("above", "below")) if t.kind == "peak"
+               else (f"{t.signals[0]}_rms",) if t.kind == "rms" else ())
+        if raw and have.issuperset(raw):
+            out[t.summary_key] = ("max" if t.kind == "peak" else "same", raw)
     out["wheel_load_min_N"] = ("min", tuple(f"{w}_min_N" for w in WHEEL_LOADS))
     out["static_sinkage_max_m"] = ("max", tuple(f"{w}_sinkage_m" for w in robot_model.WHEELS))
     havs = tuple(f"muzzle_haversine_{k}" for k in range(rounds))
@@ -292,7 +292,7 @@ def rank_parameters(cfg: Config, *, say=lambda *_: None, notice=lambda *_: None,
         on_local(local)
     if sobol_cfg is None:
         return local, None
-    outputs = [o for o in SIMULATED if o in local.metrics]
+    outputs = [o for o in SIMULATED_METRIC if o in local.metrics]
     names = [r.path for r in sobol_cfg.ranges]
     bounds = [(r.lower, r.upper) for r in sobol_cfg.ranges]
     say(f"designopt sensitivity: Sobol' indices, {sobol_cfg.samples * (len(names) + 2)} model runs ...")

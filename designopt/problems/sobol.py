@@ -19,6 +19,7 @@ from designopt.engine.hybrid import SimulationError
 from designopt.engine.workers import watch_args
 from designopt.errors import CommandFailed
 from designopt.io import progress
+from designopt.problems.terms import SIMULATED_METRIC
 from designopt.simulation.parameters import with_value
 from designopt.simulation.robot_run import simulate
 
@@ -75,19 +76,13 @@ def sobol_indices(names: Sequence[str], bounds, evaluate: Callable[[np.ndarray],
                        resamples, indices, mean, std, wall, failed)
 
 
-#: summary metric -> the `designopt simulate` metric that measures it (a list: its largest entry)
-SIMULATED = {"pitch_peak": "pitch_max_rad", "x_peak": "x_max_m", "recoil_travel_m": "recoil_max_m",
-             "suspension_travel_m": "suspension_travel_max_m", "pitch_rms": "pitch_rms_rad", "x_rms": "x_rms_m",
-             "wheel_load_min_N": "wheel_load_min_N", "static_sinkage_max_m": "static_sinkage_max_m",
-             "muzzle_peak": "muzzle_error_rad"}
-
-
 def simulated_metrics(cfg: Config, paths: Sequence[str], row, outputs: Sequence[str]) -> list[float]:
     """``simulate`` at the parameter values ``row`` (key paths ``paths``): the named summary metrics."""
     for p, v in zip(paths, row):
         cfg = with_value(cfg, p, float(v))
     m = simulate(cfg).metrics
-    return [float(max(m[SIMULATED[o]]) if isinstance(m[SIMULATED[o]], list) else m[SIMULATED[o]]) for o in outputs]
+    return [float(max(m[SIMULATED_METRIC[o]]) if isinstance(m[SIMULATED_METRIC[o]], list) else m[SIMULATED_METRIC[o]])
+            for o in outputs]
 
 
 def _simulate_rows(cfg: Config, paths, rows, outputs) -> np.ndarray:

@@ -1,7 +1,7 @@
-"""The design terms: what each objective term and constraint is, how the design model's metrics
-give its value (``summarize``, ``term_value``) and how `simulate`'s metrics measure it
-(``SIMULATED_TERM``, ``simulated_objective``, ``simulated_violations``), the one vocabulary the
-shooting and collocation transcriptions, robust design and Pareto studies share."""
+"""The design terms evaluated: how the design model's metrics give each term's value
+(``summarize``, ``term_value``) and how `simulate`'s metrics measure it (``simulated_term``,
+``simulated_objective``, ``simulated_violations``), for the shooting and collocation
+transcriptions, robust design and Pareto studies. What each term is: designopt.design_terms."""
 from __future__ import annotations
 
 from typing import Optional
@@ -9,26 +9,41 @@ from typing import Optional
 import numpy as np
 
 from designopt.config import Config, reference_config
+from designopt.design_terms import COMPRESSIONS, TERMS
 from designopt.model import dispersion
 from designopt.model import robot as robot_model
-from designopt.problems.design import COMPRESSIONS, TRACKED, WHEEL_LOADS
+from designopt.problems.design import RMS_SIGNALS, TRACKED, WHEEL_LOADS
 from designopt.simulation.robot_run import simulate
 from designopt.units import si_unit
 
-#: terms taken as epigraph variables (peaks: non-smooth maxima over time or rounds)
-PEAK_TERMS = ("pitch", "x", "muzzle", "recoil_travel", "suspension_travel", "dispersion_spread")
+#: terms taken as epigraph variables (peaks: non-smooth maxima over time, signals, rounds or pairs)
+PEAK_TERMS = tuple(n for n, t in TERMS.items() if t.epigraph)
+#: the SI unit of each objective term
+TERM_UNITS = {n: t.unit for n, t in TERMS.items()}
+#: objective term -> the `designopt simulate` metric that measures it (a list: its largest entry)
+SIMULATED_TERM = {n: t.simulated for n, t in TERMS.items()}
+#: design summary metric -> the `simulate` metric that measures it: every term's, and the constraints'
+SIMULATED_METRIC = {**{t.summary_key: t.simulated for t in TERMS.values()},
+                    "wheel_load_min_N": "wheel_load_min_N", "mount_travel_m": "mount_travel_max_m",
+                    "static_sinkage_max_m": "static_sinkage_max_m"}
 
 
-#: term -> its key in ``summarize``'s output (the other terms: f"{term}_peak" or the term itself)
-TERM_KEY = {"recoil_travel": "recoil_travel_m", "suspension_travel": "suspension_travel_m",
-             "dispersion_spread": "dispersion_extreme_spread_mm", "dispersion_mean_radius": "dispersion_mean_radius_mm"}
+def peak_value(values: dict, signals) -> Optional[float]:
+    """The largest deviation from rest over ``signals`` (their located ``*_above`` / ``*_below``
+    extremes); None when the design model does not track them."""
+    if not all(f"{s}_above" in values for s in signals):
+        return None
+    return max(values[f"{s}_{side}"] for s in signals for side in ("above", "below"))
 
 
 def summarize(values: dict, rounds: int, range_m: Optional[float] = None) -> dict:
     """The design metrics a user reads (SI): peaks, RMS, muzzle error, loads, travels, sinkage;
     with ``range_m`` (the target's, m) the burst's group on the target (dispersion, mm and mil)."""
-    out = {f"{d}_peak": max(values[f"{d}_above"], values[f"{d}_below"]) for d in TRACKED}
-    out.update({f"{d}_rms": values[f"{d}_rms"] for d in TRACKED})
+    out = {f"{d}_peak": peak_value(values, (d,)) for d in TRACKED}
+    for t in TERMS.values():
+        if t.kind == "peak" and peak_value(values, t.signals) is not None:
+            out[t.summary_key] = peak_value(values, t.signals)
+    out.update({f"{d}_rms": values[f"{d}_rms"] for d in RMS_SIGNALS})
     errors = [float(dispersion.pointing_error(values[f"muzzle_haversine_{k}"])) for k in range(rounds)]
     out["muzzle_peak"] = max(errors)
     out["muzzle_error_rad_by_round"] = errors
@@ -38,13 +53,10 @@ def summarize(values: dict, rounds: int, range_m: Optional[float] = None) -> dic
         out["suspension_compression_min_m"] = min(droop)
     out["static_sinkage_max_m"] = max(values[f"{w}_sinkage_m"] for w in robot_model.WHEELS)
     if "recoil_above" in values:
-        out["recoil_travel_m"] = max(values["recoil_above"], values["recoil_below"])
         rest = values["recoil_rest_m"]   # from the free position, positive rearward
         out["mount_travel_m"] = max(rest + values["recoil_above"], values["recoil_below"] - rest)
         out["mount_return_m"] = max([abs(values[f"recoil_at_next_round_m_{k}"]) for k in range(rounds - 1)],
                                     default=0.0)
-    if f"{COMPRESSIONS[0]}_above" in values:
-        out["suspension_travel_m"] = max(values[f"{c}_{side}"] for c in COMPRESSIONS for side in ("above", "below"))
     if range_m is not None:
         out.update(dispersion.group_summary(impact_points(values, rounds), range_m))
     return out
@@ -55,23 +67,11 @@ def impact_points(values: dict, rounds: int) -> list:
     return [(values[f"dispersion_horizontal_m_{k}"], values[f"dispersion_vertical_m_{k}"]) for k in range(rounds)]
 
 
-#: the SI unit of each objective term
-TERM_UNITS = {"pitch": "rad", "x": "m", "pitch_rms": "rad", "x_rms": "m", "muzzle": "rad", "recoil_travel": "m",
-              "suspension_travel": "m", "dispersion_spread": "m", "dispersion_mean_radius": "m"}
-
-
 def metric_unit(name: str) -> str:
     """The SI unit of a design metric (``summarize``'s names): the unit its name ends in
-    (``wheel_load_min_N``), else its term's (``pitch_peak``, ``x_rms``: TERM_UNITS)."""
-    return si_unit(name)[1] or TERM_UNITS.get(name.removesuffix("_peak"), "-")
-
-
-#: objective term -> the `designopt simulate` metric that measures it (list: the largest entry)
-SIMULATED_TERM = {"pitch": "pitch_max_rad", "x": "x_max_m", "pitch_rms": "pitch_rms_rad", "x_rms": "x_rms_m",
-                  "muzzle": "muzzle_error_rad", "recoil_travel": "recoil_max_m",
-                  "suspension_travel": "suspension_travel_max_m",
-                  "dispersion_spread": "dispersion_extreme_spread_mm",
-                  "dispersion_mean_radius": "dispersion_mean_radius_mm"}
+    (``wheel_load_min_N``), else its term's (``pitch_peak``, ``x_rms``: designopt.design_terms)."""
+    units = {t.summary_key: t.unit for t in TERMS.values()}
+    return si_unit(name)[1] or units.get(name, "-")
 
 
 def simulated_term(metrics: dict, term: str):
@@ -129,6 +129,4 @@ def simulated_violations(metrics: dict, cfg: Config) -> dict:
 
 def term_value(summary: dict, term: str) -> float:
     """An objective term's value (before normalization) from ``summarize``'s output."""
-    if term in TERM_KEY:
-        return summary[TERM_KEY[term]]
-    return summary[f"{term}_peak"] if term in PEAK_TERMS else summary[term]
+    return summary[TERMS[term].summary_key]

@@ -9,15 +9,17 @@ import casadi as ca
 import numpy as np
 
 from designopt.config import Config
+from designopt.design_terms import COMPRESSIONS, TERMS
 from designopt.model import dispersion
 from designopt.problems.collocation.nlp import BlockDerivatives, BlockNLP
 from designopt.problems.collocation.reduced import ReducedRobot
 from designopt.problems.collocation.reference import Reference, radau
 from designopt.problems.terms import SIMULATED_TERM
 
-#: objective terms -> the coordinate they measure (None: every suspension unit's compression)
-PEAK_TERMS = {"pitch": "pitch", "x": "x", "recoil_travel": "recoil", "suspension_travel": None}
-RMS_TERMS = {"pitch_rms": "pitch", "x_rms": "x"}
+#: the peak and RMS terms (designopt.design_terms) -> the coordinate they measure (None: every
+#: suspension unit's compression, the reduced robot's U)
+PEAK_TERMS = {n: None if t.signals == COMPRESSIONS else t.signals[0] for n, t in TERMS.items() if t.kind == "peak"}
+RMS_TERMS = {n: t.signals[0] for n, t in TERMS.items() if t.kind == "rms"}
 
 
 # =========================================================================== the transcription
@@ -163,7 +165,7 @@ class Transcription:
             return rows
         for k, t in enumerate(self.peaks):
             for sign in (1.0, -1.0):
-                if t == "suspension_travel":
+                if PEAK_TERMS[t] is None:   # suspension travel
                     rows = nlp.rows(3 * N, -np.inf, 0.0)
                     nlp.linear(rows, U.ravel(), sign * self.travel / norm[t])
                     nlp.linear(rows, np.repeat(tau_of[:, k], 3), -1.0)
