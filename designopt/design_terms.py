@@ -47,6 +47,7 @@ TERMS: dict[str, Term] = {t.name: t for t in (
     Term("pitch", "peak", "rad", "pitch_peak", "pitch_max_rad", "peak |pitch| from rest over the run",
          ("pitch",)),
     Term("x", "peak", "m", "x_peak", "x_max_m", "peak |x| from rest over the run", ("x",)),
+    Term("z", "peak", "m", "z_peak", "z_max_m", "peak |z| from rest over the run: the platform's bounce", ("z",)),
     Term("pitch_rms", "rms", "rad", "pitch_rms", "pitch_rms_rad", "RMS deviation of pitch from rest over the run",
          ("pitch",)),
     Term("x_rms", "rms", "m", "x_rms", "x_rms_m", "RMS deviation of x from rest over the run", ("x",)),
