@@ -15,7 +15,8 @@ directory, the plots and the report to these.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional, Sequence
 
@@ -29,9 +30,10 @@ from designopt.problems.calibration import CalibrationResult
 from designopt.problems.calibration import calibrate as _calibrate
 from designopt.problems.calibration import check_calibration
 from designopt.problems.design_config import check_design
+from designopt.problems.design_result import DesignResult
 from designopt.problems.optimize import DesignProblem
-from designopt.problems.pareto import Progress, Study, analyse, check_pareto, run_study
-from designopt.problems.results import DesignResult
+from designopt.problems.pareto import Progress, Study, check_pareto, run_study
+from designopt.problems.pareto_result import ParetoResult
 from designopt.problems.solve import optimize as _optimize
 from designopt.problems.traces import TraceFitResult, check_trace_calibration, fit_traces
 from designopt.simulation import robot_run
@@ -76,50 +78,31 @@ def simulate(cfg: Config) -> Simulation:
     return Simulation(robot_run.simulate(cfg))
 
 
-def optimize(cfg: Config, *, echo: bool = False, log_file=None) -> DesignResult:
-    """IPOPT's design of ``cfg.design`` (its transcription and starts); ``result.config(cfg)`` is the
-    optimized config. ``echo``: IPOPT's table on stdout."""
+def optimize(cfg: Config, *, echo: bool = False, log_file=None, say=lambda *_: None, **options) -> DesignResult:
+    """IPOPT's design of ``cfg.design`` (its transcription and starts); ``result.config()`` is the
+    optimized config, ``result.save(run_dir)`` writes what `designopt optimize` writes. ``echo``:
+    IPOPT's table on stdout; ``say``: the study's lines (multi-start, robust); ``options``: the
+    progress sinks of designopt.problems.solve.optimize (``progress``, ``notice``,
+    ``worker_progress``)."""
     check_design(cfg, "config")
-    return _optimize(cfg, echo=echo, log_file=None if log_file is None else Path(log_file),
-                     say=lambda *_: None)
-
-
-@dataclass
-class ParetoResult:
-    """A Pareto study (`designopt pareto`, without its files): every point's record (objectives in
-    SI, design, status), the non-dominated ones, the knee and the hypervolume."""
-
-    objectives: list
-    records: dict
-    nondominated: list
-    knee_index: Optional[int]
-    hypervolume: float
-    paths: list = field(default_factory=list)
-
-    def front(self) -> np.ndarray:
-        """The non-dominated points' objectives (rows, SI), in point order."""
-        return np.array([[self.records[k]["objectives"][o] for o in self.objectives] for k in self.nondominated])
-
-    def summary(self) -> dict:
-        return {"objectives": self.objectives, "n_points": len(self.records), "nondominated": self.nondominated,
-                "knee_index": self.knee_index, "hypervolume": self.hypervolume}
+    return _optimize(cfg, echo=echo, log_file=None if log_file is None else Path(log_file), say=say, **options)
 
 
 def pareto(cfg: Config, *, workers: Optional[int] = None) -> ParetoResult:
-    """The Pareto front of ``cfg.pareto`` (epsilon-constraint), on the configured executor."""
+    """The Pareto front of ``cfg.pareto`` (epsilon-constraint), on the configured executor;
+    ``result.save(run_dir)`` writes what `designopt pareto` writes after its points."""
     check_pareto(cfg, "config")
     problem = DesignProblem(cfg)
     study = Study(cfg, problem.norm, problem.theta0, problem.lower, problem.upper, cfg.pareto.points)
     ex = cfg.pareto.executor
     executor = make_executor(ex.kind, default_workers(workers or ex.workers), ex.address)
+    t0 = time.perf_counter()
     try:
         records = run_study(study, executor, existing={}, on_record=lambda *_: None,
                             progress=Progress(cfg.pareto.points, enabled=False))
     finally:
         executor.close()
-    result = analyse(study, records, cfg.pareto.reference_point)
-    return ParetoResult(objectives=list(study.objectives), records=records, nondominated=result["nondominated"],
-                        knee_index=result["knee_index"], hypervolume=result["hypervolume"], paths=list(problem.paths))
+    return ParetoResult.of(study, records, problem, wall_time_s=time.perf_counter() - t0, computed=sorted(records))
 
 
 @dataclass

@@ -104,3 +104,27 @@ def test_the_test_knows_every_module_and_the_layers_hold_them():
     assert all(layer(m) is not None for m in modules)
     # an upward import is caught: the check itself can fail
     assert layer("designopt.problems.optimize") > layer("designopt.simulation.robot_run") > layer("designopt.model.robot")
+
+
+#: a function longer than this states why in its docstring, in a paragraph that starts "Long:"
+MAX_FUNCTION_LINES = 80
+
+
+def long_functions(max_lines: int = MAX_FUNCTION_LINES) -> list[str]:
+    """Every function over ``max_lines`` lines whose docstring gives no "Long:" reason."""
+    out = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                lines = node.end_lineno - node.lineno + 1
+                doc = ast.get_docstring(node) or ""
+                if lines > max_lines and not any(p.lstrip().startswith("Long:") for p in doc.split("\n\n")):
+                    out.append(f"{module_name(path)}.{node.name} (line {node.lineno}): {lines} lines")
+    return out
+
+
+def test_no_function_over_80_lines_without_its_reason():
+    long = long_functions()
+    assert not long, "split these, or say why each is long in a 'Long:' paragraph of its docstring:\n" + "\n".join(long)
+    # the check can fail: at 20 lines, many functions are over it and give no reason
+    assert len(long_functions(20)) > 10

@@ -335,7 +335,7 @@ def test_design_problem_terms_epigraph_and_gradient(burst2, problem2):
         problem.objective(base), rel=1e-5)
     for term in ("dispersion_spread", "dispersion_mean_radius"):
         assert term_value(base, term) == pytest.approx(run.metrics[SIMULATED_TERM[term]], rel=1e-5)
-    nlp, lbg, ubg, peak_terms = problem._nlp({})
+    nlp, lbg, ubg, peak_terms = problem.nlp({})
     assert peak_terms == ["dispersion_spread"]
     fg = ca.Function("fg", [nlp["x"]], [nlp["f"], nlp["g"]])
     jac = ca.Function("nlp_jacobian", [nlp["x"]], [ca.jacobian(ca.vertcat(nlp["f"], nlp["g"]), nlp["x"])])

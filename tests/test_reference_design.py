@@ -69,15 +69,15 @@ def test_comparison_plots_draw_the_reference_design_beside_start_and_optimum(tmp
     start and the optimum; a reference that is the start is drawn once, labelled as both."""
     from types import SimpleNamespace
 
-    from designopt.cli import optimize_cmd
+    from designopt.problems import design_result
     text = small_config(tmp_path).read_text().replace("  reference: {name: paper, set: {robot.mount.mode: rigid}}\n",
                                                       reference)
     (tmp_path / "ref.yaml").write_text(text)
     cfg = load_config(tmp_path / "ref.yaml")[0]
     simulated = []
-    monkeypatch.setattr(optimize_cmd, "simulate", lambda c: simulated.append(c) or "reference run")
+    monkeypatch.setattr(design_result, "simulate", lambda c: simulated.append(c) or "reference run")
     result = SimpleNamespace(initial=[500.0], config=lambda c, theta=None: c)   # the start: the config's values
-    runs = optimize_cmd.compared_runs(cfg, result, "start run", "optimum run")
+    runs = design_result.compared_runs(cfg, result, "start run", "optimum run")
     assert list(runs) == labels
     assert list(runs.values())[-2:] == ["start run", "optimum run"]
     if labels[0] == "paper":

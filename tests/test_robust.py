@@ -156,8 +156,8 @@ def nlp_differences(problem):
     central, forward and backward differences at h = 1 % (the integrator's tolerance leaves FD
     noise below that), at the start; with the row names."""
     F, n = problem.nlp_functions()
-    _, _, _, extra = problem._nlp({})
-    x0 = np.concatenate([problem.theta0 / problem.scale, problem._tau_start(problem.baseline, extra)])
+    _, _, _, extra = problem.nlp({})
+    x0 = np.concatenate([problem.theta0 / problem.scale, problem.epigraph_start(problem.baseline, extra)])
     xs = ca.MX.sym("x", x0.size)
     fg = ca.vertcat(*F(xs))
     J = np.asarray(ca.Function("J", [xs], [ca.jacobian(fg, xs)])(x0))[:, 0]
@@ -173,7 +173,7 @@ def nlp_differences(problem):
 
 
 def _g_rows(p):
-    """Row names of a scenario's g (DesignProblem._nlp's order: peak epigraphs, wheel loads, the
+    """Row names of a scenario's g (DesignProblem.nlp's order: peak epigraphs, wheel loads, the
     droop stops' least compressions, an elastic mount's travel from its free position both ways)."""
     rows = [f"{t}_{side}" for t in ("pitch", "x") if t in p.weights for side in ("above", "below")]
     rows += [f"muzzle_{r}" for r in range(p.rounds) if "muzzle" in p.weights]
@@ -284,9 +284,9 @@ def test_mean_mode_averages_the_scenario_objectives(problem):
     """robust: mean: the NLP's f is the average of the scenarios' objectives (no epigraph t)."""
     mean = copy.copy(problem)
     mean.mode = "mean"
-    nlp, lbg, _, extra = mean._nlp({})
-    assert all(name is not None for name, _ in extra) and lbg.size == problem._nlp({})[1].size - 2
-    x0 = np.concatenate([problem.theta0 / problem.scale, mean._tau_start(problem.baseline, extra)])
+    nlp, lbg, _, extra = mean.nlp({})
+    assert all(name is not None for name, _ in extra) and lbg.size == problem.nlp({})[1].size - 2
+    x0 = np.concatenate([problem.theta0 / problem.scale, mean.epigraph_start(problem.baseline, extra)])
     f = float(ca.Function("f", [nlp["x"]], [nlp["f"]])(x0))
     assert f == pytest.approx(np.mean(list(problem.baseline["scenario_objectives"].values())), rel=1e-9)
     assert mean.objective(problem.baseline) == pytest.approx(f, rel=1e-9)

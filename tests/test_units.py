@@ -32,8 +32,7 @@ def test_a_metric_key_names_its_engineering_unit(key, expected):
 
 
 def test_optimize_and_robust_tables_are_in_engineering_units():
-    from designopt.cli.optimize_cmd import check_table_md, scenario_table_md
-    from designopt.io.reports import metrics_table_md
+    from designopt.io.reports import check_table_md, metrics_table_md, scenario_table_md
     start = {"pitch_max_rad": 2.5e-3, "x_max_m": 7.6e-4, "wheel_load_min_N": 89.2, "settle_time_s": 0.27,
              "muzzle_error_rad": [1e-4, 1.7e-3]}
     optimum = {"pitch_max_rad": 1.2e-3, "x_max_m": 5.0e-4, "wheel_load_min_N": 120.0, "settle_time_s": 0.2,

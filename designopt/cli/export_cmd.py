@@ -9,7 +9,7 @@ interrupted run (summary.json status "interrupted") has nothing to export: the e
 names its last_iterate.yaml and the command that continues it.
 
 The design table ({path: {unit, initial, final, lower, upper}}, the shape of summary.json's
-"design") and its Markdown rows live here and are shared with the `optimize` report.
+"design") and its Markdown rows: designopt.io.reports (shared with the `optimize` report).
 """
 from __future__ import annotations
 
@@ -22,59 +22,19 @@ from pathlib import Path
 
 import yaml
 
-from designopt.config import Config, load_config
+from designopt.config import load_config
+from designopt.io.reports import DIGITS, at_bound, change_percent, design_table_md, rounded, unit_of
 from designopt.io.rundir import RunDirError, command_of, write_new_file
-from designopt.schema import ConfigError, declared_unit, get_path, replace_path
+from designopt.schema import ConfigError, get_path, replace_path
 
 FORMATS = ("yaml", "json", "csv", "md")
 CSV_HEADER = ("path", "unit", "baseline", "optimized", "change_percent", "lower", "upper", "at_bound")
-#: an optimized value within this fraction of its range from a bound is flagged as at it: the
-#: optimizer was stopped by the bound (IPOPT's interior iterates end within ~1e-8 of it), so the
-#: bound, not the physics, chose the value
-AT_BOUND_FRACTION = 1e-3
 _SUFFIX_FORMAT = {".yaml": "yaml", ".yml": "yaml", ".json": "json", ".csv": "csv", ".md": "md"}
 _RUN_KINDS = "a run directory of `designopt optimize` (summary.json, optimized.yaml) or `designopt pareto` " \
              "(summary.json, front.csv, points/)"
 
 
 # --------------------------------------------------------------------------- the design table
-
-
-def unit_of(path: str) -> str:
-    """The unit the config declares for a key path (`robot.suspension.front.stiffness_N_m` -> "N/m"); "-" if none."""
-    return declared_unit(Config, path)
-
-
-def change_percent(baseline: float, optimized: float) -> float:
-    """100 (optimized - baseline) / baseline; NaN for a zero baseline."""
-    return 100 * (optimized - baseline) / baseline if baseline else float("nan")
-
-
-def at_bound(d: dict) -> str:
-    """"lower" or "upper" when the optimized value of design row ``d`` sits at that bound
-    (``AT_BOUND_FRACTION`` of the range), else ""."""
-    tol = AT_BOUND_FRACTION * (d["upper"] - d["lower"])
-    return "lower" if d["final"] - d["lower"] <= tol else "upper" if d["upper"] - d["final"] <= tol else ""
-
-
-#: significant digits of the design values in yaml, csv and md exports (json: full precision)
-DIGITS = 6
-
-
-def rounded(value: float, digits: int = DIGITS) -> float:
-    """``value`` to ``digits`` significant digits (what a drawing or a spring catalogue can hold)."""
-    return float(f"{value:.{digits}g}")
-
-
-def design_table_md(design: dict, digits: int = DIGITS) -> list[str]:
-    """Markdown rows of a design table: parameter, unit, baseline, optimized, change, bounds, at bound."""
-    rows = ["| parameter | unit | baseline | optimized | change | bounds | at bound |",
-            "|---|---|---:|---:|---:|---|---|"]
-    for p, d in design.items():
-        rows.append(f"| {p} | {d['unit']} | {d['initial']:.{digits}g} | {d['final']:.{digits}g} "
-                    f"| {change_percent(d['initial'], d['final']):+.1f} % | [{d['lower']:g}, {d['upper']:g}] "
-                    f"| {at_bound(d) or '-'} |")
-    return rows
 
 
 #: the achieved table (``achieved_table_md``): (label, unit, scale from SI, summary metric, limit:

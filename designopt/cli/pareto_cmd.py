@@ -1,8 +1,6 @@
 """The `pareto` command: a trade-off study, written point by point (resumable), then analysed."""
 from __future__ import annotations
 
-import csv
-import io
 import json
 import math
 import shlex
@@ -10,20 +8,14 @@ import time
 
 import yaml
 
-from designopt.cli.export_cmd import unit_of
 from designopt.config import Config, load_config
 from designopt.engine import interrupts
 from designopt.engine.executors import default_workers, make_executor
-from designopt.io import plots, study_plots
-from designopt.io.reports import comparison_images, metrics_table_md
 from designopt.io.rundir import RunDir, RunDirError
 from designopt.problems.optimize import DesignProblem
-from designopt.problems.pareto import Progress, Study, analyse, run_study, seed_problem
-from designopt.problems.terms import TERM_UNITS, term_value
+from designopt.problems.pareto import Progress, Study, run_study, seed_problem
+from designopt.problems.pareto_result import ParetoResult
 from designopt.schema import ConfigError, get_path, to_plain, with_values
-from designopt.simulation.robot_run import simulate
-from designopt.units import engineering
-from designopt.version import __version__
 
 #: the keys of a point's record (points/NNN.json) and of its task, as designopt.problems.pareto writes them
 RECORD_KEYS = ("task", "theta", "status", "success", "feasible", "iterations", "wall_time_s", "objectives", "metrics")
@@ -72,15 +64,9 @@ def _record_problem(rec, index: int, n_design: int | None) -> str | None:
     return None
 
 
-def point_config(cfg: Config, paths, theta) -> Config:
-    """The study's config with a point's design."""
-    cfg = with_values(cfg, paths, theta)
-    return cfg
-
-
 def point_plain(cfg: Config, paths, theta) -> dict:
     """A point's complete config (points/NNN.yaml): the study's config with the point's design."""
-    return {key: v for key, v in to_plain(point_config(cfg, paths, theta)).items() if v is not None}
+    return {key: v for key, v in to_plain(with_values(cfg, paths, theta)).items() if v is not None}
 
 
 def _point_yaml_problem(file, paths, theta) -> str | None:
@@ -184,92 +170,6 @@ def _run_pareto(cfg: Config, plain: dict, rundir: RunDir, args, say, finished: s
         records = run_study(study, executor, existing=existing, on_record=on_record, progress=progress)
     finally:
         executor.close()
-    wall = time.perf_counter() - t0
-    result = analyse(study, records, cfg.pareto.reference_point)
-    return _write_outputs(cfg, study, baseline_problem, records, result, rundir, wall, computed, existing, say)
-
-
-def _write_outputs(cfg, study, problem, records, result, rundir, wall, computed, existing, say) -> dict:
-    objs = study.objectives
-    metric_keys = sorted({k for r in records.values() for k in r["metrics"]})
-    header = (["point", "kind", "status", "iterations", "converged", "feasible", "dominated"]
-              + [f"{o}_{TERM_UNITS[o]}" for o in objs] + [f"{o}_normalized" for o in objs]
-              + list(problem.paths) + metric_keys)
-    rows = []
-    for k in sorted(records):
-        r = records[k]
-        rows.append([k, r["task"]["kind"], r["status"], r["iterations"], r["success"], r["feasible"],
-                     k in result["dominated"]]
-                    + [r["objectives"].get(o, float("nan")) for o in objs]
-                    + [r["objectives"].get(o, float("nan")) / study.norm[o] for o in objs]
-                    + list(r["theta"]) + [r["metrics"].get(m, float("nan")) for m in metric_keys])
-    buf = io.StringIO()
-    w = csv.writer(buf)
-    w.writerow(header)
-    w.writerows(rows)
-    rundir.write_text("front.csv", buf.getvalue())
-    front = result["nondominated"]
-    baseline = {o: term_value(problem.baseline, o) for o in objs}
-    summary = {
-        "objectives": list(objs), "method": "epsilon-constraint (minimize the first, bound the others)",
-        "n_points": len(records), "n_planned": study.n_points,
-        "n_converged": sum(1 for r in records.values() if r["success"]),
-        "n_nondominated": len(front), "nondominated": front, "dominated": result["dominated"],
-        "failed": result["failed"], "infeasible": result["infeasible"], "knee_index": result["knee_index"],
-        "knee_criterion": ("largest distance to the " + ("line" if len(objs) == 2 else "plane")
-                           + " through the extreme points, objectives rescaled to [0, 1]"),
-        "hypervolume": result["hypervolume"], "reference_point": result["reference_point"],
-        "hypervolume_space": "objectives normalized by the baseline design's values",
-        "normalization": {o: study.norm[o] for o in objs}, "baseline": baseline,
-        "executor": cfg.pareto.executor.kind, "chains": cfg.pareto.chains,
-        "computed_points": sorted(computed), "reused_points": sorted(existing),
-        "wall_time_s": wall, "designopt_version": __version__,
-    }
-    rundir.write_json("summary.json", summary)
-    shown = {o: engineering(TERM_UNITS[o]) for o in objs}   # report and axes in mrad and mm; front.csv in SI
-    figs = study_plots.pareto_plots(records, front, result["knee_index"], objs, shown, baseline, problem.paths,
-                              unit_of)
-    knee = result["knee_index"]
-    side_by_side = []
-    if knee is not None:   # the baseline and the knee re-simulated by `simulate`, side by side
-        say(f"designopt pareto: re-simulating the baseline and the knee (point {knee}) for the report")
-        knee_label = f"knee (point {knee})"
-        runs = {"baseline": simulate(cfg), knee_label: simulate(point_config(cfg, problem.paths, records[knee]["theta"]))}
-        figs.update(study_plots.comparison_plots(runs, wheel_load_margin_N=cfg.design.wheel_load_margin_N,
-                                           recoil_limit_m=cfg.design.constraints.recoil_travel_max_m))
-        side_by_side = [f"## The knee against the baseline (re-simulated by `designopt simulate points/{knee:03d}.yaml`)",
-                        "", *metrics_table_md(runs["baseline"].metrics, runs[knee_label].metrics,
-                                              labels=("baseline", knee_label)), "",
-                        *comparison_images(figs)]
-    for name, fig in figs.items():
-        rundir.save_figure(name, fig, dpi=110)
-    plots.close(figs)
-    # three objectives: grid corners beyond the front have no feasible design; two: every bound is reachable
-    infeasible_note = " (epsilon bounds beyond the front)" if len(objs) == 3 else ""
-    lines = ["# Pareto study", "",
-             f"{' against '.join(objs)} by the epsilon-constraint method: {len(records)} of {study.n_points} points, "
-             f"{summary['n_converged']} converged, {len(front)} non-dominated, {len(result['failed'])} failed, "
-             f"{len(result['infeasible'])} infeasible{infeasible_note}; "
-             f"{wall:.0f} s on {cfg.pareto.executor.kind}.", "", *side_by_side,
-             f"Knee (recommended compromise): point {result['knee_index']} ({summary['knee_criterion']}). "
-             f"Hypervolume {result['hypervolume']:.4g} against {result['reference_point']} (objectives over the "
-             "baseline's).", "",
-             "| point | " + " | ".join(f"{o} [{shown[o][0]}]" for o in objs) + " | " + " | ".join(problem.paths)
-             + " | status |", "|" + "---|" * (len(objs) + len(problem.paths) + 2)]
-    for k in sorted(records):
-        r = records[k]
-        mark = " (knee)" if k == result["knee_index"] else " (dominated)" if k in result["dominated"] else ""
-        lines.append(f"| {k}{mark} | " + " | ".join(f"{shown[o][1] * r['objectives'].get(o, float('nan')):.5g}"
-                                                    for o in objs)
-                     + " | " + " | ".join(f"{v:.5g}" for v in r["theta"]) + f" | {r['status']} |")
-    lines += ["", "Baseline: " + ", ".join(f"{o} = {shown[o][1] * baseline[o]:.5g} {shown[o][0]}" for o in objs), "",
-              "![front](front.png)", "", "![design along the front](design_along_front.png)", "",
-              "Every point's complete config is points/NNN.yaml (`designopt export RUN_DIR --point N`).", ""]
-    rundir.write_text("report.md", "\n".join(lines))
-    say(f"designopt pareto: {len(front)} non-dominated of {len(records)} points, knee {result['knee_index']}, "
-        f"hypervolume {result['hypervolume']:.4g}, {wall:.0f} s; run directory {rundir.path}")
-    summary["success"] = (not result["failed"] and len(records) == study.n_points
-                          and (len(objs) == 3 or not result["infeasible"]))
-    summary["status"] = "complete" if summary["success"] else "incomplete"
-    rundir.write_json("summary.json", summary)
-    return summary
+    result = ParetoResult.of(study, records, baseline_problem, wall_time_s=time.perf_counter() - t0,
+                             computed=computed, reused=list(existing))
+    return result.save(rundir, say=say)

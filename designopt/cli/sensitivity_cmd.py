@@ -6,10 +6,10 @@ import io
 
 import numpy as np
 
-from designopt.cli.export_cmd import unit_of
 from designopt.config import Config
 from designopt.engine import interrupts
 from designopt.io import plots, progress
+from designopt.io.reports import unit_of
 from designopt.io.rundir import RunDir
 from designopt.problems import sensitivity as sens
 from designopt.problems.terms import metric_unit

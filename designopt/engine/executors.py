@@ -1,7 +1,7 @@
-"""Executors for independent tasks (Pareto points today): in this process, in worker processes
-that die with their parent and stop on SIGINT/SIGTERM with it, or on a Dask cluster. One interface:
-``submit(fn, *args)`` -> a future, ``wait_first(pending)``, ``restart()``, ``interrupt(signum)``,
-``close()``."""
+"""Executors for independent tasks (Pareto points, multi-start, Sobol' samples): in this process,
+in worker processes that die with their parent and stop on SIGINT/SIGTERM with it, or on a Dask
+cluster. One interface: ``submit(fn, *args)`` -> a future, ``wait_first(pending)``, ``restart()``,
+``interrupt(signum, grace_s)``, ``close()``."""
 from __future__ import annotations
 
 import os
@@ -31,7 +31,7 @@ class SerialExecutor:
     def restart(self):
         pass
 
-    def interrupt(self, signum: int):
+    def interrupt(self, signum: int, grace_s: Optional[float] = None):
         pass
 
     def close(self):
@@ -55,17 +55,17 @@ class ProcessExecutor:
         return ProcessPoolExecutor(max_workers=self.workers, mp_context=get_context("spawn"),
                                    initializer=interrupts.start_worker, initargs=watch_args())
 
-    def interrupt(self, signum: int):
+    def interrupt(self, signum: int, grace_s: Optional[float] = None):
         """The study was interrupted: pass ``signum`` on to the workers (a SIGTERM sent to this
-        process alone), cancel the points not started, give the running ones ``STOP_GRACE_S`` to
-        stop (the signal stops IPOPT at once), then kill the workers. A worker has nothing to
-        save (this process writes every finished point), and the pool would otherwise hold this
-        process's exit until its running points end and its workers have exited."""
+        process alone), cancel the tasks not started, give the running ones ``grace_s`` (default
+        ``STOP_GRACE_S``) to stop (the signal stops IPOPT at once; a stopped solve hands back its
+        last iterate through its future), then kill the workers: the pool would otherwise hold
+        this process's exit until its running tasks end and its workers have exited."""
         processes = list((getattr(self.pool, "_processes", None) or {}).values())
         interrupts.forward_to_workers(signum)
         running = [fut for fut in list(self.submitted) if not fut.cancel()]
         self.pool.shutdown(wait=False, cancel_futures=True)
-        futures_wait(running, timeout=self.STOP_GRACE_S)
+        futures_wait(running, timeout=self.STOP_GRACE_S if grace_s is None else grace_s)
         for proc in processes:
             if proc.exitcode is None:
                 proc.kill()
@@ -115,7 +115,7 @@ class DaskExecutor:
     def restart(self):
         pass
 
-    def interrupt(self, signum: int):
+    def interrupt(self, signum: int, grace_s: Optional[float] = None):
         pass   # close() ends a local cluster; a remote one releases this client's tasks as it closes
 
     def close(self):

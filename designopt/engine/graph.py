@@ -40,6 +40,9 @@ class DesignGraph:
         are still chained from its start. Equal inner intervals (the peak grid) are one
         integrator call per run with an output at each sample (``_advance_run``): on the flagship
         model at 1/3 scale this halved the exact Jacobian (benchmarks/design_gradient.py --compare).
+
+        Long: a third of it is this docstring; the rest is one pass over the segments, whose chained
+        pieces, samples and peaks share the running state and time.
         """
         order = self.peak_order(peak_names, fractions)
         spans = []   # per segment: (start, end) fractions of each piece, in order

@@ -131,6 +131,9 @@ class PhaseIntegrators:
         lock file, so that concurrent processes (Pareto workers, test workers) build it once. A
         phase whose library cannot be built (no compiler, compiler error) stays interpreted
         (None); one line on stderr says so.
+
+        Long: the build of missing libraries (hash, lock, parallel gcc, atomic move) and the
+        message when none can be built share the list of phases and their hashes.
         """
         cc = os.environ.get("DESIGNOPT_CC", _CC)
         cache = Path(os.environ.get("DESIGNOPT_CACHE") or Path.home() / ".cache" / "designopt")

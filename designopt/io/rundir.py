@@ -16,6 +16,7 @@ import platform
 import uuid
 from datetime import datetime, timezone
 from pathlib import Path
+from typing import Optional
 
 import casadi
 import numpy as np
@@ -155,6 +156,22 @@ class RunDir:
             },
         )
         return digest
+
+    @classmethod
+    def for_result(cls, run_dir, config_plain: dict, *, force: bool = False) -> "RunDir":
+        """The run directory a result is saved into (``save(run_dir)`` of the library's results):
+        a command's own RunDir as it is; a path, refused when it is a non-empty directory unless
+        ``force``, with the exact config written there (config.yaml, manifest.json) first."""
+        if isinstance(run_dir, RunDir):
+            return run_dir
+        out = cls(prepare_run_dir(run_dir, None, force=force))
+        out.write_provenance(config_plain, _yaml_text(config_plain), ["designopt library: result.save"])
+        return out
+
+    def config_sha256(self) -> Optional[str]:
+        """The sha256 of the run's config.yaml (manifest.json's config_sha256); None before it is written."""
+        path = self.path / "config.yaml"
+        return hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else None
 
     def _target(self, name: str) -> Path:
         relative = Path(name)

@@ -26,6 +26,13 @@ def overlay_plots(baseline, optimized):
     return {"pitch_x.png": fig}
 
 
+def comparison_files(runs: dict) -> list[str]:
+    """The names of the figures ``comparison_plots(runs)`` draws, without drawing them."""
+    have_target = all("dispersion_impact_horizontal_m" in run.metrics for run in runs.values())
+    return ["compare_dofs.png", "compare_wheel_loads.png", "compare_muzzle.png"] + (
+        ["compare_target.png"] if have_target else [])
+
+
 def comparison_plots(runs: dict, *, wheel_load_margin_N=None, recoil_limit_m=None) -> dict:
     """Designs side by side (label -> RobotRun; the first dashed): every DOF from its own rest
     state with each design's peak marked, the wheel loads with the required margin, the

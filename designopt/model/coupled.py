@@ -115,6 +115,10 @@ def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duratio
     ``values``: (robot, weapon, c, c values): the same model with the config's numeric values as
     the symbols c (besides p): each phase's right-hand side is also built from it, so that a
     compiled library is generated without a number of the config in it and serves every value.
+
+    Long: it assembles the weapon's cycle phase by phase (each phase's state, right-hand side,
+    events and transition share the state layout built at its top); split, the layout would be
+    passed to every piece.
     """
     rm = robot
     n = rm.n

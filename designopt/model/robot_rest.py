@@ -39,6 +39,9 @@ def static_equilibrium(model: RobotModel, *, Q_extra=None, fixed: Optional[dict]
     equilibrium found (e.g. centre of mass outside the supports), a wheel without load, a
     suspension unit or the gun mount beyond its travel, or a sinkage above
     ``max_static_sinkage_m``.
+
+    Long: the Levenberg-Marquardt iteration and, on the solution, the checks that the robot can
+    stand (each with its own message), which read the same intermediate loads and deflections.
     """
     names = model.coordinates
     n = model.n

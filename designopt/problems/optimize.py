@@ -45,7 +45,7 @@ the design section designopt.problems.design_config.
 """
 from __future__ import annotations
 
-import time
+import copy
 from typing import Optional
 
 import casadi as ca
@@ -53,15 +53,14 @@ import numpy as np
 
 from designopt.config import Config
 from designopt.design_terms import OBJECTIVE_TERMS, TERMS
-from designopt.engine import interrupts
-from designopt.io.progress import IterationRecorder
 from designopt.model import dispersion
 from designopt.model import robot as robot_model
 from designopt.problems.design import WHEEL_LOADS, DesignModel
 from designopt.problems.design_config import check_design, design_start
-from designopt.problems.results import StartResult
+from designopt.problems.shooting import ShootingProblem
 from designopt.problems.terms import (PEAK_TERMS, impact_points, reference_norm, simulate_reference, summarize,
                                       term_value)
+from designopt.schema import replace_path
 
 #: the scale of the droop-stop constraints' rows (m): about the units' static compression
 _DROOP_SCALE_M = 1e-3
@@ -69,7 +68,7 @@ _DROOP_SCALE_M = 1e-3
 _ACTIVE = 1e-4
 
 
-class DesignProblem:
+class DesignProblem(ShootingProblem):
     """The design NLP of a config: variables, normalized objective, constraints (shooting)."""
 
     def __init__(self, cfg: Config, norm: Optional[dict] = None):
@@ -127,6 +126,13 @@ class DesignProblem:
         out = {**values, **summarize(values, self.rounds, self.cfg.target.range_m)}
         if self.freq is not None:
             out["natural_frequencies_Hz"] = np.asarray(self.freq(np.asarray(theta, float))).ravel().tolist()
+        return out
+
+    def for_objective(self, term: str) -> "DesignProblem":
+        """The same problem (model, metric function, baseline and normalization) minimizing
+        ``term`` alone: a point of a Pareto study, without rebuilding anything."""
+        out = copy.copy(self)
+        out.cfg, out.weights = replace_path(self.cfg, "design.weights", {term: 1.0}), {term: 1.0}
         return out
 
     def objective(self, metrics: dict) -> float:
@@ -214,34 +220,11 @@ class DesignProblem:
             out.append(f"extreme spread set by the pair(s) of rounds {', '.join(worst)}")
         return out
 
-    def active_bounds(self, theta) -> list[str]:
-        # IPOPT's barrier keeps bound-active variables a little inside (bound_push, mu): within
-        # 1e-3 of the span counts as at the bound
-        span = self.upper - self.lower
-        out = []
-        for p, v, lo, hi, sp in zip(self.paths, theta, self.lower, self.upper, span):
-            if abs(v - lo) <= 1e-3 * sp:
-                out.append(f"{p} at lower bound")
-            elif abs(v - hi) <= 1e-3 * sp:
-                out.append(f"{p} at upper bound")
-        return out
-
     # ------------------------------------------------------------------ the shooting NLP
 
-    def _nlp(self, term_limits: dict):
-        design, limits = self.cfg.design, self.cfg.design.constraints
-        peak_terms = [t for t in PEAK_TERMS if t in self.weights or t in term_limits]
-        s = ca.MX.sym("s", len(self.paths))
-        tau = ca.MX.sym("tau", len(peak_terms))
-        theta = s * self.scale
-        m = self.F(theta)
-        idx = {n: i for i, n in enumerate(self.names)}
-        g, lbg, ubg, labels = [], [], [], []
-
-        def add(expr, lo, hi, label=None):
-            """Rows ``lo <= expr <= hi``; ``label`` names a constraint group (None: an objective epigraph)."""
-            g.append(expr); lbg.append(lo); ubg.append(hi); labels.append(label)
-
+    def _term_rows(self, m, idx: dict, tau, peak_terms, used, add) -> dict:
+        """Term -> its normalized value in the NLP: each epigraph term's variable (``tau``), its
+        rows added by ``add`` (below 0: below the variable), and the smooth terms among ``used``."""
         term = {}
         for k, t in enumerate(peak_terms):   # the epigraph terms (design_terms: peak, muzzle, spread)
             term[t], kind = tau[k], TERMS[t].kind
@@ -262,11 +245,31 @@ class DesignProblem:
                         continue
                     for side in ("above", "below"):
                         add(m[idx[f"{sig}_{side}"]] / self.norm[t] - tau[k], -np.inf, 0.0)
-        for t in self.weights.keys() | term_limits.keys():   # the smooth terms
+        for t in used:   # the smooth terms
             if TERMS[t].kind == "rms":
                 term[t] = m[idx[f"{TERMS[t].signals[0]}_rms"]] / self.norm[t]
             elif TERMS[t].kind == "mean_radius":   # a burst (check_dispersion_terms)
                 term[t] = 1e3 * m[idx["dispersion_mean_radius_m"]] / self.norm[t]
+        return term
+
+    def nlp(self, term_limits: dict):
+        """The shooting NLP: ({x, f, g} in MX, lbg, ubg, the epigraph terms in the order of their
+        variables after the design's in x); sets ``constraint_groups`` (name -> rows of g).
+        ``term_limits``: term -> largest value (epsilon constraints, Pareto studies)."""
+        design, limits = self.cfg.design, self.cfg.design.constraints
+        peak_terms = [t for t in PEAK_TERMS if t in self.weights or t in term_limits]
+        s = ca.MX.sym("s", len(self.paths))
+        tau = ca.MX.sym("tau", len(peak_terms))
+        theta = s * self.scale
+        m = self.F(theta)
+        idx = {n: i for i, n in enumerate(self.names)}
+        g, lbg, ubg, labels = [], [], [], []
+
+        def add(expr, lo, hi, label=None):
+            """Rows ``lo <= expr <= hi``; ``label`` names a constraint group (None: an objective epigraph)."""
+            g.append(expr); lbg.append(lo); ubg.append(hi); labels.append(label)
+
+        term = self._term_rows(m, idx, tau, peak_terms, self.weights.keys() | term_limits.keys(), add)
         for w in WHEEL_LOADS:
             add(m[idx[f"{w}_min_N"]] / self.load_scale, design.wheel_load_margin_N / self.load_scale, np.inf,
                 "wheel_load")
@@ -308,57 +311,6 @@ class DesignProblem:
         self.constraint_groups = {name: np.array(r) for name, r in groups.items()}
         return {"x": ca.vertcat(s, tau), "f": f, "g": ca.vertcat(*g)}, lbg, ubg, peak_terms
 
-    def _tau_start(self, start: dict, peak_terms) -> np.ndarray:
+    def epigraph_start(self, start: dict, peak_terms) -> np.ndarray:
         """Starting values of the epigraph variables: each peak term's value at the start."""
         return np.array([term_value(start, t) / self.norm[t] for t in peak_terms])
-
-    def solve(self, theta_start=None, *, term_limits=None, echo=True, log_file=None, progress=()) -> StartResult:
-        """One IPOPT run of the shooting NLP from ``theta_start`` (default: the configured start).
-
-        ``term_limits``: term -> largest value (the term's own unit), for epsilon-constraint studies.
-        ``echo``: IPOPT's own table on stdout (its log file gets it anyway); ``progress``: sinks of
-        each iteration's row in physical terms (designopt.io.progress); ``self.iteration_log``
-        holds the recorder of the last solve.
-        """
-        design = self.cfg.design
-        term_limits = dict(term_limits or {})
-        theta_start = self.theta0 if theta_start is None else np.clip(np.asarray(theta_start, float),
-                                                                      self.lower, self.upper)
-        nlp, lbg, ubg, peak_terms = self._nlp(term_limits)
-        hessian = "exact" if design.hessian == "finite-difference" else "limited-memory"
-        opts = {"hessian_approximation": hessian, "max_iter": design.max_iter, "tol": design.tol,
-                "acceptable_tol": design.acceptable_tol or 10 * design.tol, "acceptable_iter": 3,
-                "acceptable_obj_change_tol": design.acceptable_obj_change_tol,
-                "print_level": 5 if echo else 0, "sb": "yes"}
-        if design.mu_init is not None:   # IPOPT honours mu_init only with the monotone update
-            opts.update(mu_strategy="monotone", mu_init=design.mu_init)
-        if log_file is not None:
-            opts.update(output_file=str(log_file), file_print_level=5)
-        start = self.evaluate(theta_start)
-        tau0 = self._tau_start(start, peak_terms)
-        x0, n = np.concatenate([theta_start / self.scale, tau0]), len(self.paths)
-        # the last iterate, for an interrupted solve to be continued from (interrupts.RunInterrupted)
-        decode = lambda x: np.clip(x[:n] * self.scale, self.lower, self.upper)   # noqa: E731
-        labels = [t if isinstance(t, str) else (f"{t[0]}.{t[1]}" if t[0] is not None else t[1]) for t in peak_terms]
-        self.iteration_log = IterationRecorder(
-            self.paths, decode, lbg, ubg, self.constraint_groups, {t: n + k for k, t in enumerate(labels)},
-            design.max_iter, reference="reference design" if design.reference is not None else "start",
-            sinks=list(progress))
-        last = interrupts.LastIterate("design_iterate", x0, lbg.size, decode=decode, on_iteration=self.iteration_log)
-        solver = ca.nlpsol("design", "ipopt", nlp, {"ipopt": opts, "print_time": False, "iteration_callback": last})
-        t0 = time.perf_counter()
-        sol = interrupts.solve_or_interrupt(
-            solver, last, x0=x0, lbx=np.concatenate([self.lower / self.scale, np.zeros(len(peak_terms))]),
-            ubx=np.concatenate([self.upper / self.scale, np.full(len(peak_terms), np.inf)]), lbg=lbg, ubg=ubg)
-        wall = time.perf_counter() - t0
-        stats = solver.stats()
-        x = np.asarray(sol["x"]).ravel()
-        self.last_solution = {"x": x, "lam_g": np.asarray(sol["lam_g"]).ravel()}  # IPOPT's primal-dual point
-        theta = np.clip(x[:len(self.paths)] * self.scale, self.lower, self.upper)
-        final = self.evaluate(theta)
-        feasible = self.feasible(final) and all(
-            term_value(final, t) <= limit * (1 + 1e-4) for t, limit in term_limits.items())
-        return StartResult(start=theta_start, theta=theta, objective=self.objective(final),
-                           status=stats["return_status"], success=bool(stats["success"]),
-                           iterations=int(stats["iter_count"]), wall_time_s=wall, feasible=feasible,
-                           history=list(self.iteration_log.rows))

@@ -35,7 +35,6 @@ from the last good design.
 """
 from __future__ import annotations
 
-import copy
 import hashlib
 import json
 import math
@@ -55,7 +54,7 @@ from designopt.problems.design_config import check_design
 from designopt.problems.optimize import DesignProblem
 from designopt.problems.pareto_front import hypervolume, knee_index, nondominated
 from designopt.problems.terms import term_value
-from designopt.schema import ConfigError, replace_path, to_plain
+from designopt.schema import ConfigError, to_plain
 
 #: a worker process's design problem, by config digest: built once per worker and shared by every
 #: objective (a task changes only the weights, so a worker never rebuilds the model for a new one)
@@ -63,11 +62,6 @@ _PROBLEMS: dict = {}
 
 
 # --------------------------------------------------------------------------- tasks
-
-
-def point_config(cfg: Config, objective: str) -> Config:
-    """The config whose design problem minimizes ``objective`` alone."""
-    return replace_path(cfg, "design.weights", {objective: 1.0})
 
 
 def _digest(cfg: Config) -> str:
@@ -89,8 +83,7 @@ def solve_point(cfg: Config, task: dict, norm: dict, log_file: Optional[str] = N
     try:
         if key not in _PROBLEMS:
             _PROBLEMS[key] = DesignProblem(cfg, norm)
-        problem = copy.copy(_PROBLEMS[key])  # the same model, metric function and baseline
-        problem.cfg, problem.weights = point_config(cfg, task["objective"]), {task["objective"]: 1.0}
+        problem = _PROBLEMS[key].for_objective(task["objective"])  # the same model, metric function and baseline
         res = problem.solve(np.asarray(task["theta_start"], float), term_limits=task["limits"], echo=False,
                             log_file=log_file)
         metrics = problem.evaluate(res.theta)
@@ -272,6 +265,11 @@ def run_study(study: Study, executor, *, existing: dict, on_record, progress: Pr
 
 
 def _solve_points(study: Study, executor, *, existing: dict, on_record, progress: Progress, retries: int) -> dict:
+    """Every task of ``study`` not in ``existing`` solved on ``executor``, anchors first, then the
+    chains; a lost worker's task retried up to ``retries`` times. Returns index -> record.
+
+    Long: the submit, retry and chain-continuation closures share the records, the attempts and
+    the executor of one study."""
     records = dict(existing)
     attempts: dict = {}
 

@@ -31,6 +31,7 @@ import numpy as np
 from designopt.config import Config
 from designopt.problems.design_config import check_case_config, check_design, scenario_config, without_scenarios
 from designopt.problems.optimize import DesignProblem
+from designopt.problems.shooting import ShootingProblem
 from designopt.problems.terms import SIMULATED_TERM, simulated_objective, simulated_violations, term_value
 from designopt.schema import with_values
 from designopt.simulation.robot_run import simulate
@@ -39,8 +40,10 @@ from designopt.simulation.robot_run import simulate
 _SAME_WORST = 1e-3
 
 
-class RobustDesignProblem(DesignProblem):
-    """The robust design NLP of a config with ``design.scenarios`` (see the module docstring).
+class RobustDesignProblem(ShootingProblem):
+    """The robust design NLP of a config with ``design.scenarios`` (see the module docstring),
+    composed of each scenario's DesignProblem through its public ``nlp``, ``evaluate``,
+    ``objective``, ``violations``, ``feasible`` and ``active_constraints``.
 
     ``evaluate`` gives the nominal case's metrics (the config's own ground: what `simulate` of
     the optimized config reproduces) with every scenario's under ``"scenarios"``; ``objective``
@@ -96,8 +99,8 @@ class RobustDesignProblem(DesignProblem):
 
     # ------------------------------------------------------------------ the robust NLP
 
-    def _nlp(self, term_limits: dict):
-        """Every scenario's shooting NLP (DesignProblem._nlp) on one shared s; its epigraph
+    def nlp(self, term_limits: dict):
+        """Every scenario's shooting NLP (DesignProblem.nlp) on one shared s; its epigraph
         variables tau_s kept per scenario; the worst-case epigraph variable t last."""
         if term_limits:
             raise ValueError("term limits (epsilon-constraint studies) are not supported with design.scenarios")
@@ -105,7 +108,7 @@ class RobustDesignProblem(DesignProblem):
         x, objectives, g, lbg, ubg, extra = [s], [], [], [], [], []
         self.constraint_groups, offset = {}, 0
         for name, p in self.scenarios.items():
-            nlp, lb, ub, peak_terms = p._nlp({})
+            nlp, lb, ub, peak_terms = p.nlp({})
             tau = ca.MX.sym(f"tau_{name}", len(peak_terms))
             f_s, g_s = ca.Function(f"nlp_{name}", [nlp["x"]], [nlp["f"], nlp["g"]])(ca.vertcat(s, tau))
             x.append(tau); objectives.append(f_s); g.append(g_s); lbg.append(lb); ubg.append(ub)
@@ -122,7 +125,8 @@ class RobustDesignProblem(DesignProblem):
             f = sum(objectives) / len(objectives)
         return {"x": ca.vertcat(*x), "f": f, "g": ca.vertcat(*g)}, np.concatenate(lbg), np.concatenate(ubg), extra
 
-    def _tau_start(self, start: dict, peak_terms) -> np.ndarray:
+    def epigraph_start(self, start: dict, peak_terms) -> np.ndarray:
+        """Each scenario's epigraph variables at its own start values; t at the worst objective."""
         return np.array([self.objective(start) if name is None
                          else term_value(start["scenarios"][name], t) / self.scenarios[name].norm[t]
                          for name, t in peak_terms])
@@ -130,7 +134,7 @@ class RobustDesignProblem(DesignProblem):
     def nlp_functions(self) -> tuple[ca.Function, int]:
         """(x -> [f, g] of the robust NLP, the number of design variables at the head of x):
         for checks of its exact derivatives."""
-        nlp, *_ = self._nlp({})
+        nlp, *_ = self.nlp({})
         return ca.Function("robust_nlp", [nlp["x"]], [nlp["f"], nlp["g"]]), len(self.paths)
 
     def epigraph_multipliers(self) -> dict:

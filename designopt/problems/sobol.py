@@ -6,17 +6,15 @@ from __future__ import annotations
 import math
 import signal
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
-from multiprocessing import get_context
 from typing import Callable, Optional, Sequence
 
 import numpy as np
 
 from designopt.config import Config
 from designopt.engine import interrupts
+from designopt.engine.executors import ProcessExecutor
 from designopt.engine.hybrid import SimulationError
-from designopt.engine.workers import watch_args
 from designopt.errors import CommandFailed
 from designopt.io import progress
 from designopt.problems.terms import SIMULATED_METRIC
@@ -114,19 +112,22 @@ def model_evaluator(cfg: Config, paths: Sequence[str], outputs: Sequence[str], w
                 Y[c] = _simulate_rows(cfg, paths, X[c], outputs)
                 report(int(c[-1]) + 1)
             return Y
-        chunks = np.array_split(np.arange(len(X)), 4 * n_workers)
-        # spawn: a fresh interpreter per worker (fork would copy CasADi and SUNDIALS state)
-        with ProcessPoolExecutor(max_workers=n_workers, mp_context=get_context("spawn"),
-                                 initializer=interrupts.start_worker, initargs=watch_args()) as pool:
-            futures = [(c, pool.submit(_simulate_rows, cfg, list(paths), X[c], list(outputs)))
-                       for c in chunks if c.size]
-            try:
-                for c, fut in futures:
-                    Y[c] = fut.result()
-                    report(int(c[-1]) + 1)
-            except KeyboardInterrupt as err:   # the workers stop too (a SIGTERM reached this process alone)
-                interrupts.forward_to_workers(getattr(err, "signum", signal.SIGINT))
-                raise
+        chunks = [c for c in np.array_split(np.arange(len(X)), 4 * n_workers) if c.size]
+        executor = ProcessExecutor(n_workers)
+        try:
+            futures = {executor.submit(_simulate_rows, cfg, list(paths), X[c], list(outputs)): c for c in chunks}
+            pending, done = set(futures), 0
+            while pending:
+                for fut in executor.wait_first(pending):
+                    pending.discard(fut)
+                    Y[futures[fut]] = fut.result()
+                    done += futures[fut].size
+                    report(done)
+        except KeyboardInterrupt as err:   # the workers stop too (a SIGTERM reached this process alone)
+            executor.interrupt(getattr(err, "signum", signal.SIGINT))
+            raise
+        finally:
+            executor.close()
         return Y
     return evaluate
 

@@ -3,23 +3,22 @@ configured one and a Latin hypercube, in worker processes), the best start as a 
 from __future__ import annotations
 
 import math
-import multiprocessing
 import os
 import signal
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed, wait
-from multiprocessing import get_context
 from typing import Optional
 
 import numpy as np
 
 from designopt.config import Config
 from designopt.engine import interrupts
-from designopt.engine.workers import watch_args
+from designopt.engine.executors import ProcessExecutor
 from designopt.io.progress import WorkerProgress
 from designopt.problems.collocation import solve_collocation
+from designopt.problems.design_config import without_scenarios
+from designopt.problems.design_result import DesignResult
 from designopt.problems.optimize import DesignProblem
-from designopt.problems.results import DesignResult, StartResult
+from designopt.problems.results import StartResult
 from designopt.problems.robust import RobustDesignProblem
 from designopt.problems.terms import simulated_objective
 
@@ -81,23 +80,27 @@ def _run_starts(problem: DesignProblem, points: np.ndarray, *, echo, log_dir, sa
         except KeyboardInterrupt as err:
             raise _interrupted_starts(err, {}, results, points) from None
         return results
-    # spawn: a fresh interpreter per worker (fork would copy CasADi and SUNDIALS state)
-    with ProcessPoolExecutor(max_workers=min(workers, len(points)), mp_context=get_context("spawn"),
-                             initializer=interrupts.start_worker, initargs=watch_args()) as pool:
-        futures = {pool.submit(_solve_in_worker, problem.cfg, problem.norm, pt, log(k), worker_progress, k,
-                               len(points)): k
+    executor = ProcessExecutor(min(workers, len(points)))
+    futures: dict = {}
+    try:
+        futures = {executor.submit(_solve_in_worker, problem.cfg, problem.norm, pt, log(k), worker_progress, k,
+                                   len(points)): k
                    for k, pt in enumerate(points)}
-        try:
-            for fut in as_completed(futures):
+        pending = set(futures)
+        while pending:
+            for fut in executor.wait_first(pending):
+                pending.discard(fut)
                 k = futures[fut]
                 results[k] = fut.result()
                 say(f"start {k + 1}/{len(points)}: {results[k].status}, objective {results[k].objective:.5g}"
                     + (f" ({results[k].error})" if results[k].error else ""))
-        except (Exception, KeyboardInterrupt) as err:
-            interrupt = interrupts.as_interrupt(err)
-            if interrupt is None:
-                raise
-            raise _interrupted_starts(interrupt, futures, results, points) from None
+    except (Exception, KeyboardInterrupt) as err:
+        interrupt = interrupts.as_interrupt(err)
+        if interrupt is None:
+            raise
+        raise _interrupted_starts(interrupt, executor, futures, results, points) from None
+    finally:
+        executor.close()
     return results
 
 
@@ -105,7 +108,7 @@ def _run_starts(problem: DesignProblem, points: np.ndarray, *, echo, log_dir, sa
 _WORKERS_STOP_S = 10.0
 
 
-def _interrupted_starts(err, futures: dict, results: list, points: np.ndarray) -> interrupts.RunInterrupted:
+def _interrupted_starts(err, executor, futures: dict, results: list, points: np.ndarray) -> interrupts.RunInterrupted:
     """An interrupted multi-start (``err``: this process's interrupt, or a start's): the workers
     stop too (each solve hands back its last iterate), and the best point known, a finished
     start's or a stopped one's (lowest objective), is the last iterate; the configured start if
@@ -113,12 +116,7 @@ def _interrupted_starts(err, futures: dict, results: list, points: np.ndarray) -
     if not isinstance(err, interrupts.Interrupted):   # a KeyboardInterrupt without our handlers
         err = interrupts.Interrupted(signal.SIGINT)
     if futures:
-        interrupts.forward_to_workers(err.signum)
-        for fut in futures:
-            fut.cancel()   # starts not begun yet
-        wait(futures, timeout=_WORKERS_STOP_S)
-        for worker in multiprocessing.active_children():   # they have handed back what they had: no need to wait
-            worker.kill()
+        executor.interrupt(err.signum, grace_s=_WORKERS_STOP_S)
     known = [(r.objective, r.theta, r.iterations) for r in results if r is not None and r.feasible]
     stopped_starts = [err] + [fut.exception(timeout=0) for fut in futures if fut.done() and not fut.cancelled()]
     for stopped in stopped_starts:
@@ -185,4 +183,23 @@ def optimize(cfg: Config, *, log_file=None, echo=True, say=print, progress=(), n
             "objective": simulated_objective(problem.reference, problem.weights, problem.norm)},
         scenario_normalization=({name: {t: p.norm[t] for t in problem.weights} for name, p in problem.scenarios.items()}
                                 if design.scenarios else None),
-        history=best.history, best_start=next(k for k, r in enumerate(starts) if r is best))
+        history=best.history, best_start=next(k for k, r in enumerate(starts) if r is best), cfg=cfg,
+        nominal=_nominal_optimum(cfg, best, log_file, say) if design.scenarios else None)
+
+
+def _nominal_optimum(cfg: Config, robust: StartResult, log_file, say) -> DesignResult:
+    """A robust design's comparison: the nominal problem (the config's own case, no scenarios)
+    solved too (its IPOPT log: nominal/ipopt.log beside the robust one's). Interrupted, the run's
+    last iterate is the robust optimum, which was found."""
+    say("designopt optimize: solving the nominal problem (the config's own case) for comparison")
+    log = None
+    if log_file is not None:
+        log = log_file.parent / "nominal" / "ipopt.log"
+        log.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        return optimize(without_scenarios(cfg), log_file=log, echo=False, say=say)
+    except (Exception, KeyboardInterrupt) as err:
+        interrupt = interrupts.as_interrupt(err)
+        if interrupt is None:
+            raise
+        raise interrupts.RunInterrupted(interrupt.signum, robust.theta, robust.iterations, robust.objective) from None

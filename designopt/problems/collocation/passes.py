@@ -49,7 +49,11 @@ def solve_collocation(cfg: Config, paths, *, theta0, scale, lower, upper, norm: 
     """Design optimization by direct collocation of the reduced robot, refreshed from the full model.
 
     ``echo``: IPOPT's tables on stdout; ``notice``: where each pass's line goes (default: stdout
-    if ``echo``)."""
+    if ``echo``).
+
+    Long: the passes loop (reference, reduced model, transcription, IPOPT, refresh), whose
+    state is carried from pass to pass.
+    """
     if notice is None:
         notice = print if echo else (lambda line: None)
     design = cfg.design

@@ -66,6 +66,10 @@ class Transcription:
 
     def __init__(self, red: ReducedRobot, derivs: dict, scales: Scales, ref: Reference, cfg: Config, *,
                  scale, lower, upper, norm: dict, weights: dict):
+        """The NLP's variable layout, then its rows block by block (defects, rest state, peaks,
+        RMS, muzzle, constraints) and its start from the reference.
+
+        Long: every block indexes the same layout arrays, built at the top."""
         design = cfg.design
         cons = design.constraints
         d = design.collocation.degree
