@@ -8,9 +8,9 @@ API (designopt.api) is re-exported here:
     cfg = designopt.load_config("configs/paper_single_15deg.yaml")
     run = designopt.simulate(cfg)
 """
-from designopt.api import (ParetoResult, SensitivityResult, Simulation, calibrate, load_config, optimize, pareto,
-                           sensitivity, simulate)
+from designopt.api import (CalibrationResult, DesignResult, ParetoResult, SensitivityResult, Simulation, TraceFitResult,
+                           calibrate, load_config, optimize, pareto, sensitivity, simulate)
 from designopt.version import __version__
 
 __all__ = ["__version__", "load_config", "simulate", "optimize", "pareto", "sensitivity", "calibrate", "Simulation",
-           "ParetoResult", "SensitivityResult"]
+           "DesignResult", "ParetoResult", "SensitivityResult", "CalibrationResult", "TraceFitResult"]

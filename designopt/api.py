@@ -8,10 +8,12 @@
 
 Each function takes a validated Config (``load_config``) and returns its study's result object:
 ``simulate`` a Simulation, ``optimize`` a DesignResult, ``pareto`` a ParetoResult,
-``sensitivity`` a SensitivityResult, ``calibrate`` a CalibrationResult or TraceFitResult. The
-config checks the commands make first (a robot that stands, a design section that can run) are
-made here too, raising designopt.errors.ConfigError. The commands (designopt.cli) add the run
-directory, the plots and the report to these.
+``sensitivity`` a SensitivityResult, ``calibrate`` a CalibrationResult or TraceFitResult. Each
+result has ``summary()`` (what summary.json holds) and ``save(run_dir)`` (the run directory the
+command writes: the exact config, the outputs, the plots, report.md). The config checks the
+commands make first (a robot that stands, a design section that can run) are made here too,
+raising designopt.errors.ConfigError. The commands (designopt.cli) are these functions, the
+run directory's provenance (config.yaml with the command line) and ``save``.
 """
 from __future__ import annotations
 
@@ -25,6 +27,8 @@ import numpy as np
 from designopt.config import Config
 from designopt.config import load_config as _load_config
 from designopt.engine.executors import default_workers, make_executor
+from designopt.io.rundir import RunDir
+from designopt.io.simulation_outputs import save_simulation
 from designopt.problems import sensitivity as sens
 from designopt.problems.calibration import CalibrationResult
 from designopt.problems.calibration import calibrate as _calibrate
@@ -34,13 +38,16 @@ from designopt.problems.design_result import DesignResult
 from designopt.problems.optimize import DesignProblem
 from designopt.problems.pareto import Progress, Study, check_pareto, run_study
 from designopt.problems.pareto_result import ParetoResult
+from designopt.problems.sensitivity_result import SensitivityResult
 from designopt.problems.solve import optimize as _optimize
-from designopt.problems.traces import TraceFitResult, check_trace_calibration, fit_traces
+from designopt.problems.trace_result import TraceFitResult
+from designopt.problems.traces import check_trace_calibration, fit_traces
+from designopt.schema import to_plain
 from designopt.simulation import robot_run
 from designopt.simulation.robot_run import RobotRun
 
-__all__ = ["load_config", "simulate", "optimize", "pareto", "sensitivity", "calibrate", "Simulation", "ParetoResult",
-           "SensitivityResult"]
+__all__ = ["load_config", "simulate", "optimize", "pareto", "sensitivity", "calibrate", "Simulation", "DesignResult",
+           "ParetoResult", "SensitivityResult", "CalibrationResult", "TraceFitResult"]
 
 
 def load_config(path, overrides: Sequence[str] = ()) -> Config:
@@ -54,6 +61,7 @@ class Simulation:
     ``run`` the integrator's trajectory and model (designopt.simulation.robot_run.RobotRun)."""
 
     run: RobotRun
+    cfg: Optional[Config] = None
 
     @property
     def metrics(self) -> dict:
@@ -71,11 +79,17 @@ class Simulation:
     def summary(self) -> dict:
         return dict(self.run.metrics, wall_time_s=self.run.wall_time_s)
 
+    def save(self, run_dir, *, say=lambda *_: None, force: bool = False, config_name: str = "config.yaml") -> dict:
+        """Write what `designopt simulate` writes (history.csv, events.csv, the plots, summary.json,
+        report.md) into ``run_dir`` (a path, or a command's RunDir); returns the summary."""
+        rundir = RunDir.for_result(run_dir, to_plain(self.cfg), force=force)
+        return save_simulation(self.run, self.cfg, rundir, say=say, config_name=config_name)
+
 
 def simulate(cfg: Config) -> Simulation:
     """The robot-weapon transient of ``cfg`` (single shot or burst)."""
     robot_run.require_standing(cfg, "config")
-    return Simulation(robot_run.simulate(cfg))
+    return Simulation(robot_run.simulate(cfg), cfg)
 
 
 def optimize(cfg: Config, *, echo: bool = False, log_file=None, say=lambda *_: None, **options) -> DesignResult:
@@ -105,34 +119,27 @@ def pareto(cfg: Config, *, workers: Optional[int] = None) -> ParetoResult:
     return ParetoResult.of(study, records, problem, wall_time_s=time.perf_counter() - t0, computed=sorted(records))
 
 
-@dataclass
-class SensitivityResult:
-    """Exact local sensitivities d ln J / d ln p of every metric (``local``), and Sobol' indices
-    when ``cfg.sensitivity.sobol`` asks for them (``sobol``)."""
-
-    local: sens.LocalSensitivity
-    sobol: Optional[sens.SobolResult] = None
-
-    def ranking(self, metric: str) -> list:
-        """[(parameter path, elasticity)] of ``metric``, the largest |e| first."""
-        return self.local.ranking(metric)
-
-
-def sensitivity(cfg: Config) -> SensitivityResult:
-    """The key-parameter ranking of ``cfg`` (its ``sensitivity`` section, or every numeric parameter)."""
+def sensitivity(cfg: Config, *, say=lambda *_: None, notice=lambda *_: None, on_local=None) -> SensitivityResult:
+    """The key-parameter ranking of ``cfg`` (its ``sensitivity`` section, or every numeric
+    parameter); ``result.save(run_dir)`` writes what `designopt sensitivity` writes. ``say``,
+    ``notice``: the study's lines and the Sobol' progress; ``on_local(local)``: called with the
+    local sensitivities before the Sobol' runs begin."""
     sens.check_sensitivity(cfg, "config")
-    local, sobol = sens.rank_parameters(cfg)
-    return SensitivityResult(local, None if sobol is None else sobol[0])
+    local, sobol = sens.rank_parameters(cfg, say=say, notice=notice, on_local=on_local)
+    return SensitivityResult(cfg, local, *(sobol or (None, None)))
 
 
-def calibrate(cfg: Config, config_file=None) -> CalibrationResult | TraceFitResult:
+def calibrate(cfg: Config, config_file=None, *, echo: bool = False, log_file=None,
+              progress=None) -> CalibrationResult | TraceFitResult:
     """Fit ``cfg.calibration``: the weapon's parameters to target metrics (CalibrationResult), or,
     with ``calibration.traces``, the robot's and the ground's to measured traces (TraceFitResult;
-    ``config_file`` locates the trace files, relative to it)."""
+    ``config_file`` locates the trace files, relative to it). ``result.save(run_dir)`` writes what
+    `designopt calibrate` writes. ``progress``: the iteration sinks (designopt.io.progress; for a
+    trace fit, pass number -> sinks)."""
     if cfg.calibration is not None and cfg.calibration.traces:
         if config_file is None:
             raise ValueError("calibrate: a trace fit needs config_file, the path the trace files are relative to")
         check_trace_calibration(cfg, config_file)
-        return fit_traces(cfg, config_file, echo=False)
+        return fit_traces(cfg, config_file, echo=echo, log_file=log_file, progress=progress)
     check_calibration(cfg, "config")
-    return _calibrate(cfg, echo=False)
+    return _calibrate(cfg, echo=echo, log_file=log_file, progress=progress or ())

@@ -393,8 +393,8 @@ def test_console_and_target_plot_give_impacts_with_one_sign_and_no_spread_for_on
     """simulate's line and target.png both read (left, up): the plot's x values are the impacts'
     +left offsets, on an axis reversed so that left is drawn left; one round has no group spread
     (not a spread of 0)."""
-    from designopt.cli.simulate_cmd import dispersion_line
     from designopt.io import plots
+    from designopt.io.simulation_outputs import dispersion_line
     one = {"dispersion_range_m": 100.0, "dispersion_impact_horizontal_m": [0.004], "dispersion_impact_vertical_m":
            [0.028], "dispersion_extreme_spread_mm": 0.0, "dispersion_extreme_spread_mil": 0.0,
            "dispersion_mean_radius_mm": 0.0, "dispersion_mean_radius_mil": 0.0}

@@ -207,13 +207,14 @@ def test_an_interrupted_trace_fit_saves_its_last_iterate(tmp_path, monkeypatch, 
     """A trace fit stopped inside IPOPT (RunInterrupted, as a signal makes it): exit 130, the line
     naming the command that continues, and last_iterate.yaml, the config with the fitted
     parameters at the last iterate whose traces are the run directory's copies."""
-    from designopt.cli import main, trace_cmd
+    from designopt import api
+    from designopt.cli import main
     from designopt.problems.traces import check_trace_calibration
 
     def interrupted_fit(cfg, cfg_file, **kwargs):
         raise interrupts.RunInterrupted(signal.SIGINT, [3.5e5, 4.5e5], iterations=2)
 
-    monkeypatch.setattr(trace_cmd, "fit_traces", interrupted_fit)
+    monkeypatch.setattr(api, "fit_traces", interrupted_fit)   # what `designopt calibrate` calls
     out = tmp_path / "run"
     assert main(["calibrate", str(REPO / "configs" / "calibrate_ground_traces.yaml"), "--out", str(out)]) == 130
     resume = out / "last_iterate.yaml"

@@ -6,6 +6,7 @@ from typing import Optional
 
 import numpy as np
 
+from designopt.api import calibrate
 from designopt.cli.trace_cmd import run_trace_fit_command
 from designopt.config import Config
 from designopt.engine import interrupts
@@ -13,11 +14,8 @@ from designopt.io import plots, progress
 from designopt.io.rundir import RunDir
 from designopt.model import rigid_mount as rm
 from designopt.model import weapon as wm
-from designopt.problems.calibration import calibrate
-from designopt.schema import to_plain
 from designopt.simulation.weapon_run import (PAPER_MEASURED, PAPER_VALUES, WeaponModel, energy_balance, output_rows,
                                              time_history)
-from designopt.units import metric_label
 from designopt.version import __version__
 
 
@@ -138,7 +136,7 @@ def run_weapon_command(cfg: Config, plain: dict, rundir: RunDir, args, say) -> d
 def run_calibrate_command(cfg: Config, plain: dict, rundir: RunDir, args, say) -> dict:
     if cfg.calibration.traces:   # the robot transient fitted to measured traces
         return run_trace_fit_command(cfg, plain, rundir, args, say)
-    sha = rundir.write_provenance(plain, args.config.read_text(), args.argv)
+    rundir.write_provenance(plain, args.config.read_text(), args.argv)
     # a progress line per IPOPT iteration on stderr and history.csv; IPOPT's own log in the run
     # directory, and on the terminal with -v
     quiet, verbose = getattr(args, "quiet", False), getattr(args, "verbose", False)
@@ -147,35 +145,4 @@ def run_calibrate_command(cfg: Config, plain: dict, rundir: RunDir, args, say) -
                            progress=progress.command_sinks(rundir.path / "history.csv", quiet))
     except interrupts.RunInterrupted as err:
         raise interrupts.save_calibration_iterate(cfg, plain, rundir, err) from None
-    progress.save_convergence(rundir, result.history, result.paths)
-    calibrated = result.calibrated_config(cfg)
-    calibrated_plain = to_plain(calibrated)
-    calibrated_plain["calibration"] = plain.get("calibration")
-    rundir.write_yaml("calibrated.yaml", {k: v for k, v in calibrated_plain.items() if v is not None})
-    rows = ["| metric | target | initial | calibrated | rel. error |", "|---|---:|---:|---:|---:|"]
-    for name, target in result.targets.items():
-        label, unit, f = metric_label(name)   # in engineering units (summary.json: SI)
-        rows.append(f"| {label} [{unit}] | {f * target:.6g} | {f * result.achieved_initial[name]:.6g} "
-                    f"| {f * result.achieved[name]:.6g} | {100 * (result.achieved[name] - target) / target:.4f} % |")
-    prows = ["| parameter | lower | initial | calibrated | upper |", "|---|---:|---:|---:|---:|"]
-    for i, path in enumerate(result.paths):
-        prows.append(f"| {path} | {result.lower[i]:.6g} | {result.initial[i]:.6g} | {result.final[i]:.8g} "
-                     f"| {result.upper[i]:.6g} |")
-    rundir.write_text("report.md", "\n".join(
-        ["# Calibration", "", f"IPOPT status: {result.status}, {result.iterations} iterations, "
-         f"{result.wall_time_s:.1f} s.", "", *rows, "", *prows, "",
-         *(["![convergence](convergence.png)", ""] if (rundir.path / "convergence.png").exists() else [])]))
-    summary = {
-        "status": result.status, "success": result.success, "iterations": result.iterations,
-        "wall_time_s": result.wall_time_s, "objective_initial": result.objective_initial,
-        "objective_final": result.objective,
-        "parameters": {p: {"lower": float(result.lower[i]), "initial": float(result.initial[i]),
-                           "final": float(result.final[i]), "upper": float(result.upper[i])}
-                       for i, p in enumerate(result.paths)},
-        "targets": result.targets, "achieved_initial": result.achieved_initial, "achieved": result.achieved,
-        "standard_errors": result.standard_errors,
-        "config_sha256": sha, "designopt_version": __version__,
-    }
-    rundir.write_json("summary.json", summary)
-    say(*rows, *prows, f"calibrated config: {rundir.path / 'calibrated.yaml'}")
-    return summary
+    return result.save(rundir, say=say)

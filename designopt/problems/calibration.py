@@ -9,14 +9,19 @@ from __future__ import annotations
 
 import difflib
 from dataclasses import dataclass, field
+from typing import Optional
 
 import numpy as np
 
 from designopt.config import Config
+from designopt.io.progress import save_convergence
+from designopt.io.rundir import RunDir
 from designopt.problems.least_squares import check_free_parameters, gauss_newton_statistics, solve_least_squares
 from designopt.problems.traces import check_trace_calibration
-from designopt.schema import ConfigError, with_values
+from designopt.schema import ConfigError, to_plain, with_values
 from designopt.simulation.weapon_run import ROUND_METRICS, WeaponModel
+from designopt.units import metric_label
+from designopt.version import __version__
 
 METRIC_NAMES = tuple(name for name, _, _ in ROUND_METRICS)
 
@@ -40,8 +45,53 @@ class CalibrationResult:
     standard_errors: dict = field(default_factory=dict)
     history: list = field(default_factory=list)   # a progress row per IPOPT iteration
 
-    def calibrated_config(self, cfg: Config) -> Config:
-        return with_values(cfg, self.paths, self.final)
+    cfg: Optional[Config] = None                  # the config it calibrated
+
+    def calibrated_config(self, cfg: Optional[Config] = None) -> Config:
+        return with_values(self.cfg if cfg is None else cfg, self.paths, self.final)
+
+    def tables_md(self) -> tuple[list[str], list[str]]:
+        """(targets, parameters): report.md's two tables, the targets in engineering units."""
+        rows = ["| metric | target | initial | calibrated | rel. error |", "|---|---:|---:|---:|---:|"]
+        for name, target in self.targets.items():
+            label, unit, f = metric_label(name)   # (summary.json: SI)
+            rows.append(f"| {label} [{unit}] | {f * target:.6g} | {f * self.achieved_initial[name]:.6g} "
+                        f"| {f * self.achieved[name]:.6g} | {100 * (self.achieved[name] - target) / target:.4f} % |")
+        prows = ["| parameter | lower | initial | calibrated | upper |", "|---|---:|---:|---:|---:|"]
+        for i, path in enumerate(self.paths):
+            prows.append(f"| {path} | {self.lower[i]:.6g} | {self.initial[i]:.6g} | {self.final[i]:.8g} "
+                         f"| {self.upper[i]:.6g} |")
+        return rows, prows
+
+    def summary(self) -> dict:
+        return {
+            "status": self.status, "success": self.success, "iterations": self.iterations,
+            "wall_time_s": self.wall_time_s, "objective_initial": self.objective_initial,
+            "objective_final": self.objective,
+            "parameters": {p: {"lower": float(self.lower[i]), "initial": float(self.initial[i]),
+                               "final": float(self.final[i]), "upper": float(self.upper[i])}
+                           for i, p in enumerate(self.paths)},
+            "targets": self.targets, "achieved_initial": self.achieved_initial, "achieved": self.achieved,
+            "standard_errors": self.standard_errors, "config_sha256": None, "designopt_version": __version__}
+
+    def save(self, run_dir, *, say=lambda *_: None, force: bool = False) -> dict:
+        """Write calibrated.yaml (the calibrated config, its calibration section kept), the
+        convergence plot, report.md and summary.json into ``run_dir`` (a path, or a command's
+        RunDir); returns the summary."""
+        plain = to_plain(self.cfg)
+        rundir = RunDir.for_result(run_dir, plain, force=force)
+        save_convergence(rundir, self.history, self.paths)
+        calibrated = dict(to_plain(self.calibrated_config()), calibration=plain.get("calibration"))
+        rundir.write_yaml("calibrated.yaml", {k: v for k, v in calibrated.items() if v is not None})
+        rows, prows = self.tables_md()
+        rundir.write_text("report.md", "\n".join(
+            ["# Calibration", "", f"IPOPT status: {self.status}, {self.iterations} iterations, "
+             f"{self.wall_time_s:.1f} s.", "", *rows, "", *prows, "",
+             *(["![convergence](convergence.png)", ""] if (rundir.path / "convergence.png").exists() else [])]))
+        summary = dict(self.summary(), config_sha256=rundir.config_sha256())
+        rundir.write_json("summary.json", summary)
+        say(*rows, *prows, f"calibrated config: {rundir.path / 'calibrated.yaml'}")
+        return summary
 
 
 def check_calibration(cfg: Config, file: str = "config") -> None:
@@ -97,7 +147,7 @@ def calibrate(cfg: Config, *, log_file=None, echo: bool = True, progress=()) -> 
         achieved_initial=achieved0, achieved=achieved,
         objective_initial=fit.objective_initial, objective=fit.objective,
         status=fit.status, success=fit.success, iterations=fit.iterations, wall_time_s=fit.wall_time_s,
-        history=fit.history)
+        history=fit.history, cfg=cfg)
     res.standard_errors = _gauss_newton_errors(F, final, target, weight, len(names))
     return res
 

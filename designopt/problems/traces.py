@@ -29,7 +29,7 @@ CSV format (one file a trace):
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import casadi as ca
@@ -38,11 +38,11 @@ import numpy as np
 from designopt.config import Config
 from designopt.engine import interrupts
 from designopt.engine.hybrid import HybridFunction
-from designopt.model import coupled
 from designopt.problems.design import DesignModel
 from designopt.problems.least_squares import check_free_parameters, gauss_newton_statistics, solve_least_squares
 from designopt.problems.trace_files import _UNITS_OF, QUANTITIES, TIME_UNITS, Trace, load_traces
-from designopt.schema import ConfigError, with_values
+from designopt.problems.trace_result import TraceFitResult
+from designopt.schema import ConfigError
 from designopt.simulation.robot_run import build_coupled, build_robot_model, require_standing
 
 
@@ -120,62 +120,6 @@ def displacement_function(dm, meas: Measurements, rounds: int):
 
     return HybridFunction("trace_displacements", model.system, model.x0, model.schedule(rounds), outputs,
                           len(meas.quantity), sample_times=meas.times_s)
-
-
-def dense_displacements(dm, F, theta, quantities) -> tuple[np.ndarray, dict]:
-    """(t, quantity -> displacement from rest) along the numeric pass's dense output at theta (plots)."""
-    model = dm.model
-    theta = np.asarray(theta, dtype=float).ravel()
-    traj = F.trajectory(theta)
-    x_rest = np.asarray(model.x0(theta)).ravel()
-    signals = coupled.signals_along(model, traj, theta) if any(q not in model.states for q in quantities) else None
-    rest_signals = np.asarray(model.signals["settle"](x_rest, theta)).ravel()
-    out = {}
-    for q in quantities:
-        if q in model.states:
-            out[q] = traj.x[model.index(q)] - x_rest[model.index(q)]
-        else:
-            r = model.signal_names.index(q)
-            out[q] = signals[r] - rest_signals[r]
-    return traj.t, out
-
-
-@dataclass
-class TraceFitResult:
-    paths: list
-    lower: np.ndarray
-    upper: np.ndarray
-    initial: np.ndarray
-    final: np.ndarray
-    status: str
-    success: bool
-    iterations: int
-    wall_time_s: float
-    objective_initial: float
-    objective: float
-    traces: list                 # Trace per file
-    measurements: Measurements
-    sigma: list                  # per column (SI)
-    sigma_source: list           # per column: "given" or "estimated"
-    model_initial: np.ndarray    # (n,) model at the start
-    model_final: np.ndarray      # (n,) model at the fit
-    statistics: dict             # gauss_newton_statistics of the weighted residuals at the fit
-    passes: int
-    histories: list = field(default_factory=list)   # per pass, a progress row per IPOPT iteration
-    design_model: object = None
-    function: object = None
-
-    def column_labels(self) -> list[str]:
-        return [f"{Path(self.traces[k].file).name}:{q}" for k, q in self.measurements.columns]
-
-    def residual_rms(self, model_values) -> list[float]:
-        """RMS of model - measured per column (SI)."""
-        m = self.measurements
-        d = model_values - m.values
-        return [float(np.sqrt(np.mean(d[m.column == c] ** 2))) for c in range(len(m.columns))]
-
-    def calibrated_config(self, cfg: Config) -> Config:
-        return with_values(cfg, self.paths, self.final)
 
 
 def _noisy_objective_options(tol: float) -> dict:
@@ -257,7 +201,7 @@ def fit_traces(cfg: Config, cfg_file, *, log_file=None, echo: bool = True, progr
         objective=fits[-1].objective, traces=traces, measurements=meas, sigma=sigma.tolist(),
         sigma_source=["given" if g is not None else "estimated" for g in given], model_initial=model0,
         model_final=model1, statistics=stats, passes=passes, histories=[f.history for f in fits],
-        design_model=dm, function=F)
+        design_model=dm, function=F, cfg=cfg, config_file=cfg_file)
 
 
 def synthetic_trace_csv(cfg: Config, times_s, sigma: dict, *, seed: int, units: dict, note: str) -> str:
