@@ -59,8 +59,33 @@ def test_the_api_refuses_what_the_commands_refuse(tmp_path):
         designopt.load_config(ROOT / "configs" / "paper_single_15deg.yaml", ["simulation.duration_s=-1"])
 
 
+def test_a_simulation_saved_by_the_library_is_the_commands_run_directory(tmp_path):
+    """``Simulation.save(path)`` writes what `designopt simulate --out` writes: the same files, the
+    same summary (its wall time aside), the exact config with its sha256; an existing run is
+    refused unless ``force``."""
+    import hashlib
+    import json
+
+    from designopt.cli import main
+    from designopt.errors import RunDirError
+    config = ROOT / "configs" / "paper_single_15deg.yaml"
+    assert main(["simulate", str(config), "--out", str(tmp_path / "cli"), "-q"]) == 0
+    saved = designopt.simulate(designopt.load_config(config)).save(tmp_path / "lib")
+    files = {d: sorted(p.relative_to(tmp_path / d).as_posix() for p in (tmp_path / d).rglob("*")) for d in ("cli", "lib")}
+    assert files["cli"] == files["lib"] and "history.csv" in files["lib"] and "target.png" in files["lib"]
+    cli = json.loads((tmp_path / "cli" / "summary.json").read_text())
+    lib = json.loads((tmp_path / "lib" / "summary.json").read_text())
+    assert lib == saved
+    assert {k: v for k, v in lib.items() if k != "wall_time_s"} == {k: v for k, v in cli.items() if k != "wall_time_s"}
+    assert lib["config_sha256"] == hashlib.sha256((tmp_path / "lib" / "config.yaml").read_bytes()).hexdigest()
+    run = designopt.simulate(designopt.load_config(config))
+    with pytest.raises(RunDirError, match="non-empty"):
+        run.save(tmp_path / "lib")
+    assert run.save(tmp_path / "lib", force=True)["rounds"] == 1
+
+
 @pytest.mark.slow
-def test_optimize_sensitivity_and_calibrate_return_their_results():
+def test_optimize_sensitivity_and_calibrate_return_their_results(tmp_path):
     """The API's studies, each cut to one IPOPT iteration or two parameters: their result objects
     and what they say (an iterate at IPOPT's limit, elasticities of the named metrics, a fit's
     parameters within their bounds)."""
@@ -74,12 +99,22 @@ def test_optimize_sensitivity_and_calibrate_return_their_results():
     optimized = result.config(cfg)
     for path, value in zip(result.paths, result.final):
         assert designopt.schema.get_path(optimized, path) == pytest.approx(value)
+    # saved, the optimized config is a config again, at the result's design
+    summary = result.save(tmp_path / "optimize")
+    again = designopt.load_config(tmp_path / "optimize" / "optimized.yaml")
+    assert [designopt.schema.get_path(again, p) for p in result.paths] == pytest.approx(list(result.final))
+    assert summary["round_trip_max_relative"] <= 1e-3 and (tmp_path / "optimize" / "report.md").is_file()
     ranked = designopt.sensitivity(designopt.load_config(single, small + [
         "sensitivity.parameters=[robot.suspension.front.stiffness_N_m, ground.k_x_N_m]"]))
     assert ranked.sobol is None and {p for p, _ in ranked.ranking("pitch_peak")} <= {
         "robot.suspension.front.stiffness_N_m", "ground.k_x_N_m"}
     assert all(np.isfinite(e) for _, e in ranked.ranking("x_peak"))
+    assert set(ranked.save(tmp_path / "sensitivity")["metrics"]) == set(ranked.local.metrics)
+    assert (tmp_path / "sensitivity" / "sensitivities.csv").is_file()
     fit = designopt.calibrate(designopt.load_config(ROOT / "configs" / "calibrate_bren2.yaml",
                                                     ["calibration.max_iter=1"]))
     assert isinstance(fit, designopt.api.CalibrationResult) and fit.iterations == 1
     assert np.all(fit.lower <= fit.final) and np.all(fit.final <= fit.upper)
+    fit.save(tmp_path / "calibrate")
+    calibrated = designopt.load_config(tmp_path / "calibrate" / "calibrated.yaml")
+    assert [designopt.schema.get_path(calibrated, p) for p in fit.paths] == pytest.approx(list(fit.final))
