@@ -36,7 +36,7 @@ from designopt.problems.calibration import check_calibration
 from designopt.problems.design_config import check_design
 from designopt.problems.design_result import DesignResult
 from designopt.problems.optimize import DesignProblem
-from designopt.problems.pareto import Progress, Study, check_pareto, run_study
+from designopt.problems.pareto import Progress, Study, check_pareto, run_study, seed_problem
 from designopt.problems.pareto_result import ParetoResult
 from designopt.problems.sensitivity_result import SensitivityResult
 from designopt.problems.solve import optimize as _optimize
@@ -102,21 +102,41 @@ def optimize(cfg: Config, *, echo: bool = False, log_file=None, say=lambda *_: N
     return _optimize(cfg, echo=echo, log_file=None if log_file is None else Path(log_file), say=say, **options)
 
 
-def pareto(cfg: Config, *, workers: Optional[int] = None) -> ParetoResult:
-    """The Pareto front of ``cfg.pareto`` (epsilon-constraint), on the configured executor;
-    ``result.save(run_dir)`` writes what `designopt pareto` writes after its points."""
+def pareto(cfg: Config, *, workers: Optional[int] = None, existing: Optional[dict] = None, on_record=None,
+           progress: Optional[Progress] = None, log_dir=None, say=lambda *_: None) -> ParetoResult:
+    """The Pareto front of ``cfg.pareto`` (epsilon-constraint), on the configured executor
+    (``workers`` overrides its count); ``result.save(run_dir)`` writes what `designopt pareto`
+    writes after its points. A resumed study: ``existing`` (point index -> record) are kept, not
+    solved again. ``on_record(record, computed)``: called as each point finishes (the command
+    writes points/NNN.* there); ``progress``: the study's progress line; ``log_dir``: where each
+    point's IPOPT log goes."""
     check_pareto(cfg, "config")
-    problem = DesignProblem(cfg)
-    study = Study(cfg, problem.norm, problem.theta0, problem.lower, problem.upper, cfg.pareto.points)
-    ex = cfg.pareto.executor
-    executor = make_executor(ex.kind, default_workers(workers or ex.workers), ex.address)
     t0 = time.perf_counter()
+    problem = DesignProblem(cfg)
+    if cfg.pareto.executor.kind == "serial":   # the points are solved in this process: on this very model
+        seed_problem(cfg, problem)
+    study = Study(cfg, problem.norm, problem.theta0, problem.lower, problem.upper, cfg.pareto.points,
+                  log_dir=None if log_dir is None else str(log_dir))
+    ex = cfg.pareto.executor
+    n_workers = default_workers(workers or ex.workers)
+    existing, computed = dict(existing or {}), []
+
+    def record(rec, was_computed):
+        if was_computed:
+            computed.append(rec["task"]["index"])
+        if on_record is not None:
+            on_record(rec, was_computed)
+    say(f"designopt pareto: {cfg.pareto.points} points of {' vs '.join(cfg.pareto.objectives)}, "
+        f"{cfg.pareto.chains} chains, executor {ex.kind}" + ("" if ex.kind == "serial" else f" ({n_workers} workers)")
+        + (f"; resuming with {len(existing)} finished points" if existing else ""))
+    executor = make_executor(ex.kind, n_workers, ex.address)
     try:
-        records = run_study(study, executor, existing={}, on_record=lambda *_: None,
-                            progress=Progress(cfg.pareto.points, enabled=False))
+        records = run_study(study, executor, existing=existing, on_record=record,
+                            progress=progress or Progress(cfg.pareto.points, enabled=False))
     finally:
         executor.close()
-    return ParetoResult.of(study, records, problem, wall_time_s=time.perf_counter() - t0, computed=sorted(records))
+    return ParetoResult.of(study, records, problem, wall_time_s=time.perf_counter() - t0, computed=computed,
+                           reused=list(existing))
 
 
 def sensitivity(cfg: Config, *, say=lambda *_: None, notice=lambda *_: None, on_local=None) -> SensitivityResult:

@@ -4,17 +4,14 @@ from __future__ import annotations
 import json
 import math
 import shlex
-import time
 
 import yaml
 
+from designopt.api import pareto
 from designopt.config import Config, load_config
 from designopt.engine import interrupts
-from designopt.engine.executors import default_workers, make_executor
 from designopt.io.rundir import RunDir, RunDirError
-from designopt.problems.optimize import DesignProblem
-from designopt.problems.pareto import Progress, Study, run_study, seed_problem
-from designopt.problems.pareto_result import ParetoResult
+from designopt.problems.pareto import Progress
 from designopt.schema import ConfigError, get_path, to_plain, with_values
 
 #: the keys of a point's record (points/NNN.json) and of its task, as designopt.problems.pareto writes them
@@ -134,42 +131,25 @@ def _run_pareto(cfg: Config, plain: dict, rundir: RunDir, args, say, finished: s
                               "the config it started with")
     else:
         rundir.write_provenance(plain, args.config.read_text(), args.argv)
-    t0 = time.perf_counter()
-    baseline_problem = DesignProblem(cfg)
-    if cfg.pareto.executor.kind == "serial":  # the points are solved in this process: on this very model
-        seed_problem(cfg, baseline_problem)
+    paths = [v.path for v in cfg.design.variables]
     if args.resume:
-        damaged += repair_points(rundir, cfg, baseline_problem.paths, existing)
+        damaged += repair_points(rundir, cfg, paths, existing)
         if damaged:
             say("designopt pareto: --resume: " + "; ".join(damaged))
-    study = Study(cfg, baseline_problem.norm, baseline_problem.theta0, baseline_problem.lower,
-                  baseline_problem.upper, cfg.pareto.points, log_dir=str(rundir.log_path("points/ipopt").parent))
-    ex = cfg.pareto.executor
-    workers = default_workers(args.workers or ex.workers)
-    executor = make_executor(ex.kind, workers, ex.address)
-    progress = Progress(cfg.pareto.points, enabled=not args.json and not getattr(args, "quiet", False))
-    computed = []
 
     def on_record(rec, was_computed):
         # the config first, the record last: the record commits the point (a study killed between
         # the two computes the point again; --resume rebuilds a config that is missing or stale)
         k = rec["task"]["index"]
-        rundir.write_yaml(f"points/{k:03d}.yaml", point_plain(cfg, baseline_problem.paths, rec["theta"]))
+        rundir.write_yaml(f"points/{k:03d}.yaml", point_plain(cfg, paths, rec["theta"]))
         rundir.write_json(f"points/{k:03d}.json", rec)
         if rec["status"] != "Error":   # --resume keeps it (a failed point is computed again)
             finished.add(k)
         if was_computed:
-            computed.append(k)
             with rundir.log_path("computed.log").open("a") as log:
                 log.write(f"{k}\n")
 
-    say(f"designopt pareto: {cfg.pareto.points} points of {' vs '.join(cfg.pareto.objectives)}, "
-        f"{cfg.pareto.chains} chains, executor {ex.kind}" + ("" if ex.kind == "serial" else f" ({workers} workers)")
-        + (f"; resuming with {len(existing)} finished points" if existing else ""))
-    try:
-        records = run_study(study, executor, existing=existing, on_record=on_record, progress=progress)
-    finally:
-        executor.close()
-    result = ParetoResult.of(study, records, baseline_problem, wall_time_s=time.perf_counter() - t0,
-                             computed=computed, reused=list(existing))
+    result = pareto(cfg, workers=args.workers, existing=existing, on_record=on_record,
+                    progress=Progress(cfg.pareto.points, enabled=not args.json and not getattr(args, "quiet", False)),
+                    log_dir=rundir.log_path("points/ipopt").parent, say=say)
     return result.save(rundir, say=say)

@@ -127,6 +127,44 @@ def _interrupted_starts(err, executor, futures: dict, results: list, points: np.
     return interrupts.RunInterrupted(err.signum, theta, iterations, objective)
 
 
+class Shooting:
+    """The shooting transcription: IPOPT on the problem's own NLP (``problem.nlp``, the transient
+    integrated inside every evaluation), from the configured start and a Latin hypercube of
+    ``design.multistart.starts - 1`` more, solved in worker processes."""
+
+    def solve(self, problem, *, echo, log_file, say, progress, notice, worker_progress) -> tuple[list, None]:
+        """(every start's StartResult, no transcription report)."""
+        ms = problem.cfg.design.multistart
+        points = (np.vstack([problem.theta0[None, :], latin_hypercube(problem.lower, problem.upper, ms.starts - 1,
+                                                                      ms.seed)])
+                  if ms.starts > 1 else problem.theta0[None, :])
+        return _run_starts(problem, points, echo=echo, log_dir=None if log_file is None else log_file.parent,
+                           say=say if ms.starts > 1 else (lambda *_: None), progress=progress,
+                           worker_progress=worker_progress), None
+
+
+class Collocation:
+    """The direct-collocation transcription (designopt.problems.collocation): the reduced robot's
+    states as NLP variables on the full model's mesh, refreshed from the full model pass by pass;
+    one start."""
+
+    def solve(self, problem, *, echo, log_file, say, progress, notice, worker_progress) -> tuple[list, dict]:
+        """([the StartResult], the passes, the NLP's size and the reduction's error)."""
+        col = solve_collocation(problem.cfg, problem.paths, theta0=problem.theta0, scale=problem.scale,
+                                lower=problem.lower, upper=problem.upper, norm=problem.norm, weights=problem.weights,
+                                echo=echo, log_file=log_file, notice=notice)
+        final = problem.evaluate(col.theta)
+        start = StartResult(start=problem.theta0, theta=col.theta, objective=problem.objective(final),
+                            status=col.status, success=col.success, iterations=col.iterations,
+                            wall_time_s=col.wall_time_s, feasible=problem.feasible(final))
+        return [start], {"passes": col.passes, "n_variables": col.n_variables,
+                         "reduction_error": col.reduction_error, "history": col.history}
+
+
+#: design.transcription -> how the design problem becomes an NLP and is solved
+TRANSCRIPTIONS = {"shooting": Shooting(), "collocation": Collocation()}
+
+
 def optimize(cfg: Config, *, log_file=None, echo=True, say=print, progress=(), notice=None,
              worker_progress: Optional[WorkerProgress] = None) -> DesignResult:
     """Solve the design problem of ``cfg`` (its transcription, its starts); the best start wins:
@@ -137,29 +175,12 @@ def optimize(cfg: Config, *, log_file=None, echo=True, say=print, progress=(), n
     problem = design_problem(cfg)
     design = cfg.design
     t0 = time.perf_counter()
-    collocation_report = None
-    if design.transcription == "collocation":
-        col = solve_collocation(cfg, problem.paths, theta0=problem.theta0, scale=problem.scale, lower=problem.lower,
-                                upper=problem.upper, norm=problem.norm, weights=problem.weights, echo=echo,
-                                log_file=log_file, notice=notice)
-        final = problem.evaluate(col.theta)
-        best = StartResult(start=problem.theta0, theta=col.theta, objective=problem.objective(final),
-                           status=col.status, success=col.success, iterations=col.iterations,
-                           wall_time_s=col.wall_time_s, feasible=problem.feasible(final))
-        starts = [best]
-        collocation_report = {"passes": col.passes, "n_variables": col.n_variables,
-                              "reduction_error": col.reduction_error, "history": col.history}
-    else:
-        points = np.vstack([problem.theta0[None, :], latin_hypercube(
-            problem.lower, problem.upper, design.multistart.starts - 1, design.multistart.seed)]) \
-            if design.multistart.starts > 1 else problem.theta0[None, :]
-        log_dir = None if log_file is None else log_file.parent
-        starts = _run_starts(problem, points, echo=echo, log_dir=log_dir,
-                             say=say if design.multistart.starts > 1 else (lambda *_: None), progress=progress,
-                             worker_progress=worker_progress)
-        ranked = ([r for r in starts if r.success and r.feasible] or [r for r in starts if r.feasible]
-                  or [r for r in starts if np.isfinite(r.objective)] or starts)
-        best = min(ranked, key=lambda r: r.objective if np.isfinite(r.objective) else np.inf)
+    transcription = TRANSCRIPTIONS[design.transcription]
+    starts, collocation_report = transcription.solve(problem, echo=echo, log_file=log_file, say=say, progress=progress,
+                                                     notice=notice, worker_progress=worker_progress)
+    ranked = ([r for r in starts if r.success and r.feasible] or [r for r in starts if r.feasible]
+              or [r for r in starts if np.isfinite(r.objective)] or starts)
+    best = min(ranked, key=lambda r: r.objective if np.isfinite(r.objective) else np.inf)
     wall = time.perf_counter() - t0
     final = problem.evaluate(best.theta)
     tol = _SAME_OPTIMUM * max(abs(best.objective), 1e-12)
