@@ -208,7 +208,7 @@ def test_a_start_stopped_early_below_the_converged_best_is_saved_and_reported(tm
     import json
 
     from designopt.cli import main
-    from designopt.problems import optimize as opt
+    from designopt.problems import results as opt
     from designopt.problems import solve
 
     def two_starts(problem, points, **_):

@@ -78,7 +78,7 @@ def _run_starts(problem: DesignProblem, points: np.ndarray, *, echo, log_dir, sa
                                            progress=progress if k == 0 else ())
                 say(f"start {k + 1}/{len(points)}: {results[k].status}, objective {results[k].objective:.5g}")
         except KeyboardInterrupt as err:
-            raise _interrupted_starts(err, {}, results, points) from None
+            raise _interrupted_starts(err, None, {}, results, points) from None
         return results
     executor = ProcessExecutor(min(workers, len(points)))
     futures: dict = {}
