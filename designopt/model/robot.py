@@ -217,10 +217,8 @@ def build_robot(robot: RobotParams, ground: GroundParams, *, azimuth_rad: float,
                 sym=ca.SX) -> RobotModel:
     """The robot-weapon model at a constant azimuth and elevation (rad), as SX expressions.
 
-    Long: the kinematic chain, the energies T and Pi, the dissipation D and the forces Q in the
-    paper's order (eqs. 1-22); each block uses the expressions of the blocks before it, which a split
-    would pass around by the dozen.
-    """
+    Long: the kinematic chain, then T, Pi, D and Q in the order of the paper's derivation, each block
+    on the expressions of those before it (a split would pass them around by the dozen)."""
     if sym is not ca.SX:
         raise TypeError("build_robot supports sym=ca.SX only (the Lagrange builder works on SX)")
     names = coordinates(robot)

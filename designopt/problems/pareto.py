@@ -1,6 +1,6 @@
 """Pareto fronts of two or three design objectives by the epsilon-constraint method, on any executor.
 
-The method. Objectives f1, f2 are terms of the design problem (config.OBJECTIVE_TERMS), each
+The method. Objectives f1, f2 are terms of the design problem (designopt.design_terms), each
 normalized by the baseline design's value. The anchors minimize each alone (point 0: f1, point
 N-1: f2). The interior points k = 1 .. N-2 minimize f1 subject to f2 <= eps_k, with eps_k evenly
 spaced between f2 at the two anchors: the front is sampled evenly in f2, and every point is a
@@ -52,7 +52,6 @@ from designopt.config import Config
 from designopt.engine import interrupts
 from designopt.problems.design_config import check_design
 from designopt.problems.optimize import DesignProblem
-from designopt.problems.pareto_front import hypervolume, knee_index, nondominated
 from designopt.problems.terms import term_value
 from designopt.schema import ConfigError, to_plain
 
@@ -364,28 +363,6 @@ def _solve_points(study: Study, executor, *, existing: dict, on_record, progress
             firsts.append(task)
     run_wave(firsts, follow)
     return records
-
-
-def analyse(study: Study, records: dict, reference=None) -> dict:
-    """Dominance, knee and hypervolume of the finished points (normalized objectives)."""
-    objs = study.objectives
-    idx = sorted(records)
-    good = [k for k in idx if records[k]["objectives"] and records[k]["feasible"]]
-    F = np.array([[records[k]["objectives"][o] / study.norm[o] for o in objs] for k in good]) if good else np.zeros((0, len(objs)))
-    mask = nondominated(F) if len(F) else np.zeros(0, bool)
-    front = [k for k, m in zip(good, mask) if m]
-    Ff = F[mask] if len(F) else F
-    if reference is None:
-        anchors = [records[k] for k in study.anchor_indices if k in records and records[k]["objectives"]]
-        worst = np.max([[a["objectives"][o] / study.norm[o] for o in objs] for a in anchors], axis=0) if anchors else None
-        reference = None if worst is None else (1.1 * worst).tolist()
-    hv = hypervolume(Ff, np.asarray(reference)) if reference is not None and len(Ff) else 0.0
-    knee = front[knee_index(Ff)] if len(Ff) >= 1 else None
-    return {"nondominated": front, "dominated": [k for k, m in zip(good, mask) if not m],
-            "failed": [k for k in idx if not records[k]["objectives"]],
-            "infeasible": [k for k in idx if records[k]["objectives"] and not records[k]["feasible"]],
-            "knee_index": knee, "hypervolume": hv,
-            "reference_point": reference}
 
 
 def check_pareto(cfg: Config, file: str) -> None:

@@ -15,7 +15,8 @@ from designopt.config import Config
 from designopt.io import plots, study_plots
 from designopt.io.reports import comparison_images, metrics_table_md, unit_of
 from designopt.io.rundir import RunDir
-from designopt.problems.pareto import Study, analyse
+from designopt.problems.pareto import Study
+from designopt.problems.pareto_front import hypervolume, knee_index, nondominated
 from designopt.problems.terms import TERM_UNITS, term_value
 from designopt.schema import to_plain, with_values
 from designopt.simulation.robot_run import simulate
@@ -26,7 +27,7 @@ from designopt.version import __version__
 @dataclass
 class ParetoResult:
     """A Pareto study: ``records`` (point index -> its record: the task, the design, the objectives
-    in SI, IPOPT's status), ``analysis`` (designopt.problems.pareto.analyse: non-dominated,
+    in SI, IPOPT's status), ``analysis`` (``analyse``: non-dominated,
     dominated, failed and infeasible points, knee, hypervolume and its reference point)."""
 
     cfg: Config
@@ -168,3 +169,25 @@ class ParetoResult:
                   "![front](front.png)", "", "![design along the front](design_along_front.png)", "",
                   "Every point's complete config is points/NNN.yaml (`designopt export RUN_DIR --point N`).", ""]
         return lines
+
+
+def analyse(study: Study, records: dict, reference=None) -> dict:
+    """Dominance, knee and hypervolume of the finished points (normalized objectives)."""
+    objs = study.objectives
+    idx = sorted(records)
+    good = [k for k in idx if records[k]["objectives"] and records[k]["feasible"]]
+    F = np.array([[records[k]["objectives"][o] / study.norm[o] for o in objs] for k in good]) if good else np.zeros((0, len(objs)))
+    mask = nondominated(F) if len(F) else np.zeros(0, bool)
+    front = [k for k, m in zip(good, mask) if m]
+    Ff = F[mask] if len(F) else F
+    if reference is None:
+        anchors = [records[k] for k in study.anchor_indices if k in records and records[k]["objectives"]]
+        worst = np.max([[a["objectives"][o] / study.norm[o] for o in objs] for a in anchors], axis=0) if anchors else None
+        reference = None if worst is None else (1.1 * worst).tolist()
+    hv = hypervolume(Ff, np.asarray(reference)) if reference is not None and len(Ff) else 0.0
+    knee = front[knee_index(Ff)] if len(Ff) >= 1 else None
+    return {"nondominated": front, "dominated": [k for k, m in zip(good, mask) if not m],
+            "failed": [k for k in idx if not records[k]["objectives"]],
+            "infeasible": [k for k in idx if records[k]["objectives"] and not records[k]["feasible"]],
+            "knee_index": knee, "hypervolume": hv,
+            "reference_point": reference}
