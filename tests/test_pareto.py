@@ -270,7 +270,8 @@ def test_resume_rebuilds_a_half_saved_point(serial_study, tmp_path):
     assert "points/001.yaml missing: rebuilt from points/001.json" in r.stderr
     assert (tmp_path / "half" / "points" / "001.yaml").read_text() == (out / "points" / "001.yaml").read_text()
     assert main(["export", str(tmp_path / "half"), "--point", "1", "--out", str(tmp_path / "p1.yaml")]) == 0
-    assert load_config(tmp_path / "p1.yaml")[0].robot.mount.damping_N_s_m == pytest.approx(_front(out)[1][2])
+    # the export's yaml holds DIGITS = 6 significant digits: within half a unit of the sixth
+    assert load_config(tmp_path / "p1.yaml")[0].robot.mount.damping_N_s_m == pytest.approx(_front(out)[1][2], rel=5e-6)
 
 
 def test_pareto_rejects_bad_input_without_writing(tmp_path):
