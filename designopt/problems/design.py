@@ -64,8 +64,9 @@ class DesignModel:
     @classmethod
     def build(cls, cfg: Config, paths, *, metrics: bool = True):
         """The symbolic coupled model; recoil peaks when the mount is elastic, suspension peaks
-        when the design limits their travel, and the peaks of every term the study uses. ``metrics`` False: without the peaks and quadratures
-        the design metrics need (a model for trajectories only, e.g. trace fitting)."""
+        when the design limits their travel, and the peaks of every term the study uses.
+        ``metrics`` False: without the peaks and quadratures the design metrics need (a model for
+        trajectories only, e.g. trace fitting)."""
         nominal = coupled.build(build_robot_model(cfg), cfg.weapon, ca.SX.sym("p", 0),
                                 duration_s=cfg.simulation.duration_s)  # checks that the robot stands
         cfg_sym, p, theta = symbolic_config(cfg, list(paths), file="design")

@@ -12,13 +12,13 @@ from designopt.config import Config, reference_config
 from designopt.design_terms import COMPRESSIONS, TERMS
 from designopt.model import dispersion
 from designopt.model import robot as robot_model
-from designopt.problems.design import RMS_SIGNALS, TRACKED, WHEEL_LOADS
+from designopt.problems.design import RMS_SIGNALS, WHEEL_LOADS
 from designopt.simulation.robot_run import simulate
 from designopt.units import si_unit
 
 #: terms taken as epigraph variables (peaks: non-smooth maxima over time, signals, rounds or pairs)
 PEAK_TERMS = tuple(n for n, t in TERMS.items() if t.epigraph)
-#: the SI unit of each objective term
+#: the unit of each objective term's value (SI; mm for the group on the target, as its values)
 TERM_UNITS = {n: t.unit for n, t in TERMS.items()}
 #: objective term -> the `designopt simulate` metric that measures it (a list: its largest entry)
 SIMULATED_TERM = {n: t.simulated for n, t in TERMS.items()}
@@ -39,10 +39,8 @@ def peak_value(values: dict, signals) -> Optional[float]:
 def summarize(values: dict, rounds: int, range_m: Optional[float] = None) -> dict:
     """The design metrics a user reads (SI): peaks, RMS, muzzle error, loads, travels, sinkage;
     with ``range_m`` (the target's, m) the burst's group on the target (dispersion, mm and mil)."""
-    out = {f"{d}_peak": peak_value(values, (d,)) for d in TRACKED}
-    for t in TERMS.values():
-        if t.kind == "peak" and peak_value(values, t.signals) is not None:
-            out[t.summary_key] = peak_value(values, t.signals)
+    peaks = {t.summary_key: peak_value(values, t.signals) for t in TERMS.values() if t.kind == "peak"}
+    out = {k: v for k, v in peaks.items() if v is not None}   # pitch and x always; the others when tracked
     out.update({f"{d}_rms": values[f"{d}_rms"] for d in RMS_SIGNALS})
     errors = [float(dispersion.pointing_error(values[f"muzzle_haversine_{k}"])) for k in range(rounds)]
     out["muzzle_peak"] = max(errors)
@@ -67,11 +65,13 @@ def impact_points(values: dict, rounds: int) -> list:
     return [(values[f"dispersion_horizontal_m_{k}"], values[f"dispersion_vertical_m_{k}"]) for k in range(rounds)]
 
 
+_SUMMARY_UNITS = {t.summary_key: t.unit for t in TERMS.values()}
+
+
 def metric_unit(name: str) -> str:
     """The SI unit of a design metric (``summarize``'s names): the unit its name ends in
     (``wheel_load_min_N``), else its term's (``pitch_peak``, ``x_rms``: designopt.design_terms)."""
-    units = {t.summary_key: t.unit for t in TERMS.values()}
-    return si_unit(name)[1] or units.get(name, "-")
+    return si_unit(name)[1] or _SUMMARY_UNITS.get(name, "-")
 
 
 def simulated_term(metrics: dict, term: str):
