@@ -114,7 +114,42 @@ def test_without_a_working_compiler_the_run_falls_back_with_a_warning(cfg, inter
     assert all(f is None for f in model.mount.system._compiled.values())
     assert metrics["v_muzzle_m_s"] == pytest.approx(interpreted[1]["v_muzzle_m_s"], rel=1e-6)
     cache = tmp_path / "cache"
-    assert not (cache.exists() and any(cache.iterdir())), "no library or temporary file is left behind"
+    left = [f.name for f in cache.iterdir() if f.suffix != ".lock"] if cache.exists() else []
+    assert not left, "no library or temporary file is left behind"
+
+
+def test_casadi_work_stays_on_the_calling_thread_and_a_built_library_is_not_rebuilt(monkeypatch, tmp_path):
+    """CasADi is not thread-safe: only gcc runs in the build's threads (code generation and
+    casadi.external on the caller's thread; generated in threads, two concurrent builds died of a
+    segmentation fault). A second call finds the libraries and generates nothing."""
+    import threading
+
+    import casadi as ca
+
+    from designopt.engine import codegen
+    threads = []
+
+    def recording(name):
+        real = getattr(codegen, name)
+
+        def call(*args, **kwargs):
+            threads.append((name, threading.current_thread()))
+            return real(*args, **kwargs)
+        monkeypatch.setattr(codegen, name, call)
+    recording("_dae_source")
+    recording("_load_dae")
+    x, p = ca.SX.sym("x", 2), ca.SX.sym("p", 2)
+    todo = {f"dae_thread_test_{k}": (codegen._dae_function(f"dae_thread_test_{k}",
+                                                           {"x": x, "p": p, "ode": ca.vertcat(x[1], -p[k] * x[0])}),
+                                     tmp_path / f"dae_thread_test_{k}.so", None) for k in range(2)}
+    assert codegen.build_libraries("gcc", todo, workers=2) == dict.fromkeys(todo)
+    assert sorted(name for name, _ in threads) == ["_dae_source"] * 2
+    assert all(t is threading.main_thread() for _, t in threads)
+    f = codegen._load_dae("dae_thread_test_1", todo["dae_thread_test_1"][1])
+    assert float(f(0, [1.0, 0.0], [], [0.0, 4.0], [])[0][1]) == pytest.approx(-4.0)
+    threads.clear()
+    assert codegen.build_libraries("gcc", todo, workers=2) == dict.fromkeys(todo)
+    assert [name for name, _ in threads] == ["_load_dae"] * 2, "found, loaded, not generated again"
 
 
 def test_idas_runs_on_the_compiled_dae_too(cfg, cache_dir, monkeypatch):

@@ -3,15 +3,22 @@ built once per model structure (a content hash names the library in $DESIGNOPT_C
 ~/.cache/designopt), loaded with casadi.external; whether a command compiles (``compiles``)."""
 from __future__ import annotations
 
+import contextlib
 import os
 import subprocess
 import sys
 import tempfile
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Optional
 
 import casadi as ca
 import numpy as np
+
+try:
+    import fcntl
+except ImportError:   # not POSIX: concurrent builds race harmlessly (atomic replace)
+    fcntl = None
 
 #: C compiler and flags for ``compile=True`` (overridden by $DESIGNOPT_CC and by $DESIGNOPT_OPT, e.g.
 #: -O0 for a quick build of code that runs slower). -O1: the coupled model's three libraries
@@ -160,27 +167,39 @@ def _build_library(exe: str, source: str, lib: Path) -> Optional[str]:
     return None
 
 
-def _build_locked(exe: str, fd: ca.Function, lib: Path, n_diff: Optional[int] = None) -> Optional[str]:
-    """Generate and compile ``fd``'s library unless another process has, under a lock file beside
-    it (so concurrent runs build each library once); None, or why it failed."""
-    try:
-        import fcntl
-    except ImportError:   # not POSIX: concurrent builds race harmlessly (atomic replace)
-        fcntl = None
-    lock_file = lib.with_suffix(".lock")
-    try:
-        with open(lock_file, "a") as lock:
-            if fcntl is not None:
-                fcntl.flock(lock, fcntl.LOCK_EX)
+def build_libraries(exe: str, todo: dict, workers: int) -> dict:
+    """Generate and compile the libraries ``todo`` (fname -> (DAE Function, library path, n_diff))
+    that no other process has built; fname -> None, or why it failed.
+
+    Each library is built under an exclusive lock on a file beside it, so that concurrent
+    processes (Pareto workers, test workers, two commands) build it once; the locks are taken in
+    name order (no deadlock between processes wanting the same set) and the lock files stay (an
+    unlinked lock file lets a third process lock a new file while a waiter holds the old one).
+    CasADi is not thread-safe: the differentiation and code generation (``_dae_source``) and
+    every ``casadi.external`` happen in this thread, and only gcc runs in ``workers`` threads
+    (two commands building at once died of a segmentation fault when the sources were generated
+    in threads, issue 12).
+    """
+    errors: dict = {}
+    sources: dict = {}
+    with contextlib.ExitStack() as locks:
+        for fname in sorted(todo):
+            fd, lib, n_diff = todo[fname]
             try:
-                if lib.exists() and _load_dae(fd.name(), lib) is not None:
-                    return None
-                return _build_library(exe, _dae_source(fd, n_diff), lib)
-            finally:
-                # a waiter holding the old file then finds the library (or builds it again)
-                lock_file.unlink(missing_ok=True)
-    except (OSError, RuntimeError) as err:
-        return _last_line(err)
+                lock = locks.enter_context(open(lib.with_suffix(".lock"), "a"))
+                if fcntl is not None:
+                    fcntl.flock(lock, fcntl.LOCK_EX)
+                if lib.exists() and _load_dae(fd.name(), lib) is not None:   # built while we waited
+                    errors[fname] = None
+                    continue
+                sources[fname] = _dae_source(fd, n_diff)
+            except (OSError, RuntimeError) as err:
+                errors[fname] = _last_line(err)
+        with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
+            jobs = {fname: pool.submit(_build_library, exe, source, todo[fname][1])
+                    for fname, source in sources.items()}
+            errors.update({fname: job.result() for fname, job in jobs.items()})
+    return errors
 
 
 def _last_line(err: BaseException) -> str:

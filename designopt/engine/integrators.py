@@ -10,15 +10,14 @@ import platform
 import shutil
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Optional
 
 import casadi as ca
 import numpy as np
 
-from designopt.engine.codegen import (_BUILD_ESTIMATE_S, _CC, _RECIPE, _build_locked, _cflags, _dae_function,
-                                      _last_line, _load_dae, _note_once, _quiet, _with_constants)
+from designopt.engine.codegen import (_BUILD_ESTIMATE_S, _CC, _RECIPE, _cflags, _dae_function, _last_line, _load_dae,
+                                      _note_once, _quiet, _with_constants, build_libraries)
 from designopt.engine.records import _CHUNKS, Phase
 
 
@@ -184,11 +183,10 @@ class PhaseIntegrators:
                       f"{'for its structure, whatever its values' if self.values is not None else 'for its values'}: "
                       f"cached in {cache}) ...", end="", file=sys.stderr if not _quiet() else io.StringIO(),
                       flush=True)
-                with ThreadPoolExecutor(max_workers=workers) as pool:
-                    jobs = {fname: pool.submit(_build_locked, exe, fd, lib, n_d)
-                            for fname, (fd, lib, _, n_d) in todo.items()}
+                errors = build_libraries(exe, {fname: (fd, lib, n_d) for fname, (fd, lib, _, n_d) in todo.items()},
+                                         workers)
                 for fname, (_, lib, names, _) in todo.items():
-                    error = jobs[fname].result()
+                    error = errors[fname]
                     loaded = _load_dae(fname, lib) if error is None else None
                     if error is None and loaded is None:
                         error = f"cannot load {lib}"
