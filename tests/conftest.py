@@ -15,9 +15,16 @@ import os
 
 import pytest
 
-# integration.compile auto runs interpreted in the suite (the reference every compiled test compares
-# with; a library per test structure would cost minutes of gcc): tests that compile say so
+# integration.compile auto: the fast tier runs interpreted (the reference every compiled test compares
+# with, and no gcc in a developer's two minutes); the slow tier (whole optimizations, studies,
+# bursts) compiles, once per model structure, into the cache the test workers share
 os.environ["DESIGNOPT_COMPILE"] = "0"
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_setup(item):
+    """The slow tier compiled, before its fixtures are built (tests that need one mode set it)."""
+    os.environ["DESIGNOPT_COMPILE"] = "1" if item.get_closest_marker("slow") else "0"
 
 
 def pytest_configure(config):

@@ -21,16 +21,17 @@ except ImportError:   # not POSIX: concurrent builds race harmlessly (atomic rep
     fcntl = None
 
 #: C compiler and flags for ``compile=True`` (overridden by $DESIGNOPT_CC and by $DESIGNOPT_OPT, e.g.
-#: -O0 for a quick build of code that runs slower). -O1: the coupled model's three libraries
-#: (value-independent, 2.9 MB of C each) built in 144 s and simulated the paper burst in 2.2 s
-#: warm; -O2 232 s and 2.25 s; -O0 40 s and 3.4 s (README, Performance; 2-core machine, load 5-7)
+#: -O1). -Og: a design model's library (3.8 MB of C) built in 13 s against -O1's 53 s and -O0's
+#: 12 s, and its value and exact Jacobian ran as fast as -O1's (0.63 / 0.72 s against 0.61 / 0.66 s;
+#: -O0 1.87 / 2.2 s; interpreted 3.5 / 6.5 s), with bit-identical results (2-core machine, idle,
+#: 2026-12-24; README, Performance)
 _CC = "gcc"
-_CFLAGS = ("-O1", "-fPIC", "-shared")
+_CFLAGS = ("-Og", "-fPIC", "-shared")
 #: what ``_dae_source`` generates (part of the cache key: change it when the generated code changes)
 _RECIPE = "dae + blockwise jac + fwd1, v2 (constant trailing parameters)"
 #: seconds one library of the coupled model takes to build on an idle 2-core machine (the estimate the
-#: first build announces): the flagship's two took 31 s and 26 s at -O1 idle; one took 147 s at load 8
-_BUILD_ESTIMATE_S = 30
+#: first build announces): at -Og the paper burst's took 22 s and a design model's 13 s, idle
+_BUILD_ESTIMATE_S = 20
 
 
 def compiles(mode, many: bool):

@@ -161,7 +161,7 @@ class PhaseIntegrators:
         if not self._build:   # a single run: interpreted rather than minutes of gcc first
             _note_once("designopt: interpreted: this model's C library is not built yet (integration.compile "
                        "auto builds it in optimize, pareto, sensitivity and calibrate; true builds it here, "
-                       "about 30 s once on an idle machine, then every run of this model is 2-4x faster)")
+                       "about 20 s once on an idle machine, then every run of this model is 2-4x faster)")
             return out
         failures = []
         exe = shutil.which(cc)
