@@ -68,8 +68,9 @@ class Integration:
     max_step_scale: float = param(unit="-", doc="multiplier on the per-phase bound of the integrator step", default=1.0,
                                   gt=0, le=100)
     compile: Literal[True, False, "auto"] = param(
-        doc="cvodes / idas: compile the phases' right-hand side and its derivatives to C (gcc -Og, "
-            "$DESIGNOPT_OPT to change) and integrate on it, 2-4x faster than interpreted (measured). One "
+        doc="compile the phases' right-hand side and its derivatives to C (gcc -Og, $DESIGNOPT_OPT to "
+            "change) and integrate on it (cvodes, idas or collocation), 2-4x faster than interpreted with "
+            "cvodes, 18x with collocation on the paper burst (measured). One "
             "library per model structure, cached in $DESIGNOPT_CACHE or ~/.cache/designopt by a hash of the "
             "DAE, which holds no value of the config: every design, soil, aim and Pareto, robust or Sobol' "
             "point of the same model reuses it; building it takes about 20 s idle (minutes on a busy machine), "

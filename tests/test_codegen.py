@@ -152,13 +152,15 @@ def test_casadi_work_stays_on_the_calling_thread_and_a_built_library_is_not_rebu
     assert [name for name, _ in threads] == ["_load_dae"] * 2, "found, loaded, not generated again"
 
 
-def test_idas_runs_on_the_compiled_dae_too(cfg, cache_dir, monkeypatch):
-    """The same libraries (same DAE, same hash) serve IDAS."""
+@pytest.mark.parametrize("method", ["idas", "collocation"])
+def test_idas_and_collocation_run_on_the_compiled_dae_too(cfg, cache_dir, monkeypatch, method):
+    """The same libraries (same DAE, same hash) serve IDAS and the collocation integrator (whose
+    Newton iterations evaluate the library's DAE and Jacobian)."""
     monkeypatch.setenv("DESIGNOPT_CACHE", str(cache_dir))
-    idas = replace_path(cfg, "integration.method", "idas")
+    other = replace_path(cfg, "integration.method", method)
     runs = []
     for compile_ in (False, True):
-        model = WeaponModel.build(replace_path(idas, "integration.compile", compile_), PATHS)
+        model = WeaponModel.build(replace_path(other, "integration.compile", compile_), PATHS)
         runs.append(model.numeric_metrics(model.simulate(1), 1)[0])
     assert all(f is not None for f in model.mount.system._compiled.values())
     for name, value in runs[0].items():

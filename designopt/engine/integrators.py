@@ -27,7 +27,7 @@ class PhaseIntegrators:
     def _compile(self, ph: Phase) -> None:
         p, dae = self._scaled_dae(ph)
         constants = None   # appended to every call's p: the values of a value-independent library
-        if self.compile and self.method != "collocation":
+        if self.compile:
             if self._compiled is None:   # first phase: build every phase's library at once
                 self._compiled = self._compile_daes()
             if self._compiled.get(ph.name) is not None:
@@ -46,10 +46,11 @@ class PhaseIntegrators:
             # (over the phase's maximum duration, so shorter segments get finer elements); the
             # mesh is finest in the short in-bore phases, i.e. refined around each shot
             def make(name, out_grid, elements, strict=True):
-                return ca.integrator(name, "collocation", dae, 0.0, out_grid, {
+                F = ca.integrator(name, "collocation", dae, 0.0, out_grid, {
                     "number_of_finite_elements": max(1, int(elements)), "interpolation_order": 3,
                     "collocation_scheme": "radau", "rootfinder": "newton",
                     "rootfinder_options": {"abstol": 1e-10, "max_iter": 30, "error_on_fail": strict}})
+                return F if constants is None else _with_constants(F, constants)
             n_end = math.ceil(ph.max_duration_s / ph.max_step_s)
             n_search = math.ceil(chunk / ph.samples / ph.max_step_s)
             self._factory[ph.name] = {
