@@ -28,8 +28,8 @@ class BlockNLP:
 
     def rows(self, n: int, lb, ub) -> np.ndarray:
         start = self.n_g
-        self.lbg += list(np.broadcast_to(lb, (n,)).astype(float))
-        self.ubg += list(np.broadcast_to(ub, (n,)).astype(float))
+        self.lbg += np.broadcast_to(lb, (n,)).astype(float).tolist()
+        self.ubg += np.broadcast_to(ub, (n,)).astype(float).tolist()
         return np.arange(start, start + n)
 
     def linear(self, rows, cols, values) -> None:
@@ -49,9 +49,10 @@ class BlockNLP:
         """The n_rows x n_z matrix of entries (r, c, values), duplicates added (MX, or DM for DM values)."""
         key = c.astype(np.int64) * n_rows + r
         unique, where = np.unique(key, return_inverse=True)
-        sp = ca.Sparsity.triplet(n_rows, self.n_z, list((unique % n_rows).astype(int)),
-                                 list((unique // n_rows).astype(int)))
-        P = ca.DM(ca.Sparsity.triplet(unique.size, key.size, list(where.astype(int)), list(range(key.size))), 1.0)
+        # index lists as Python ints (.tolist()): SWIG converts a list of NumPy integers element by
+        # element, 28x slower (17 s of a 150 s collocation solve, measured)
+        sp = ca.Sparsity.triplet(n_rows, self.n_z, (unique % n_rows).tolist(), (unique // n_rows).tolist())
+        P = ca.DM(ca.Sparsity.triplet(unique.size, key.size, where.tolist(), list(range(key.size))), 1.0)
         nz = ca.mtimes(P, values)
         return ca.DM(sp, nz) if isinstance(nz, ca.DM) else ca.MX(sp, nz)
 
@@ -66,11 +67,11 @@ class BlockNLP:
         hr, hc, hv = [], [], []
         for d, inputs, data, rows in self.blocks:
             n = inputs.shape[1]
-            W = ca.reshape(z[list(inputs.ravel(order="F"))], inputs.shape[0], n)
-            L = ca.reshape(lam[list(rows.ravel(order="F"))], rows.shape[0], n)
+            W = ca.reshape(z[inputs.ravel(order="F").tolist()], inputs.shape[0], n)
+            L = ca.reshape(lam[rows.ravel(order="F").tolist()], rows.shape[0], n)
             D = ca.DM(data)
             out = d.fn.map(n)(W, D)
-            S = ca.DM(ca.Sparsity.triplet(self.n_g, rows.size, list(rows.ravel(order="F")), list(range(rows.size))), 1.0)
+            S = ca.DM(ca.Sparsity.triplet(self.n_g, rows.size, rows.ravel(order="F").tolist(), list(range(rows.size))), 1.0)
             g += ca.mtimes(S, ca.vec(out))
             jr.append(rows[d.jac_rows].ravel(order="F")); jc.append(inputs[d.jac_cols].ravel(order="F"))
             jv.append(ca.vec(d.jac.map(n)(W, D)))
