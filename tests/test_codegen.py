@@ -1,8 +1,7 @@
 """integration.compile: the phases' integrator DAEs compiled to C give the interpreted results.
 
 The compiled libraries are cached in pytest's cache directory (``.pytest_cache``), so only the
-first run compiles (a few seconds for the weapon's five phases; the coupled model's, at -O0,
-about 30 s).
+first run compiles (a few seconds for the weapon's five phases; the coupled model's about 20 s).
 """
 from __future__ import annotations
 
@@ -182,12 +181,11 @@ def _every_value_moved(cfg):
 
 @pytest.fixture(scope="module")
 def coupled_cache(cache_dir):
-    """The coupled model's libraries, built at -O0 (what is tested is the code, not its speed)."""
+    """The coupled model's libraries, built into this module's cache."""
     from designopt.simulation.robot_run import simulate
     base = replace_path(load_config(ROOT / "configs" / "paper_single_15deg.yaml")[0], "simulation.duration_s", 0.08)
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("DESIGNOPT_CACHE", str(cache_dir))
-        mp.setenv("DESIGNOPT_OPT", "-O0")
         simulate(replace_path(base, "integration.compile", True))
     return base
 
@@ -204,7 +202,6 @@ def test_one_library_serves_every_value_of_the_coupled_model(coupled_cache, cach
     from designopt.simulation.robot_run import IMPULSES, build_robot_model, model_values, robot_metrics
     moved = _every_value_moved(coupled_cache)
     monkeypatch.setenv("DESIGNOPT_CACHE", str(cache_dir))
-    monkeypatch.setenv("DESIGNOPT_OPT", "-O0")
     monkeypatch.setenv("PATH", str(tmp_path))   # no gcc on the PATH
     capsys.readouterr()
     compiled = robot_run.simulate(replace_path(moved, "integration.compile", True))
@@ -238,7 +235,6 @@ def test_a_single_run_on_auto_takes_a_cached_library_and_never_builds_one(couple
     from designopt.engine import codegen
     from designopt.simulation import robot_run
     monkeypatch.delenv("DESIGNOPT_COMPILE", raising=False)
-    monkeypatch.setenv("DESIGNOPT_OPT", "-O0")
     monkeypatch.setenv("PATH", str(tmp_path))
     monkeypatch.setattr(codegen, "_NOTED", set())
     auto = replace_path(coupled_cache, "integration.compile", "auto")
@@ -265,7 +261,6 @@ def test_a_compiled_design_model_has_the_interpreted_value_and_jacobian(cache_di
     base = replace_path(load_config(ROOT / "configs" / "paper_single_15deg.yaml")[0], "simulation.duration_s", 0.08)
     base = replace_path(base, "robot.mount.mode", "elastic")
     monkeypatch.setenv("DESIGNOPT_CACHE", str(cache_dir))
-    monkeypatch.setenv("DESIGNOPT_OPT", "-O0")
     out = []
     for compile_ in (False, True):
         dm = DesignModel.build(replace_path(base, "integration.compile", compile_), paths)

@@ -323,18 +323,16 @@ def test_a_run_stopped_early_and_resumed_reaches_the_uninterrupted_optimum(small
 
 
 @pytest.mark.slow
-def test_finite_difference_hessian_reaches_the_limited_memory_optimum(small_optimum, monkeypatch, tmp_path):
+def test_finite_difference_hessian_reaches_the_limited_memory_optimum(small_optimum):
     """design.hessian: finite-difference (IPOPT's exact-Hessian mode on differences of the exact
     Jacobian) converges to the optimum that L-BFGS finds. Its iteration count is not compared:
     the optimum sits on the damper's bound, where the barrier's path depends on round-off (no more
     iterations than L-BFGS on one machine, 16 against 10 on another, 2026-12-23).
 
-    Run on the compiled model (gcc -O0, 12 s to build, a private cache), as `designopt optimize`
+    Run on the compiled model (the suite's shared library cache), as `designopt optimize`
     runs by default: each iteration is a value and two exact Jacobians, 2.7x cheaper compiled
     (measured on this small problem: 28.5 s against 64.3 s for L-BFGS's solve); the reference
     optimum is the interpreted one."""
-    monkeypatch.setenv("DESIGNOPT_OPT", "-O0")
-    monkeypatch.setenv("DESIGNOPT_CACHE", str(tmp_path / "cache"))
     base, lm = small_optimum
     fd_cfg = replace_path(replace_path(base, "design.hessian", "finite-difference"), "integration.compile", True)
     fd = DesignProblem(fd_cfg).solve(echo=False)

@@ -184,11 +184,10 @@ def twin(tmp_path_factory):
         "  max_iter: 30\n"
         "  tol: 1.0e-3\n")
     out = work / "run"
-    # compiled, as `designopt calibrate` runs by default (gcc -O0 into a private cache: about 15 s to
-    # build, then each simulation and Jacobian 2-3x cheaper than interpreted); the assertions are
-    # statistical, not bit-for-bit
-    saved = {k: os.environ.get(k) for k in ("DESIGNOPT_COMPILE", "DESIGNOPT_OPT", "DESIGNOPT_CACHE")}
-    os.environ.update(DESIGNOPT_COMPILE="1", DESIGNOPT_OPT="-O0", DESIGNOPT_CACHE=str(work / "cache"))
+    # compiled, as `designopt calibrate` runs by default (into the suite's shared library cache); the
+    # assertions are statistical, not bit-for-bit
+    saved = {"DESIGNOPT_COMPILE": os.environ.get("DESIGNOPT_COMPILE")}
+    os.environ["DESIGNOPT_COMPILE"] = "1"
     try:
         status = main(["calibrate", str(config), "--out", str(out), "--json"])
     finally:
