@@ -11,8 +11,8 @@ from designopt.errors import ConfigError
 # --------------------------------------------------------------------------- YAML files
 
 
-class _UniqueKeyLoader(yaml.SafeLoader):
-    """SafeLoader that rejects duplicate keys, where PyYAML would silently keep the last."""
+class _UniqueKeys:
+    """A loader mixin that rejects duplicate keys, where PyYAML would silently keep the last."""
 
     def construct_mapping(self, node, deep=False):
         seen = set()
@@ -25,6 +25,16 @@ class _UniqueKeyLoader(yaml.SafeLoader):
                     )
                 seen.add(key)
         return super().construct_mapping(node, deep)
+
+
+class _UniqueKeyLoader(_UniqueKeys, yaml.SafeLoader):
+    """The pure-Python SafeLoader, for ``--set`` values: its error marks are on the value's own line
+    (libyaml puts an unclosed ``[1, 2`` at line 2, where it met the end)."""
+
+
+class _FileLoader(_UniqueKeys, getattr(yaml, "CSafeLoader", yaml.SafeLoader)):
+    """Config files, on libyaml's parser where PyYAML has it: the pure-Python one took half of a
+    `check` (44 s of 82 s for the 594 runs of the weapon keys' fuzz test, measured)."""
 
 
 #: a config is small: refuse a file above this size, or YAML whose aliases expand it beyond
@@ -56,7 +66,7 @@ def _expanded_nodes(root) -> int:
 
 
 def _parse_yaml(text: str, file, key: str = ""):
-    loader = _UniqueKeyLoader(text)
+    loader = (_UniqueKeyLoader if key else _FileLoader)(text)
     try:
         node = loader.get_single_node()
         if node is not None and _expanded_nodes(node) > MAX_YAML_NODES:
