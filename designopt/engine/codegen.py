@@ -21,10 +21,10 @@ except ImportError:   # not POSIX: concurrent builds race harmlessly (atomic rep
     fcntl = None
 
 #: C compiler and flags for ``compile=True`` (overridden by $DESIGNOPT_CC and by $DESIGNOPT_OPT, e.g.
-#: -O1). -Og: a design model's library (3.8 MB of C) built in 13 s against -O1's 53 s and -O0's
-#: 12 s, and its value and exact Jacobian ran as fast as -O1's (0.63 / 0.72 s against 0.61 / 0.66 s;
-#: -O0 1.87 / 2.2 s; interpreted 3.5 / 6.5 s), with bit-identical results (2-core machine, idle,
-#: 2026-12-24; README, Performance)
+#: -O1). -Og: a design model's library built in 11.1 s against -O1's 47.8 s and -O0's 8.6 s, and
+#: its value and exact Jacobian ran in 0.54 / 0.55 s against -O1's 0.65 / 0.62 s and -O0's 1.03 /
+#: 1.61 s (interpreted 2.78 / 4.83 s), every result bit-identical (benchmarks/build_flags.py, idle
+#: 2-core machine, 2026-12-24; README, Performance)
 _CC = "gcc"
 _CFLAGS = ("-Og", "-fPIC", "-shared")
 #: what ``_dae_source`` generates (part of the cache key: change it when the generated code changes)
