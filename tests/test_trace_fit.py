@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 
 import numpy as np
@@ -186,16 +185,9 @@ def twin(tmp_path_factory):
     out = work / "run"
     # compiled, as `designopt calibrate` runs by default (into the suite's shared library cache); the
     # assertions are statistical, not bit-for-bit
-    saved = {"DESIGNOPT_COMPILE": os.environ.get("DESIGNOPT_COMPILE")}
-    os.environ["DESIGNOPT_COMPILE"] = "1"
-    try:
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("DESIGNOPT_COMPILE", "1")
         status = main(["calibrate", str(config), "--out", str(out), "--json"])
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
     return status, out, json.loads((out / "summary.json").read_text())
 
 

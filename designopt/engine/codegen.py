@@ -178,8 +178,8 @@ def build_libraries(exe: str, todo: dict, workers: int) -> dict:
     unlinked lock file lets a third process lock a new file while a waiter holds the old one).
     CasADi is not thread-safe: the differentiation and code generation (``_dae_source``) and
     every ``casadi.external`` happen in this thread, and only gcc runs in ``workers`` threads
-    (two commands building at once died of a segmentation fault when the sources were generated
-    in threads, issue 12).
+    (the sources were once generated in threads: the suspect of a segmentation fault of a build
+    beside another, which was not reproduced; issue 12).
     """
     errors: dict = {}
     sources: dict = {}

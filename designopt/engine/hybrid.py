@@ -51,10 +51,9 @@ class HybridSystem(PhaseIntegrators, Sampling, DesignGraph):
     x_scale: nominal magnitude of each state; integration runs in x / x_scale so one absolute
     tolerance serves states from 1e-6 kg to 1e8 Pa.
     compile: generate each phase's integrator DAE (with its derivatives) as C, build it with gcc
-    -O1 (cached by a content hash in $DESIGNOPT_CACHE or ~/.cache/designopt) and load it with
-    ``casadi.external`` for cvodes / idas; falls back to the interpreted DAE, with a warning, when
-    the compiler is missing or fails; "cached": the cached libraries only (``compiles``).
-    Collocation stays interpreted.
+    -Og (cached by a content hash in $DESIGNOPT_CACHE or ~/.cache/designopt) and load it with
+    ``casadi.external`` for cvodes, idas or collocation; falls back to the interpreted DAE, with a
+    warning, when the compiler is missing or fails; "cached": the cached libraries only (``compiles``).
     values: the numeric values c of the phases' ``rhs_values``: the libraries are then generated
     from those (no number of the model in them, so one serves every value) and each integrator
     call appends c (and the state scale) to its parameters.

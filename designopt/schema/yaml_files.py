@@ -27,7 +27,7 @@ class _UniqueKeys:
         return super().construct_mapping(node, deep)
 
 
-class _UniqueKeyLoader(_UniqueKeys, yaml.SafeLoader):
+class _SetValueLoader(_UniqueKeys, yaml.SafeLoader):
     """The pure-Python SafeLoader, for ``--set`` values: its error marks are on the value's own line
     (libyaml puts an unclosed ``[1, 2`` at line 2, where it met the end)."""
 
@@ -66,7 +66,7 @@ def _expanded_nodes(root) -> int:
 
 
 def _parse_yaml(text: str, file, key: str = ""):
-    loader = (_UniqueKeyLoader if key else _FileLoader)(text)
+    loader = (_SetValueLoader if key else _FileLoader)(text)
     try:
         node = loader.get_single_node()
         if node is not None and _expanded_nodes(node) > MAX_YAML_NODES:
