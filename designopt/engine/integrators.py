@@ -91,16 +91,16 @@ class PhaseIntegrators:
             }
         self._chunk[ph.name] = chunk
         xp = ca.SX.sym("x", self.n_x)
+        f = ph.rhs(xp, p)   # expanded once per phase: each call copies the whole right-hand side
         for i, guard in [(-1, ph.guard)] + list(enumerate(ph.splits)):
             g = guard(xp, p)
-            self._rate[(ph.name, i)] = ca.Function(f"{ph.name}_grate{i + 1}", [xp, p],
-                                                   [g, ca.jtimes(g, xp, ph.rhs(xp, p)), ph.rhs(xp, p)])
+            self._rate[(ph.name, i)] = ca.Function(f"{ph.name}_grate{i + 1}", [xp, p], [g, ca.jtimes(g, xp, f), f])
         for pk in self.peaks:
             if ph.name in pk.phases:
                 e = pk.expr(xp, p)
-                de = ca.jtimes(e, xp, ph.rhs(xp, p))
+                de = ca.jtimes(e, xp, f)
                 self._peak_rate[(pk.name, ph.name)] = ca.Function(
-                    f"{pk.name}_{ph.name}_rate", [xp, p], [e, de, ca.jtimes(de, xp, ph.rhs(xp, p))])
+                    f"{pk.name}_{ph.name}_rate", [xp, p], [e, de, ca.jtimes(de, xp, f)])
 
     def _scaled_dae(self, ph: Phase, values: bool = False):
         """(p, the integrator DAE of ``ph``): scaled state, time-scaled, duration as the parameter

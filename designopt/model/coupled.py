@@ -132,9 +132,10 @@ def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duratio
               + tuple(_QDOT_SCALE.get(c, 1e-2) for c in names) + (5.0, 5.0)
               + tuple(duration_s * _Q_SCALE.get(c, 1e-3) ** e for c in quadratures for e in (1, 2))
               + (5.0,) * len(impulses))   # a shot's impulses are q v0 + beta omega v0 ~ 6 N s
-    x = ca.SX.sym("x", len(states))
-    t, w = x[0], x[1:1 + N_W]
-    q, qdot = x[1 + N_W:1 + N_W + n], x[1 + N_W + n:1 + N_W + 2 * n]
+    # the state holds the robot's own q and qdot symbols: its expressions need no substitution
+    t, w = ca.SX.sym("t"), ca.SX.sym("w", N_W)
+    q, qdot = rm.q, rm.qdot
+    x = ca.vertcat(t, w, q, qdot, ca.SX.sym("x_tail", len(states) - 1 - N_W - 2 * n))
 
     b = rm.index("bolt")
     Fb, Fc = ca.SX.sym("F_barrel"), ca.SX.sym("F_carrier")
@@ -161,6 +162,8 @@ def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duratio
         rm_, mech_ = dyn["rm"], dyn["weapon"].mechanism
 
         def to_x(expr):
+            if rm_ is rm:
+                return expr
             return ca.substitute(expr, ca.vertcat(rm_.q, rm_.qdot), ca.vertcat(q, qdot))
 
         X_, V_ = to_x(rm_.q[b]), to_x(rm_.qdot[b])
@@ -181,9 +184,6 @@ def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duratio
 
     mech = weapon.mechanism
     X, V = rm.q[b], rm.qdot[b]
-
-    def to_x(expr):
-        return ca.substitute(expr, ca.vertcat(rm.q, rm.qdot), ca.vertcat(q, qdot))
 
     Q_static = static_carrier_load(rm, mech)
     if rest_guess is None:
@@ -228,14 +228,18 @@ def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duratio
 
         dx_values = ca.Function("rhs_values", [x, p, ca.vertcat(c, q_ref, kind)],
                                 [rates(dynamics(robot_c, weapon_c), picked, q_ref)[0]])
+    by_kind = {}   # phases of one weapon-rates kind (return, lock, settle) share their expressions
     for name in order + ("settle",):
-        dx, sig = rates(model, lambda X_, V_: wm.weapon_rates(rates_as(name), t, w, X_, V_, weapon), q_rest)
+        kind_ = rates_as(name)
+        if kind_ not in by_kind:
+            by_kind[kind_] = rates(model, lambda X_, V_: wm.weapon_rates(kind_, t, w, X_, V_, weapon), q_rest)
+        dx, sig = by_kind[kind_]
         if name == "settle":
             g, armed = duration_s - t, 1.0
         elif name == "wait":
             g, armed = wm.interval_guard(t, w, interval_s), 1.0
         else:
-            g, armed = wm.guards(name, t, w, to_x(X), to_x(V), weapon)
+            g, armed = wm.guards(name, t, w, X, V, weapon)
         robot_x = x[1 + N_W:]
         if name == "bore_open":
             trans = ca.vertcat(t, wm.muzzle_transition(t, w, weapon), robot_x)
@@ -264,11 +268,11 @@ def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duratio
                     if name == "settle" else "")))
         signal_fns[name] = ca.Function(f"signals_{name}", [x, p], [ca.vertcat(*sig.values())])
 
-    peaks = [Peak("bolt_v_max", ca.Function("V", [x, p], [to_x(V)]), ("bore_open", "rearward"))]
+    peaks = [Peak("bolt_v_max", ca.Function("V", [x, p], [V]), ("bore_open", "rearward"))]
     all_phases = tuple(ph.name for ph in phases)
     for name in extra_peaks:
         # a coordinate, or a robot signal (e.g. a wheel load)
-        value = q[names.index(name)] if name in names else to_x(robot_sig[name])
+        value = q[names.index(name)] if name in names else robot_sig[name]
         peaks += [Peak(f"{name}_max", ca.Function(f"{name}_up", [x, p], [value]), all_phases),
                   Peak(f"{name}_min", ca.Function(f"{name}_down", [x, p], [-value]), all_phases)]
     system = HybridSystem(phases, peaks, scales, p.numel(), method=method, rtol=rtol, atol=atol, state_names=states,

@@ -155,7 +155,7 @@ class DesignModel:
             e0 = direction(rest)
             el0, az0 = angles(e0)
             rest_signals = sig(ca.vertcat(model.x0(p)), p)
-            out, on_grid = [], []
+            out, on_grid, grid_signals = [], [], None
             for d in self.extremes:
                 if d in rm.coordinates:
                     row, r = model.index(d), rest[rm.index(d)]
@@ -168,8 +168,12 @@ class DesignModel:
                 below = [at(x_peaks[:, j]) for j, pk in enumerate(traj.peaks) if pk.name == f"{d}_min"]
                 out.append(ca.mmax(ca.vertcat(*above)) - r)
                 out.append(r - ca.mmin(ca.vertcat(*below)))
-                if x_samples is not None:
-                    on_grid += [at(x_samples[:, i]) - r for i in range(x_samples.shape[1])]
+                if x_samples is not None and x_samples.shape[1]:
+                    # one matrix operation over the grid, not an expression per grid time (a graph is
+                    # built for every new event structure: 599 slices cost 0.3 s of each)
+                    if d not in rm.coordinates and grid_signals is None:
+                        grid_signals = sig.map(x_samples.shape[1])(x_samples, p)
+                    on_grid.append((x_samples if d in rm.coordinates else grid_signals)[row, :].T - r)
             end = x_ends[:, -1]
             duration = end[model.index("t")]
             for d in RMS_SIGNALS:
