@@ -312,3 +312,35 @@ def test_lateral_and_yaw_dofs_are_a_config_change():
     assert {"y", "yaw"} <= set(run.model.robot.coordinates)
     assert run.metrics["y_max_m"] > 1e-7 and run.metrics["yaw_max_rad"] > 1e-7
     assert run.metrics["wheel_load_min_N"] > 0
+
+
+def test_a_config_of_one_structure_reuses_its_derived_equations(monkeypatch):
+    """The coupled model's equations are derived once per structure in a process and bound to each
+    config's numbers (robot_run.build_coupled): a config with other values (suspension, ground,
+    weapon, aim) binds the cached structure and simulates exactly as with its equations derived
+    anew, and differently from the first; a change of structure (an elastic mount, one DOF more)
+    derives its own."""
+    from designopt.model import coupled
+    from designopt.schema import get_path
+    from designopt.simulation import robot_run
+    derived = []
+    real = coupled.derive
+    monkeypatch.setattr(coupled, "derive", lambda *a, **k: derived.append(1) or real(*a, **k))
+    monkeypatch.setattr(robot_run, "_STRUCTURES", {})
+    base = _cfg(SINGLE, simulation__duration_s=0.08)
+    moved = base
+    for path, factor in (("robot.suspension.front.stiffness_N_m", 1.5), ("ground.k_x_N_m", 0.7),
+                         ("weapon.mechanism.spring_rate_N_m", 1.2)):
+        moved = replace_path(moved, path, get_path(moved, path) * factor)
+    moved = replace_path(moved, "aim.elevation_deg", 40.0)
+    first = simulate(base)
+    cached = simulate(moved)
+    assert len(derived) == 1, "the second config's structure was derived again"
+    robot_run._STRUCTURES.clear()
+    fresh = simulate(moved)
+    assert len(derived) == 2
+    for name in PEAKS + ("wheel_load_min_N", "muzzle_error_rad"):
+        assert cached.metrics[name] == pytest.approx(fresh.metrics[name], rel=1e-12, abs=1e-300), name
+    assert abs(cached.metrics["pitch_max_rad"] / first.metrics["pitch_max_rad"] - 1) > 1e-2
+    elastic = simulate(replace_path(moved, "robot.mount.mode", "elastic"))
+    assert len(derived) == 3 and "recoil" in elastic.model.robot.coordinates

@@ -88,8 +88,9 @@ class HybridSystem(PhaseIntegrators, Sampling, DesignGraph):
         self._short = _Lazy(lambda name: self._factory[name]["short"]())
         self._dense = _Lazy(lambda name: self._factory[name]["dense"]())
         self._chunk: dict[str, float] = {}
-        self._rate: dict[str, ca.Function] = {}
-        self._peak_rate: dict[tuple[str, str], ca.Function] = {}
+        self._flows: dict[str, tuple] = {}
+        self._rate = _Lazy(self._guard_rate)          # (phase, guard) -> its rate Function
+        self._peak_rate = _Lazy(self._extremum_rate)  # (peak, phase) -> its rates Function
         self._pieces: dict[tuple[str, int], ca.Function] = {}
         self._runs: dict[tuple[str, int, int], ca.Function] = {}
         #: ``sample_plan`` joins equal inner stretches into runs (False: one piece per sample, the

@@ -90,17 +90,33 @@ class PhaseIntegrators:
                 "short": lambda: [make("short", [1.0], {k: v for k, v in opts.items() if k != "max_step_size"})],
             }
         self._chunk[ph.name] = chunk
-        xp = ca.SX.sym("x", self.n_x)
-        f = ph.rhs(xp, p)   # expanded once per phase: each call copies the whole right-hand side
-        for i, guard in [(-1, ph.guard)] + list(enumerate(ph.splits)):
-            g = guard(xp, p)
-            self._rate[(ph.name, i)] = ca.Function(f"{ph.name}_grate{i + 1}", [xp, p], [g, ca.jtimes(g, xp, f), f])
-        for pk in self.peaks:
-            if ph.name in pk.phases:
-                e = pk.expr(xp, p)
-                de = ca.jtimes(e, xp, f)
-                self._peak_rate[(pk.name, ph.name)] = ca.Function(
-                    f"{pk.name}_{ph.name}_rate", [xp, p], [e, de, ca.jtimes(de, xp, f)])
+
+    def _flow(self, name: str) -> tuple:
+        """(x, p, the right-hand side of phase ``name``) as SX: expanded once per phase for the
+        rates of its guards and peaks (each call copies the whole right-hand side)."""
+        if name not in self._flows:
+            xp, p = ca.SX.sym("x", self.n_x), ca.SX.sym("p", self.n_p)
+            self._flows[name] = (xp, p, self.phases[name].rhs(xp, p))
+        return self._flows[name]
+
+    def _guard_rate(self, key) -> ca.Function:
+        """(phase, guard: -1 its own, i split i) -> Function (x, p) -> (g, dg/dt along the flow, f);
+        made on first use (``_rate``): a design model's phases have many guards and peaks that a
+        run never refines."""
+        name, i = key
+        ph = self.phases[name]
+        xp, p, f = self._flow(name)
+        g = (ph.guard if i == -1 else ph.splits[i])(xp, p)
+        return ca.Function(f"{name}_grate{i + 1}", [xp, p], [g, ca.jtimes(g, xp, f), f])
+
+    def _extremum_rate(self, key) -> ca.Function:
+        """(peak, phase) -> Function (x, p) -> (e, de/dt, d^2e/dt^2 along the flow); on first use
+        (``_peak_rate``)."""
+        peak, name = key
+        xp, p, f = self._flow(name)
+        e = next(pk for pk in self.peaks if pk.name == peak).expr(xp, p)
+        de = ca.jtimes(e, xp, f)
+        return ca.Function(f"{peak}_{name}_rate", [xp, p], [e, de, ca.jtimes(de, xp, f)])
 
     def _scaled_dae(self, ph: Phase, values: bool = False):
         """(p, the integrator DAE of ``ph``): scaled state, time-scaled, duration as the parameter

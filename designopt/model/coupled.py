@@ -31,6 +31,7 @@ of eq. 24), not from samples].
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Optional
 
 import casadi as ca
 import numpy as np
@@ -98,23 +99,45 @@ def rest_state(rm: robot_model.RobotModel, mech) -> dict:
     return robot_rest.static_equilibrium(rm, Q_extra=static_carrier_load(rm, mech))
 
 
-def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duration_s: float,
-          method="cvodes", rtol=1e-8, atol=1e-9, step_scale=1.0, interval_s=None,
-          settle_max_step_s=2e-4, rest_guess=None, extra_peaks=(), quadratures=(), impulses=(),
-          compile=False, values=None) -> CoupledModel:
-    """Compile the coupled hybrid system (``robot`` and ``weapon`` may hold SX symbols of ``p``).
+@dataclass(frozen=True)
+class PhaseSpec:
+    """One phase of a ``Structure``: its functions of (x, p, c), c = [values, q_ref] (``Structure``)."""
+    name: str
+    kind: int                        # its weapon rates' index in Structure.kinds
+    guard: ca.Function               # (x, p, c) -> [g, armed]
+    transition: Optional[ca.Function]
+    splits: tuple
+    max_duration_s: float
+    max_step_s: float
+    samples: int
+    passed: str
 
-    ``rest_guess``: for a symbolic model, the static equilibrium of the nominal design
-    (robot.static_equilibrium of a numeric model), from which the rest state is solved in p.
-    ``extra_peaks``: coordinates or robot signals whose maximum (``<name>_max``) and minimum
-    (``<name>_min``) over the whole run are located and differentiated (design metrics).
-    ``quadratures``: coordinates whose time integrals of c and c^2 are appended as states.
-    ``impulses``: force signals (``signal_names``, N) whose time integrals are appended as states
-    ``impulse_<name>`` (N s): quadratures of the ODE, exact across the contact pulses.
-    ``compile``: integrator DAEs compiled to C (``HybridSystem``'s ``compile``).
-    ``values``: (robot, weapon, c, c values): the same model with the config's numeric values as
-    the symbols c (besides p): each phase's right-hand side is also built from it, so that a
-    compiled library is generated without a number of the config in it and serves every value.
+
+@dataclass(frozen=True)
+class Structure:
+    """What ``derive`` forms from the model's equations once per model structure: every function
+    of the state x, the parameters p and c = [the model's values, q_ref] (q_ref: the quadratures'
+    reference, the nominal rest state), the right-hand side and signals also of the weapon-rates
+    kind (c_kind = [c, kind]). ``build`` binds c to a config's numbers (``bind``)."""
+    states: tuple
+    scales: tuple
+    signal_names: tuple
+    round_phases: tuple
+    kinds: tuple
+    rhs: ca.Function                 # (x, p, c_kind) -> dx/dt
+    signals: ca.Function             # (x, p, c_kind) -> the signal column
+    phases: tuple                    # PhaseSpec per phase of a round, then settle
+    peaks: tuple                     # (name, Function (x, p, c), phases)
+    n_c: int                         # len(c)
+
+
+def derive(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, c: ca.SX, *, duration_s: float,
+           step_scale=1.0, interval_s=None, settle_max_step_s=2e-4, extra_peaks=(), quadratures=(),
+           impulses=()) -> Structure:
+    """The coupled hybrid system's expressions for ``robot`` and ``weapon`` whose numbers may be
+    the symbols c (and p): Lagrange's equations (eq. 1, designopt.model.lagrange) with the weapon's
+    forces per phase, qddot = M^-1 (Q - bias) (eq. 11), the guards and transitions of the cycle.
+    The arguments are ``build``'s (``c``: SX, empty for a model whose values are numbers).
 
     Long: it assembles the weapon's cycle phase by phase (each phase's state, right-hand side,
     events and transition share the state layout built at its top); split, the layout would be
@@ -136,104 +159,55 @@ def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duratio
     t, w = ca.SX.sym("t"), ca.SX.sym("w", N_W)
     q, qdot = rm.q, rm.qdot
     x = ca.vertcat(t, w, q, qdot, ca.SX.sym("x_tail", len(states) - 1 - N_W - 2 * n))
+    q_ref, kind = ca.SX.sym("q_ref", n), ca.SX.sym("weapon_phase")
+    cc = ca.vertcat(c, q_ref)
+    c_kind = ca.vertcat(cc, kind)
 
     b = rm.index("bolt")
     Fb, Fc = ca.SX.sym("F_barrel"), ca.SX.sym("F_carrier")
-
-    def dynamics(rm_, weapon_):
-        """The model's accelerations and signals as expressions of (rm_.q, rm_.qdot, Fb, Fc)."""
-        eom = rm_.eom(rm_.generalized_force(Fb, Fc), T_extra=driven_parts_energy(rm_, weapon_.mechanism))
-        # the ground's horizontal force on the robot along X0, for the momentum balance
-        ground_x_ = ca.sum1(rm_.wheel_shear[:, 0])
-        return {"rm": rm_, "weapon": weapon_, "qddot": ca.solve(eom.M, eom.Q - eom.bias), "ground_x": ground_x_,
-                "robot_sig": {**rm_.signals, "ground_force_x": ground_x_}}
-
-    model = dynamics(rm, weapon)
-    robot_sig = model["robot_sig"]
+    mech = weapon.mechanism
+    eom = rm.eom(rm.generalized_force(Fb, Fc), T_extra=driven_parts_energy(rm, mech))
+    qddot = ca.solve(eom.M, eom.Q - eom.bias)
+    # the ground's horizontal force on the robot along X0, for the momentum balance
+    ground_x = ca.sum1(rm.wheel_shear[:, 0])
+    robot_sig = {**rm.signals, "ground_force_x": ground_x}
     sig_names = tuple(robot_sig) + ("F_sum", "F_barrel", "F_carrier", "p_breech", "p_chamber", "F_front", "F_buffer")
     unknown = [s for s in impulses if s not in sig_names]
     if unknown:
         raise ValueError(f"impulses of unknown signals {unknown}; signals are {list(sig_names)}")
 
-    def rates(dyn, weapon_rates, q_ref):
-        """(dx/dt, the signals) of a phase of the model ``dyn`` (``dynamics``) whose weapon rates
-        and forces are ``weapon_rates(X, V)``; ``q_ref``: the quadratures' reference (the
-        nominal rest state)."""
-        rm_, mech_ = dyn["rm"], dyn["weapon"].mechanism
-
-        def to_x(expr):
-            if rm_ is rm:
-                return expr
-            return ca.substitute(expr, ca.vertcat(rm_.q, rm_.qdot), ca.vertcat(q, qdot))
-
-        X_, V_ = to_x(rm_.q[b]), to_x(rm_.qdot[b])
-        dw, f = weapon_rates(X_, V_)
-        acc = to_x(ca.substitute(dyn["qddot"], ca.vertcat(Fb, Fc), ca.vertcat(f["F_barrel"], f["F_carrier"])))
-        integrands = [(q[names.index(c)] - q_ref[names.index(c)]) ** e for c in quadratures for e in (1, 2)]
-        # the signals in this phase: the robot's, then F_sum (eq. 23, F_receiver), the gas force on
-        # the barrel (eq. 24 in the bore, Bravin's law after), the net force on the carrier, the
-        # pressures, the front stop (F_RPP, eq. 33) and rear buffer (F_RZP, eq. 32) contacts
-        # F_sum (momentum form, designopt.model.weapon) with the carrier's acceleration relative to the gun
-        F_sum = to_x(f["F_barrel"]) - mech_model.group_momentum_rate(X_, V_, acc[b], mech_)
-        sig = dict(zip(sig_names, [to_x(v) for v in dyn["robot_sig"].values()] + [
-            F_sum, to_x(f["F_barrel"]), to_x(f["F_carrier"]), f["p_breech"], f["p_chamber"],
-            to_x(f["F_front"]), to_x(f["F_buffer"])]))
-        dx = ca.vertcat(1, dw, qdot, acc, -f["F_barrel"] * to_x(rm_.barrel_direction[0]), to_x(dyn["ground_x"]),
-                        *integrands, *[sig[s] for s in impulses])
-        return dx, sig
-
-    mech = weapon.mechanism
-    X, V = rm.q[b], rm.qdot[b]
-
-    Q_static = static_carrier_load(rm, mech)
-    if rest_guess is None:
-        rest = rest_state(rm, mech)
-        q_rest = np.asarray(rest["q_rest"], dtype=float)
-        x0 = ca.Function("x0", [p], [ca.vertcat(0, wm.initial_weapon_state(weapon), q_rest, np.zeros(n), 0, 0,
-                                                np.zeros(2 * len(quadratures) + len(impulses)))])
-    else:
-        # design parameters move the rest state: solve it as a CasADi rootfinder in p (its
-        # derivative is the implicit-function one), from the rest of the nominal design
-        rest = rest_guess
-        q_rest = np.asarray(rest["q_rest"], dtype=float)
-        eom_s = rm.eom(Q_static)
-        residual = ca.substitute(eom_s.K + eom_s.damping - eom_s.Q, rm.qdot, ca.DM.zeros(n))
-        solve = ca.rootfinder("rest_state", "newton", ca.Function("static", [rm.q, p], [residual]),
-                              {"abstol": 1e-9, "max_iter": 50})
-        pm = ca.MX.sym("p", p.numel())
-        w0 = ca.Function("w0", [p], [wm.initial_weapon_state(weapon)])
-        x0 = ca.Function("x0", [pm], [ca.vertcat(0, w0(pm), solve(ca.DM(q_rest), pm), ca.DM.zeros(n), 0, 0,
-                                                 ca.DM.zeros(2 * len(quadratures) + len(impulses)))])
     order = wm.round_phases(weapon, fixed_interval=interval_s is not None)
-    phases, signal_fns = [], {}
+
     def rates_as(name):
         return "return" if name in ("lock", "wait", "settle") else name
 
     kinds = tuple(dict.fromkeys(rates_as(name) for name in order + ("settle",)))
-    dx_values = None
-    if values is not None:
-        robot_c, weapon_c, c, c_values = values
-        # the quadratures' reference (the nominal rest state) as values too, and the phase's
-        # weapon rates picked by its index in ``kinds``: every phase has one right-hand side, so
-        # one library (the robot's equations, nearly all of its code, are the same in every phase)
-        q_ref, kind = ca.SX.sym("q_ref", n), ca.SX.sym("weapon_phase")
-        c_values = np.concatenate([np.asarray(c_values, dtype=float).ravel(), q_rest])
+    X, V = q[b], qdot[b]
+    # the weapon's rates and forces of every kind, picked by ``kind``: one right-hand side for every
+    # phase, so one library (the robot's equations, nearly all of its code, are the same in every
+    # phase); bound to a kind's number, the others fold away (``bind``)
+    parts = [wm.weapon_rates(k, t, w, X, V, weapon) for k in kinds]
 
-        def pick(by_kind):
-            return sum(ca.if_else(kind == i, ca.SX(v), 0) for i, v in enumerate(by_kind))
+    def pick(by_kind):
+        return sum(ca.if_else(kind == i, ca.SX(v), 0) for i, v in enumerate(by_kind))
 
-        def picked(X_, V_):
-            parts = [wm.weapon_rates(k, t, w, X_, V_, weapon_c) for k in kinds]
-            return pick([dw for dw, _ in parts]), {key: pick([f[key] for _, f in parts]) for key in parts[0][1]}
+    dw, f = pick([dw for dw, _ in parts]), {key: pick([f[key] for _, f in parts]) for key in parts[0][1]}
+    acc = ca.substitute(qddot, ca.vertcat(Fb, Fc), ca.vertcat(f["F_barrel"], f["F_carrier"]))
+    integrands = [(q[names.index(c_)] - q_ref[names.index(c_)]) ** e for c_ in quadratures for e in (1, 2)]
+    # the signals: the robot's, then F_sum (eq. 23, F_receiver), the gas force on the barrel (eq.
+    # 24 in the bore, Bravin's law after), the net force on the carrier, the pressures, the front
+    # stop (F_RPP, eq. 33) and rear buffer (F_RZP, eq. 32) contacts; F_sum in momentum form
+    # (designopt.model.weapon) with the carrier's acceleration relative to the gun
+    F_sum = f["F_barrel"] - mech_model.group_momentum_rate(X, V, acc[b], mech)
+    sig = dict(zip(sig_names, list(robot_sig.values()) + [F_sum, f["F_barrel"], f["F_carrier"], f["p_breech"],
+                                                           f["p_chamber"], f["F_front"], f["F_buffer"]]))
+    dx = ca.vertcat(1, dw, qdot, acc, -f["F_barrel"] * rm.barrel_direction[0], ground_x,
+                    *integrands, *[sig[s_] for s_ in impulses])
+    rhs = ca.Function("rhs_values", [x, p, c_kind], [dx])
+    signals = ca.Function("signals_values", [x, p, c_kind], [ca.vertcat(*sig.values())])
 
-        dx_values = ca.Function("rhs_values", [x, p, ca.vertcat(c, q_ref, kind)],
-                                [rates(dynamics(robot_c, weapon_c), picked, q_ref)[0]])
-    by_kind = {}   # phases of one weapon-rates kind (return, lock, settle) share their expressions
+    specs = []
     for name in order + ("settle",):
-        kind_ = rates_as(name)
-        if kind_ not in by_kind:
-            by_kind[kind_] = rates(model, lambda X_, V_: wm.weapon_rates(kind_, t, w, X_, V_, weapon), q_rest)
-        dx, sig = by_kind[kind_]
         if name == "settle":
             g, armed = duration_s - t, 1.0
         elif name == "wait":
@@ -255,30 +229,108 @@ def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duratio
         else:
             max_duration = MAX_DURATION.get(name, interval_s)
             max_step, samples = MAX_STEP[name], SAMPLES[name]
-        phases.append(Phase(
-            name=name, rhs=ca.Function(f"rhs_{name}", [x, p], [dx]),
-            guard=ca.Function(f"guard_{name}", [x, p], [g]),
-            armed=ca.Function(f"armed_{name}", [x, p], [armed]),
-            transition=None if trans is None else ca.Function(f"jump_{name}", [x, p], [trans]),
-            max_duration_s=max_duration, max_step_s=max_step * step_scale, samples=samples, rhs_values=dx_values,
-            values_tail=(float(kinds.index(rates_as(name))),),
-            splits=(ca.Function(f"burnout_{name}", [x, p], [wm.burnout_guard(w, weapon)]),) if name in BORE_PHASES else (),
+        specs.append(PhaseSpec(
+            name=name, kind=kinds.index(rates_as(name)),
+            guard=ca.Function(f"guard_{name}", [x, p, cc], [g, armed]),
+            transition=None if trans is None else ca.Function(f"jump_{name}", [x, p, cc], [trans]),
+            splits=((ca.Function(f"burnout_{name}", [x, p, cc], [wm.burnout_guard(w, weapon)]),)
+                    if name in BORE_PHASES else ()),
+            max_duration_s=max_duration, max_step_s=max_step * step_scale, samples=samples,
             passed=(f"the burst ends after simulation.duration_s = {duration_s:g} s; set simulation.duration_s "
                     "longer than the burst (the time when the last round's carrier is back in battery)"
                     if name == "settle" else "")))
-        signal_fns[name] = ca.Function(f"signals_{name}", [x, p], [ca.vertcat(*sig.values())])
 
-    peaks = [Peak("bolt_v_max", ca.Function("V", [x, p], [V]), ("bore_open", "rearward"))]
-    all_phases = tuple(ph.name for ph in phases)
+    all_phases = tuple(sp.name for sp in specs)
+    peaks = [("bolt_v_max", ca.Function("V", [x, p, cc], [V]), ("bore_open", "rearward"))]
     for name in extra_peaks:
         # a coordinate, or a robot signal (e.g. a wheel load)
         value = q[names.index(name)] if name in names else robot_sig[name]
-        peaks += [Peak(f"{name}_max", ca.Function(f"{name}_up", [x, p], [value]), all_phases),
-                  Peak(f"{name}_min", ca.Function(f"{name}_down", [x, p], [-value]), all_phases)]
-    system = HybridSystem(phases, peaks, scales, p.numel(), method=method, rtol=rtol, atol=atol, state_names=states,
-                          compile=compile, values=None if values is None else c_values)
+        peaks += [(f"{name}_max", ca.Function(f"{name}_up", [x, p, cc], [value]), all_phases),
+                  (f"{name}_min", ca.Function(f"{name}_down", [x, p, cc], [-value]), all_phases)]
+    return Structure(states, scales, sig_names, order, kinds, rhs, signals, tuple(specs), tuple(peaks), cc.numel())
 
-    return CoupledModel(rm, weapon, system, states, x0, q_rest, rest, signal_fns, sig_names, order, duration_s, p)
+
+def bind(fn: ca.Function, n_x: int, n_p: int, tail, name: Optional[str] = None) -> ca.Function:
+    """``fn`` (x, p, c) with c fixed to the numbers ``tail``: a Function (x, p) whose expression
+    has them folded in (SX evaluation with constants), as lean as one built from numbers."""
+    x, p = ca.SX.sym("x", n_x), ca.SX.sym("p", n_p)
+    return ca.Function(name or fn.name(), [x, p], fn.call([x, p, ca.DM(np.asarray(tail, dtype=float))]))
+
+
+def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duration_s: float,
+          method="cvodes", rtol=1e-8, atol=1e-9, step_scale=1.0, interval_s=None,
+          settle_max_step_s=2e-4, rest_guess=None, extra_peaks=(), quadratures=(), impulses=(),
+          compile=False, values=None, library_values=True, structure: Optional[Structure] = None) -> CoupledModel:
+    """Compile the coupled hybrid system (``robot`` and ``weapon`` may hold SX symbols of ``p``).
+
+    ``rest_guess``: for a symbolic model, the static equilibrium of the nominal design
+    (robot.static_equilibrium of a numeric model), from which the rest state is solved in p.
+    ``extra_peaks``: coordinates or robot signals whose maximum (``<name>_max``) and minimum
+    (``<name>_min``) over the whole run are located and differentiated (design metrics).
+    ``quadratures``: coordinates whose time integrals of c and c^2 are appended as states.
+    ``impulses``: force signals (``signal_names``, N) whose time integrals are appended as states
+    ``impulse_<name>`` (N s): quadratures of the ODE, exact across the contact pulses.
+    ``compile``: integrator DAEs compiled to C (``HybridSystem``'s ``compile``).
+    ``values``: (robot, weapon, c, c values): the same model with the config's numeric values as
+    the symbols c (besides p): its equations are derived from it, so that a compiled library is
+    generated without a number of the config in it and serves every value, and bound to the
+    values for everything else. ``library_values``: False: the values bound only, the integrators
+    on the bound right-hand sides (an interpreted run: as lean as one built from numbers).
+    ``structure``: ``derive`` of ``values`` (the same options), made once for every config of one
+    structure (designopt.simulation.robot_run caches it).
+    """
+    rm = robot
+    n = rm.n
+    if structure is None:
+        model_robot, model_weapon, c = (robot, weapon, ca.SX(0, 1)) if values is None else values[:3]
+        structure = derive(model_robot, model_weapon, p, c, duration_s=duration_s, step_scale=step_scale,
+                           interval_s=interval_s, settle_max_step_s=settle_max_step_s, extra_peaks=extra_peaks,
+                           quadratures=quadratures, impulses=impulses)
+    c_values = np.zeros(0) if values is None else np.asarray(values[3], dtype=float).ravel()
+    n_tail = 2 * len(quadratures) + len(impulses)
+    if rest_guess is None:
+        rest = rest_state(rm, weapon.mechanism)
+        q_rest = np.asarray(rest["q_rest"], dtype=float)
+        x0 = ca.Function("x0", [p], [ca.vertcat(0, wm.initial_weapon_state(weapon), q_rest, np.zeros(n), 0, 0,
+                                                np.zeros(n_tail))])
+    else:
+        # design parameters move the rest state: solve it as a CasADi rootfinder in p (its
+        # derivative is the implicit-function one), from the rest of the nominal design
+        rest = rest_guess
+        q_rest = np.asarray(rest["q_rest"], dtype=float)
+        eom_s = rm.eom(static_carrier_load(rm, weapon.mechanism))
+        residual = ca.substitute(eom_s.K + eom_s.damping - eom_s.Q, rm.qdot, ca.DM.zeros(n))
+        solve = ca.rootfinder("rest_state", "newton", ca.Function("static", [rm.q, p], [residual]),
+                              {"abstol": 1e-9, "max_iter": 50})
+        pm = ca.MX.sym("p", p.numel())
+        w0 = ca.Function("w0", [p], [wm.initial_weapon_state(weapon)])
+        x0 = ca.Function("x0", [pm], [ca.vertcat(0, w0(pm), solve(ca.DM(q_rest), pm), ca.DM.zeros(n), 0, 0,
+                                                 ca.DM.zeros(n_tail))])
+    # the values c of every function: the model's, then the quadratures' reference (the nominal rest)
+    cc = np.concatenate([c_values, q_rest])
+    if cc.size != structure.n_c:
+        raise ValueError(f"{cc.size} values for a structure of {structure.n_c}")
+    n_x, n_p = len(structure.states), p.numel()
+    phases, signal_fns = [], {}
+    for sp in structure.phases:
+        guard = bind(sp.guard, n_x, n_p, cc)
+        x_, p_ = guard.sx_in()
+        g, armed = guard.call([x_, p_])
+        phases.append(Phase(
+            name=sp.name, rhs=bind(structure.rhs, n_x, n_p, np.append(cc, sp.kind), f"rhs_{sp.name}"),
+            guard=ca.Function(f"guard_{sp.name}", [x_, p_], [g]),
+            armed=ca.Function(f"armed_{sp.name}", [x_, p_], [armed]),
+            transition=None if sp.transition is None else bind(sp.transition, n_x, n_p, cc),
+            max_duration_s=sp.max_duration_s, max_step_s=sp.max_step_s, samples=sp.samples,
+            rhs_values=structure.rhs, values_tail=(float(sp.kind),),
+            splits=tuple(bind(s_, n_x, n_p, cc) for s_ in sp.splits), passed=sp.passed))
+        signal_fns[sp.name] = bind(structure.signals, n_x, n_p, np.append(cc, sp.kind), f"signals_{sp.name}")
+    peaks = [Peak(name, bind(fn, n_x, n_p, cc), phases_) for name, fn, phases_ in structure.peaks]
+    system = HybridSystem(phases, peaks, structure.scales, n_p, method=method, rtol=rtol, atol=atol,
+                          state_names=structure.states, compile=compile,
+                          values=cc if values is not None and library_values else None)
+    return CoupledModel(rm, weapon, system, structure.states, x0, q_rest, rest, signal_fns, structure.signal_names,
+                        structure.round_phases, duration_s, p)
 
 
 def driven_parts_energy(robot: robot_model.RobotModel, mech) -> ca.SX:

@@ -67,8 +67,9 @@ class DesignModel:
         when the design limits their travel, and the peaks of every term the study uses.
         ``metrics`` False: without the peaks and quadratures the design metrics need (a model for
         trajectories only, e.g. trace fitting)."""
-        nominal = coupled.build(build_robot_model(cfg), cfg.weapon, ca.SX.sym("p", 0),
-                                duration_s=cfg.simulation.duration_s)  # checks that the robot stands
+        # the nominal design's rest state (robot.CannotStand if it has none), whence the rest state is
+        # solved in p: the robot's equations only, not a whole coupled model (its phases, integrators)
+        nominal_rest = coupled.rest_state(build_robot_model(cfg), cfg.weapon.mechanism)
         cfg_sym, p, theta = symbolic_config(cfg, list(paths), file="design")
         rm = robot_model.build_robot(cfg_sym.robot, cfg_sym.ground, azimuth_rad=math.radians(cfg.aim.azimuth_deg),
                                      elevation_rad=math.radians(cfg.aim.elevation_deg))
@@ -88,7 +89,7 @@ class DesignModel:
         interval = cfg.firing.interval_s if cfg.firing.mode == "fixed_interval" else None
         model = coupled.build(rm, cfg_sym.weapon, p, duration_s=cfg.simulation.duration_s, method=integ.method,
                               rtol=integ.rtol, atol=integ.atol, step_scale=integ.max_step_scale, interval_s=interval,
-                              rest_guess=nominal.rest,
+                              rest_guess=nominal_rest,
                               extra_peaks=(extremes + WHEEL_LOADS + tuple(c for c in droop if c not in extremes)
                                            if metrics else ()),
                               quadratures=RMS_SIGNALS if metrics else (),

@@ -53,18 +53,59 @@ def build_robot_model(cfg: Config) -> robot_model.RobotModel:
                                    elevation_rad=math.radians(cfg.aim.elevation_deg))
 
 
-def build_coupled(cfg: Config, p=None, weapon=None, impulses=()) -> coupled.CoupledModel:
-    """Compile the coupled model of a config (``weapon``/``p``: a symbolic weapon and its symbols;
-    ``impulses``: force signals integrated as quadrature states, coupled.build)."""
+#: model structure -> its coupled.Structure, derived once per process (``build_coupled``); a few kept
+_STRUCTURES: dict = {}
+_STRUCTURES_KEPT = 8
+
+
+def build_coupled(cfg: Config, impulses=()) -> coupled.CoupledModel:
+    """Compile the coupled model of a config (``impulses``: force signals integrated as quadrature
+    states, coupled.build).
+
+    The model is derived with every numeric model value and the aim as a
+    symbol (``model_values``), once per structure in a process, and bound to the config's numbers:
+    the re-simulations of a study (the reference, every optimum, scenario and check case, Pareto
+    point) then cost no Lagrange derivation. (A model that compiles gets the same values as its
+    library's inputs.)"""
     integ = cfg.integration
-    p = ca.SX.sym("p", 0) if p is None else p
     interval = cfg.firing.interval_s if cfg.firing.mode == "fixed_interval" else None
     compile_ = compiles(integ.compile, many=False)
-    values = model_values(cfg) if compile_ and weapon is None else None
-    return coupled.build(build_robot_model(cfg), cfg.weapon if weapon is None else weapon, p,
-                         duration_s=cfg.simulation.duration_s, method=integ.method, rtol=integ.rtol,
-                         atol=integ.atol, step_scale=integ.max_step_scale, interval_s=interval,
-                         impulses=impulses, compile=compile_, values=values)
+    opts = dict(duration_s=cfg.simulation.duration_s, step_scale=integ.max_step_scale, interval_s=interval,
+                impulses=tuple(impulses))
+    p = ca.SX.sym("p", 0)
+    cfg_c, c, values = _symbolic_values(cfg)
+    # the symbolic config names the structure: its every number a symbol but those of no model
+    # parameter (which stay in it), its strings and switches; and what else shapes the phases
+    key = repr((cfg_c.robot, cfg_c.ground, cfg_c.weapon, sorted(opts.items())))
+    structure = _STRUCTURES.pop(key, None)
+    if structure is None:
+        robot_c, c_aim = _symbolic_robot(cfg_c, c)
+        structure = coupled.derive(robot_c, cfg_c.weapon, p, c_aim, **opts)
+    _STRUCTURES[key] = structure   # the most recent last
+    while len(_STRUCTURES) > _STRUCTURES_KEPT:
+        _STRUCTURES.pop(next(iter(_STRUCTURES)))
+    return coupled.build(build_robot_model(cfg), cfg.weapon, p, method=integ.method, rtol=integ.rtol,
+                         atol=integ.atol, compile=compile_, values=(None, None, None, _aim_values(cfg, values)),
+                         library_values=bool(compile_), structure=structure, **opts)
+
+
+def _symbolic_values(cfg: Config, cfg_p: Optional[Config] = None, exclude=()) -> tuple:
+    """(config with symbols c, c, their values): every numeric model parameter
+    (``problems.parameters.model_parameters`` and the tied twins) but those in ``exclude``."""
+    twins = [t for ts in TIED.values() for t in ts]
+    paths = [q for q in model_parameters(cfg) + twins if q not in exclude]
+    return symbolic_config(cfg if cfg_p is None else cfg_p, paths, file="parameters", name="c")
+
+
+def _symbolic_robot(cfg_c: Config, c) -> tuple:
+    """(the robot of ``cfg_c`` at a symbolic aim, [c, aim]): azimuth and elevation (rad) as symbols too."""
+    aim = ca.SX.sym("aim", 2)   # azimuth, elevation (rad): one library for every aim too
+    robot = robot_model.build_robot(cfg_c.robot, cfg_c.ground, azimuth_rad=aim[0], elevation_rad=aim[1])
+    return robot, ca.vertcat(c, aim)
+
+
+def _aim_values(cfg: Config, values) -> np.ndarray:
+    return np.concatenate([values, [math.radians(cfg.aim.azimuth_deg), math.radians(cfg.aim.elevation_deg)]])
 
 
 def model_values(cfg: Config, cfg_p: Optional[Config] = None, exclude=()) -> tuple:
@@ -73,13 +114,9 @@ def model_values(cfg: Config, cfg_p: Optional[Config] = None, exclude=()) -> tup
     parameter (``problems.parameters.model_parameters`` and the tied twins) and the aim's azimuth
     and elevation as a symbol of c, so that a compiled library is generated from a right-hand side
     that holds none of their values."""
-    twins = [t for ts in TIED.values() for t in ts]
-    paths = [q for q in model_parameters(cfg) + twins if q not in exclude]
-    cfg_c, c, values = symbolic_config(cfg if cfg_p is None else cfg_p, paths, file="parameters", name="c")
-    aim = ca.SX.sym("aim", 2)   # azimuth, elevation (rad): one library for every aim too
-    robot = robot_model.build_robot(cfg_c.robot, cfg_c.ground, azimuth_rad=aim[0], elevation_rad=aim[1])
-    return (robot, cfg_c.weapon, ca.vertcat(c, aim),
-            np.concatenate([values, [math.radians(cfg.aim.azimuth_deg), math.radians(cfg.aim.elevation_deg)]]))
+    cfg_c, c, values = _symbolic_values(cfg, cfg_p, exclude)
+    robot, c_aim = _symbolic_robot(cfg_c, c)
+    return robot, cfg_c.weapon, c_aim, _aim_values(cfg, values)
 
 
 @dataclass
