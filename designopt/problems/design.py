@@ -32,7 +32,7 @@ from designopt.design_terms import COMPRESSIONS, TERMS
 from designopt.engine.hybrid import ExactJacobianCallback, HybridFunction, compiles
 from designopt.model import coupled, dispersion
 from designopt.model import robot as robot_model
-from designopt.simulation.robot_run import build_robot_model, model_values
+from designopt.simulation.robot_run import build_robot_model, firing_interval, model_structure
 from designopt.symbolic import symbolic_config
 
 #: the DOFs whose extremes and RMS the design metrics always track
@@ -86,14 +86,15 @@ class DesignModel:
                       if u.hub_mass_kg is not None)
         integ = cfg.integration
         compile_ = compiles(integ.compile, many=True)
-        interval = cfg.firing.interval_s if cfg.firing.mode == "fixed_interval" else None
-        model = coupled.build(rm, cfg_sym.weapon, p, duration_s=cfg.simulation.duration_s, method=integ.method,
-                              rtol=integ.rtol, atol=integ.atol, step_scale=integ.max_step_scale, interval_s=interval,
-                              rest_guess=nominal_rest,
-                              extra_peaks=(extremes + WHEEL_LOADS + tuple(c for c in droop if c not in extremes)
-                                           if metrics else ()),
-                              quadratures=RMS_SIGNALS if metrics else (),
-                              compile=compile_, values=model_values(cfg, cfg_sym, exclude=paths) if compile_ else None)
+        opts = dict(duration_s=cfg.simulation.duration_s, step_scale=integ.max_step_scale,
+                    interval_s=firing_interval(cfg), quadratures=RMS_SIGNALS if metrics else (),
+                    extra_peaks=(extremes + WHEEL_LOADS + tuple(c for c in droop if c not in extremes)
+                                 if metrics else ()))
+        # derived once per structure (every scenario of a robust design, every start, Pareto point)
+        structure, values = model_structure(cfg, p, cfg_sym, exclude=paths, **opts)
+        model = coupled.build(rm, cfg_sym.weapon, p, method=integ.method, rtol=integ.rtol, atol=integ.atol,
+                              rest_guess=nominal_rest, compile=compile_, values=(None, None, None, values),
+                              library_values=bool(compile_), structure=structure, **opts)
         return cls(cfg, tuple(paths), theta, model, extremes, droop if metrics else ())
 
     def metric_names(self, rounds: int, samples: int = 0) -> list[str]:

@@ -68,15 +68,30 @@ def build_coupled(cfg: Config, impulses=()) -> coupled.CoupledModel:
     point) then cost no Lagrange derivation. (A model that compiles gets the same values as its
     library's inputs.)"""
     integ = cfg.integration
-    interval = cfg.firing.interval_s if cfg.firing.mode == "fixed_interval" else None
     compile_ = compiles(integ.compile, many=False)
-    opts = dict(duration_s=cfg.simulation.duration_s, step_scale=integ.max_step_scale, interval_s=interval,
-                impulses=tuple(impulses))
+    opts = dict(duration_s=cfg.simulation.duration_s, step_scale=integ.max_step_scale,
+                interval_s=firing_interval(cfg), impulses=tuple(impulses))
     p = ca.SX.sym("p", 0)
-    cfg_c, c, values = _symbolic_values(cfg)
+    structure, values = model_structure(cfg, p, **opts)
+    return coupled.build(build_robot_model(cfg), cfg.weapon, p, method=integ.method, rtol=integ.rtol,
+                         atol=integ.atol, compile=compile_, values=(None, None, None, values),
+                         library_values=bool(compile_), structure=structure, **opts)
+
+
+def firing_interval(cfg: Config) -> Optional[float]:
+    """The fixed interval between rounds (s), None when each round fires as the carrier locks."""
+    return cfg.firing.interval_s if cfg.firing.mode == "fixed_interval" else None
+
+
+def model_structure(cfg: Config, p, cfg_p: Optional[Config] = None, exclude=(), **opts) -> tuple:
+    """(coupled.Structure, the values of its c) of ``cfg``'s model: ``coupled.derive`` of the config
+    (``cfg_p``: the same with the design paths ``exclude`` holding the symbols ``p``) with every
+    other numeric model value and the aim as symbols (``model_values``), derived once per structure
+    in a process (``opts``: derive's options)."""
+    cfg_c, c, values = _symbolic_values(cfg, cfg_p, exclude)
     # the symbolic config names the structure: its every number a symbol but those of no model
     # parameter (which stay in it), its strings and switches; and what else shapes the phases
-    key = repr((cfg_c.robot, cfg_c.ground, cfg_c.weapon, sorted(opts.items())))
+    key = repr((cfg_c.robot, cfg_c.ground, cfg_c.weapon, p.numel(), sorted(opts.items())))
     structure = _STRUCTURES.pop(key, None)
     if structure is None:
         robot_c, c_aim = _symbolic_robot(cfg_c, c)
@@ -84,9 +99,7 @@ def build_coupled(cfg: Config, impulses=()) -> coupled.CoupledModel:
     _STRUCTURES[key] = structure   # the most recent last
     while len(_STRUCTURES) > _STRUCTURES_KEPT:
         _STRUCTURES.pop(next(iter(_STRUCTURES)))
-    return coupled.build(build_robot_model(cfg), cfg.weapon, p, method=integ.method, rtol=integ.rtol,
-                         atol=integ.atol, compile=compile_, values=(None, None, None, _aim_values(cfg, values)),
-                         library_values=bool(compile_), structure=structure, **opts)
+    return structure, _aim_values(cfg, values)
 
 
 def _symbolic_values(cfg: Config, cfg_p: Optional[Config] = None, exclude=()) -> tuple:
