@@ -227,6 +227,26 @@ def test_one_library_serves_every_value_of_the_coupled_model(coupled_cache, cach
 
 
 @pytest.mark.slow
+def test_rates_at_many_states_come_from_the_library_and_equal_the_interpreted_ones(coupled_cache, cache_dir,
+                                                                                   monkeypatch):
+    """Output rows and grid states evaluate a phase's right-hand side at thousands of states: on the
+    compiled library (HybridSystem._rhs_fn), equal to the interpreted right-hand side at every state
+    the run visits in that phase to round-off (1e-12 of each state's largest rate there)."""
+    from designopt.simulation.robot_run import simulate
+    monkeypatch.setenv("DESIGNOPT_CACHE", str(cache_dir))
+    run = simulate(replace_path(coupled_cache, "integration.compile", True))
+    system, traj = run.model.system, run.traj
+    for k, seg in enumerate(traj.segments):
+        cols = np.nonzero(traj.phase_index == k)[0]
+        fast = system._rhs_fn(seg.phase)
+        assert fast.name().endswith("_compiled"), fast.name()
+        got = np.asarray(fast.map(cols.size)(traj.x[:, cols], []))
+        want = np.asarray(system.phases[seg.phase].rhs.map(cols.size)(traj.x[:, cols], []))
+        size = np.abs(want).max(axis=1, keepdims=True)   # each state's largest rate in the segment
+        assert np.all(np.abs(got - want) <= 1e-12 * size), seg.phase
+
+
+@pytest.mark.slow
 def test_a_single_run_on_auto_takes_a_cached_library_and_never_builds_one(coupled_cache, cache_dir, monkeypatch,
                                                                           tmp_path, capsys):
     """integration.compile auto in a single simulate: the libraries in the cache when there are, no

@@ -91,6 +91,25 @@ class PhaseIntegrators:
             }
         self._chunk[ph.name] = chunk
 
+    def _rhs_fn(self, name: str) -> ca.Function:
+        """(x, p) -> dx/dt of phase ``name``, for evaluation at many states (output rows, grid
+        states): by its compiled library where it has one (the interpreted map of the paper
+        burst's right-hand side over its output rows took 1.2 s of a 9 s `simulate`), else
+        ``Phase.rhs``."""
+        if name not in self._rhs_fns:
+            ph, lib = self.phases[name], (self._compiled or {}).get(name)
+            fn = ph.rhs
+            if lib is not None:
+                x, p = ca.MX.sym("x", self.n_x), ca.MX.sym("p", self.n_p)
+                scale = ca.DM(self.x_scale)
+                tail = [] if self.values is None else [self.values, ph.values_tail, self.x_scale]
+                # the DAE is dur f(xs scale) / scale in the scaled state xs, with dur after p
+                args = [0, x / scale, ca.DM(0, 1), ca.vertcat(p, 1, ca.DM(np.concatenate(tail) if tail else
+                                                                       np.zeros(0))), ca.DM(0, 1)]
+                fn = ca.Function(f"rhs_{name}_compiled", [x, p], [lib.call(args)[0] * scale])
+            self._rhs_fns[name] = fn
+        return self._rhs_fns[name]
+
     def _flow(self, name: str) -> tuple:
         """(x, p, the right-hand side of phase ``name``) as SX: expanded once per phase for the
         rates of its guards and peaks (each call copies the whole right-hand side)."""

@@ -100,7 +100,7 @@ class Sampling:
             x_nodes = np.hstack([seg.x_start[:, None], traj.x[:, cols]])
             keep = np.concatenate([[True], np.diff(t_nodes) > 0])
             t_nodes, x_nodes = t_nodes[keep], x_nodes[:, keep]
-            rhs = self.phases[seg.phase].rhs.map(t_nodes.size)
+            rhs = self._rhs_fn(seg.phase).map(t_nodes.size)
             f_nodes = np.asarray(rhs(x_nodes, p))
             mine = np.nonzero(seg_of == k)[0]
             for i in mine:
@@ -191,7 +191,7 @@ class Sampling:
         """(t, x) of one segment with samples added until the trapezoid over them reproduces the
         increments of the ``resolve`` states (``output_rows``)."""
         ph = self.phases[phase]
-        f = np.asarray(ph.rhs.map(t.size)(x, p))[resolve]
+        f = np.asarray(self._rhs_fn(phase).map(t.size)(x, p))[resolve]
         scale = self.x_scale[resolve][:, None]
         span = t[-1] - t[0]
         # a run of cut intervals is integrated again in one call on the phase's sample grid
@@ -246,7 +246,7 @@ class Sampling:
             x = np.hstack(x_parts + [x[:, prev:]])
             f = np.hstack(f_parts + [f[:, prev:]])
             new = np.nonzero(np.isnan(f[0]))[0]
-            f[:, new] = np.asarray(ph.rhs.map(new.size)(x[:, new], p))[resolve]
+            f[:, new] = np.asarray(self._rhs_fn(phase).map(new.size)(x[:, new], p))[resolve]
         return t, x
 
     def _integrate_runs(self, name: str, x0s, p, durations) -> np.ndarray:
