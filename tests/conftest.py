@@ -23,13 +23,18 @@ os.environ["DESIGNOPT_COMPILE"] = "0"
 
 @pytest.hookimpl(tryfirst=True)
 def pytest_runtest_setup(item):
-    """The slow tier compiled, before its fixtures are built (tests that need one mode set it)."""
-    os.environ["DESIGNOPT_COMPILE"] = "1" if item.get_closest_marker("slow") else "0"
+    """The slow tier compiled, before its fixtures are built (tests that need one mode set it), but
+    for tests marked ``interpreted``: one or two runs of a structure no other test has (a library is
+    ~20 s of gcc for a 3 s run)."""
+    compiled = item.get_closest_marker("slow") and not item.get_closest_marker("interpreted")
+    os.environ["DESIGNOPT_COMPILE"] = "1" if compiled else "0"
 
 
 def pytest_configure(config):
     config.addinivalue_line("markers", "slow: a whole optimization, Pareto study, robust design or burst "
                                        "transient (deselect with -m \"not slow\")")
+    config.addinivalue_line("markers", "interpreted: a slow test that runs its models interpreted (a structure "
+                                       "simulated once: its C library would cost more than it saves)")
 
 
 def pytest_collection_modifyitems(config, items):

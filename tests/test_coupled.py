@@ -305,6 +305,7 @@ def test_check_rejects_a_robot_that_cannot_stand():
 
 
 @pytest.mark.slow
+@pytest.mark.interpreted
 def test_lateral_and_yaw_dofs_are_a_config_change():
     """NOTES 9: y and yaw are locked in the paper; freeing them is a config switch, no rewrite.
     At 15 deg azimuth the firing force has a sideways component, so both move."""

@@ -458,6 +458,7 @@ def test_body1_centre_of_mass_moves_by_its_lever_arm_in_a_small_pitch(paper, tra
 
 
 @pytest.mark.slow
+@pytest.mark.interpreted
 def test_both_reference_points_give_the_same_motion_of_the_centre_of_mass(tmp_path):
     """The coordinates are a choice of point, not of physics: with every translation free (y too:
     a locked y holds a different point in each convention, the centre of mass or O1, and moves the

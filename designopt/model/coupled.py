@@ -30,6 +30,7 @@ of eq. 24), not from samples].
 """
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 from typing import Optional
 
@@ -93,10 +94,19 @@ LINEARIZED_MECHANISM = ("return spring", "front-stop contact (stiffness and its 
                         "friction_speed_m_s as a viscous rate)", "driven parts' resistance")
 
 
+#: robot model -> mechanism (repr) -> its rest state: `check` asks for one config's several times
+_RESTS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
 def rest_state(rm: robot_model.RobotModel, mech) -> dict:
     """The robot's static equilibrium with the weapon ready (robot.static_equilibrium; raises
-    robot.CannotStand when there is none): the initial state of every transient."""
-    return robot_rest.static_equilibrium(rm, Q_extra=static_carrier_load(rm, mech))
+    robot.CannotStand when there is none): the initial state of every transient. Computed once per
+    robot model and mechanism (the dict is shared: not to be changed)."""
+    by_mechanism = _RESTS.setdefault(rm, {})
+    key = repr(mech)
+    if key not in by_mechanism:
+        by_mechanism[key] = robot_rest.static_equilibrium(rm, Q_extra=static_carrier_load(rm, mech))
+    return by_mechanism[key]
 
 
 @dataclass(frozen=True)

@@ -47,15 +47,30 @@ def require_standing(cfg: Config, file: str) -> None:
         raise ConfigError(file, "robot", None, reason=why) from None
 
 
-def build_robot_model(cfg: Config) -> robot_model.RobotModel:
-    """The robot's Lagrangian expressions at the config's aim; ValueError if it cannot stand."""
-    return robot_model.build_robot(cfg.robot, cfg.ground, azimuth_rad=math.radians(cfg.aim.azimuth_deg),
-                                   elevation_rad=math.radians(cfg.aim.elevation_deg))
-
-
-#: model structure -> its coupled.Structure, derived once per process (``build_coupled``); a few kept
+#: (robot, ground, aim) -> its RobotModel: `check` and a run build one config's several times
+_ROBOTS: dict = {}
+#: model structure -> its coupled.Structure, derived once per process (``model_structure``)
 _STRUCTURES: dict = {}
-_STRUCTURES_KEPT = 8
+#: how many of each the caches keep (the most recently used)
+_KEPT = 8
+
+
+def _kept(cache: dict, key: str, make):
+    """``cache[key]``, made by ``make()`` when missing; the ``_KEPT`` most recently used stay."""
+    value = cache.pop(key, None)
+    if value is None:
+        value = make()
+    cache[key] = value   # the most recent last
+    while len(cache) > _KEPT:
+        cache.pop(next(iter(cache)))
+    return value
+
+
+def build_robot_model(cfg: Config) -> robot_model.RobotModel:
+    """The robot's Lagrangian expressions at the config's aim (kept: they are never changed)."""
+    return _kept(_ROBOTS, repr((cfg.robot, cfg.ground, cfg.aim.azimuth_deg, cfg.aim.elevation_deg)),
+                 lambda: robot_model.build_robot(cfg.robot, cfg.ground, azimuth_rad=math.radians(cfg.aim.azimuth_deg),
+                                                 elevation_rad=math.radians(cfg.aim.elevation_deg)))
 
 
 def build_coupled(cfg: Config, impulses=()) -> coupled.CoupledModel:
@@ -92,14 +107,11 @@ def model_structure(cfg: Config, p, cfg_p: Optional[Config] = None, exclude=(), 
     # the symbolic config names the structure: its every number a symbol but those of no model
     # parameter (which stay in it), its strings and switches; and what else shapes the phases
     key = repr((cfg_c.robot, cfg_c.ground, cfg_c.weapon, p.numel(), sorted(opts.items())))
-    structure = _STRUCTURES.pop(key, None)
-    if structure is None:
+
+    def derive():
         robot_c, c_aim = _symbolic_robot(cfg_c, c)
-        structure = coupled.derive(robot_c, cfg_c.weapon, p, c_aim, **opts)
-    _STRUCTURES[key] = structure   # the most recent last
-    while len(_STRUCTURES) > _STRUCTURES_KEPT:
-        _STRUCTURES.pop(next(iter(_STRUCTURES)))
-    return structure, _aim_values(cfg, values)
+        return coupled.derive(robot_c, cfg_c.weapon, p, c_aim, **opts)
+    return _kept(_STRUCTURES, key, derive), _aim_values(cfg, values)
 
 
 def _symbolic_values(cfg: Config, cfg_p: Optional[Config] = None, exclude=()) -> tuple:
