@@ -543,7 +543,7 @@ def main():
     print(f"designopt compiled simulate: {csim_med:.3f} s (library call, median of {args.repeats})")
     print(f"designopt simulate: {sim_med:.3f} s (library call, median of {args.repeats}); build + simulate "
           f"{e2e_med:.3f} s" + (f"; CLI whole process {cli_med:.3f} s" if cli_med is not None else ""))
-    aims = {"a": 50.0, "b": 5.0}
+    aims = {"a": 40.0, "b": 5.0}
     for key, label in (("a", "(a) numpy rhs"), ("b", "(b) CasADi rhs")):
         done = {m: r for (k, m), r in results.items() if k == key and r is not None}
         if not done:
