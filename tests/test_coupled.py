@@ -345,3 +345,17 @@ def test_a_config_of_one_structure_reuses_its_derived_equations(monkeypatch):
     assert abs(cached.metrics["pitch_max_rad"] / first.metrics["pitch_max_rad"] - 1) > 1e-2
     elastic = simulate(replace_path(moved, "robot.mount.mode", "elastic"))
     assert len(derived) == 3 and "recoil" in elastic.model.robot.coordinates
+
+
+def test_a_symbolic_config_gets_a_robot_model_of_its_own_symbols():
+    """robot_run.build_robot_model keeps a numeric config's model (`check` asks for it several
+    times) but builds a config holding symbols (a design's, the collocation's reduced robot) from
+    its own symbols: a kept model of other symbols with the same names would leave them free."""
+    from designopt.simulation.robot_run import build_robot_model
+    from designopt.symbolic import symbolic_config
+    cfg = _cfg(SINGLE)
+    assert build_robot_model(cfg) is build_robot_model(replace_path(cfg, "simulation.duration_s", 0.2))
+    for _ in range(2):
+        cfg_sym, p, _ = symbolic_config(cfg, ["robot.suspension.front.stiffness_N_m"], file="design")
+        rm = build_robot_model(cfg_sym)
+        ca.Function("potential", [rm.q, p], [rm.Pi])   # fails on a free symbol

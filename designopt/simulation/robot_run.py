@@ -67,10 +67,13 @@ def _kept(cache: dict, key: str, make):
 
 
 def build_robot_model(cfg: Config) -> robot_model.RobotModel:
-    """The robot's Lagrangian expressions at the config's aim (kept: they are never changed)."""
-    return _kept(_ROBOTS, repr((cfg.robot, cfg.ground, cfg.aim.azimuth_deg, cfg.aim.elevation_deg)),
-                 lambda: robot_model.build_robot(cfg.robot, cfg.ground, azimuth_rad=math.radians(cfg.aim.azimuth_deg),
-                                                 elevation_rad=math.radians(cfg.aim.elevation_deg)))
+    """The robot's Lagrangian expressions at the config's aim (a numeric config's kept: they are
+    never changed; one holding symbols is built anew, its expressions must hold its own)."""
+    def build():
+        return robot_model.build_robot(cfg.robot, cfg.ground, azimuth_rad=math.radians(cfg.aim.azimuth_deg),
+                                       elevation_rad=math.radians(cfg.aim.elevation_deg))
+    key = repr((cfg.robot, cfg.ground, cfg.aim.azimuth_deg, cfg.aim.elevation_deg))
+    return build() if "SX(" in key else _kept(_ROBOTS, key, build)
 
 
 def build_coupled(cfg: Config, impulses=()) -> coupled.CoupledModel:
