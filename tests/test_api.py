@@ -69,8 +69,10 @@ def test_a_simulation_saved_by_the_library_is_the_commands_run_directory(tmp_pat
     from designopt.cli import main
     from designopt.errors import RunDirError
     config = ROOT / "configs" / "paper_single_15deg.yaml"
-    assert main(["simulate", str(config), "--out", str(tmp_path / "cli"), "-q"]) == 0
-    saved = designopt.simulate(designopt.load_config(config)).save(tmp_path / "lib")
+    short = "simulation.duration_s=0.08"   # the shot's cycle (64 ms) and more: every file, a sixth of the run
+    assert main(["simulate", str(config), "--out", str(tmp_path / "cli"), "-q", "--set", short]) == 0
+    run = designopt.simulate(designopt.load_config(config, [short]))
+    saved = run.save(tmp_path / "lib")
     files = {d: sorted(p.relative_to(tmp_path / d).as_posix() for p in (tmp_path / d).rglob("*")) for d in ("cli", "lib")}
     assert files["cli"] == files["lib"] and "history.csv" in files["lib"] and "target.png" in files["lib"]
     cli = json.loads((tmp_path / "cli" / "summary.json").read_text())
@@ -78,7 +80,6 @@ def test_a_simulation_saved_by_the_library_is_the_commands_run_directory(tmp_pat
     assert lib == saved
     assert {k: v for k, v in lib.items() if k != "wall_time_s"} == {k: v for k, v in cli.items() if k != "wall_time_s"}
     assert lib["config_sha256"] == hashlib.sha256((tmp_path / "lib" / "config.yaml").read_bytes()).hexdigest()
-    run = designopt.simulate(designopt.load_config(config))
     with pytest.raises(RunDirError, match="non-empty"):
         run.save(tmp_path / "lib")
     assert run.save(tmp_path / "lib", force=True)["rounds"] == 1

@@ -270,7 +270,7 @@ def bind(fn: ca.Function, n_x: int, n_p: int, tail, name: Optional[str] = None) 
 def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duration_s: float,
           method="cvodes", rtol=1e-8, atol=1e-9, step_scale=1.0, interval_s=None,
           settle_max_step_s=2e-4, rest_guess=None, extra_peaks=(), quadratures=(), impulses=(),
-          compile=False, values=None, library_values=True, structure: Optional[Structure] = None) -> CoupledModel:
+          compile=False, values=None, derived: Optional[tuple] = None, library_values=True) -> CoupledModel:
     """Compile the coupled hybrid system (``robot`` and ``weapon`` may hold SX symbols of ``p``).
 
     ``rest_guess``: for a symbolic model, the static equilibrium of the nominal design
@@ -284,19 +284,22 @@ def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duratio
     ``values``: (robot, weapon, c, c values): the same model with the config's numeric values as
     the symbols c (besides p): its equations are derived from it, so that a compiled library is
     generated without a number of the config in it and serves every value, and bound to the
-    values for everything else. ``library_values``: False: the values bound only, the integrators
-    on the bound right-hand sides (an interpreted run: as lean as one built from numbers).
-    ``structure``: ``derive`` of ``values`` (the same options), made once for every config of one
-    structure (designopt.simulation.robot_run caches it).
+    values for everything else. ``derived``: instead of ``values``, (``derive`` of them with the same
+    options, their values): a structure made once for every config of it (robot_run caches it).
+    ``library_values``: False: the values bound only, the integrators on the bound right-hand sides
+    (an interpreted run: as lean as one built from numbers).
     """
     rm = robot
     n = rm.n
-    if structure is None:
+    if derived is not None:
+        structure, c_values = derived
+    else:
         model_robot, model_weapon, c = (robot, weapon, ca.SX(0, 1)) if values is None else values[:3]
         structure = derive(model_robot, model_weapon, p, c, duration_s=duration_s, step_scale=step_scale,
                            interval_s=interval_s, settle_max_step_s=settle_max_step_s, extra_peaks=extra_peaks,
                            quadratures=quadratures, impulses=impulses)
-    c_values = np.zeros(0) if values is None else np.asarray(values[3], dtype=float).ravel()
+        c_values = np.zeros(0) if values is None else values[3]
+    c_values = np.asarray(c_values, dtype=float).ravel()
     n_tail = 2 * len(quadratures) + len(impulses)
     if rest_guess is None:
         rest = rest_state(rm, weapon.mechanism)
@@ -338,7 +341,7 @@ def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duratio
     peaks = [Peak(name, bind(fn, n_x, n_p, cc), phases_) for name, fn, phases_ in structure.peaks]
     system = HybridSystem(phases, peaks, structure.scales, n_p, method=method, rtol=rtol, atol=atol,
                           state_names=structure.states, compile=compile,
-                          values=cc if values is not None and library_values else None)
+                          values=cc if (values is not None or derived is not None) and library_values else None)
     return CoupledModel(rm, weapon, system, structure.states, x0, q_rest, rest, signal_fns, structure.signal_names,
                         structure.round_phases, duration_s, p)
 

@@ -91,10 +91,10 @@ class DesignModel:
                     extra_peaks=(extremes + WHEEL_LOADS + tuple(c for c in droop if c not in extremes)
                                  if metrics else ()))
         # derived once per structure (every scenario of a robust design, every start, Pareto point)
-        structure, values = model_structure(cfg, p, cfg_sym, exclude=paths, **opts)
         model = coupled.build(rm, cfg_sym.weapon, p, method=integ.method, rtol=integ.rtol, atol=integ.atol,
-                              rest_guess=nominal_rest, compile=compile_, values=(None, None, None, values),
-                              library_values=bool(compile_), structure=structure, **opts)
+                              rest_guess=nominal_rest, compile=compile_,
+                              derived=model_structure(cfg, p, cfg_sym, exclude=paths, **opts),
+                              library_values=bool(compile_), **opts)
         return cls(cfg, tuple(paths), theta, model, extremes, droop if metrics else ())
 
     def metric_names(self, rounds: int, samples: int = 0) -> list[str]:

@@ -80,8 +80,8 @@ def build_coupled(cfg: Config, impulses=()) -> coupled.CoupledModel:
     """Compile the coupled model of a config (``impulses``: force signals integrated as quadrature
     states, coupled.build).
 
-    The model is derived with every numeric model value and the aim as a
-    symbol (``model_values``), once per structure in a process, and bound to the config's numbers:
+    The model is derived with every numeric model value and the aim as a symbol
+    (``model_structure``), once per structure in a process, and bound to the config's numbers:
     the re-simulations of a study (the reference, every optimum, scenario and check case, Pareto
     point) then cost no Lagrange derivation. (A model that compiles gets the same values as its
     library's inputs.)"""
@@ -90,10 +90,9 @@ def build_coupled(cfg: Config, impulses=()) -> coupled.CoupledModel:
     opts = dict(duration_s=cfg.simulation.duration_s, step_scale=integ.max_step_scale,
                 interval_s=firing_interval(cfg), impulses=tuple(impulses))
     p = ca.SX.sym("p", 0)
-    structure, values = model_structure(cfg, p, **opts)
     return coupled.build(build_robot_model(cfg), cfg.weapon, p, method=integ.method, rtol=integ.rtol,
-                         atol=integ.atol, compile=compile_, values=(None, None, None, values),
-                         library_values=bool(compile_), structure=structure, **opts)
+                         atol=integ.atol, compile=compile_, derived=model_structure(cfg, p, **opts),
+                         library_values=bool(compile_), **opts)
 
 
 def firing_interval(cfg: Config) -> Optional[float]:
