@@ -32,7 +32,8 @@ from designopt.design_terms import COMPRESSIONS, TERMS
 from designopt.engine.hybrid import ExactJacobianCallback, HybridFunction, compiles
 from designopt.model import coupled, dispersion
 from designopt.model import robot as robot_model
-from designopt.simulation.robot_run import build_robot_model, firing_interval, model_structure
+from designopt.simulation.robot_run import build_robot_model, model_structure
+from designopt.simulation.weapon_run import firing_interval
 from designopt.symbolic import symbolic_config
 
 #: the DOFs whose extremes and RMS the design metrics always track
@@ -71,8 +72,7 @@ class DesignModel:
         # solved in p: the robot's equations only, not a whole coupled model (its phases, integrators)
         nominal_rest = coupled.rest_state(build_robot_model(cfg), cfg.weapon.mechanism)
         cfg_sym, p, theta = symbolic_config(cfg, list(paths), file="design")
-        rm = robot_model.build_robot(cfg_sym.robot, cfg_sym.ground, azimuth_rad=math.radians(cfg.aim.azimuth_deg),
-                                     elevation_rad=math.radians(cfg.aim.elevation_deg))
+        rm = build_robot_model(cfg_sym)   # built anew: it holds the symbols p
         # the peaks every design tracks, then the signals of the peak terms the design uses
         extremes = TRACKED + (("recoil",) if "recoil" in rm.coordinates else ())
         if cfg.design is not None and cfg.design.constraints.suspension_travel_max_m is not None:

@@ -17,6 +17,7 @@ from designopt.model import robot as robot_model
 from designopt.model import robot_rest
 from designopt.schema import ConfigError
 from designopt.simulation.parameters import TIED, model_parameters
+from designopt.simulation.weapon_run import firing_interval
 from designopt.symbolic import symbolic_config
 from designopt.version import __version__
 
@@ -93,11 +94,6 @@ def build_coupled(cfg: Config, impulses=()) -> coupled.CoupledModel:
     return coupled.build(build_robot_model(cfg), cfg.weapon, p, method=integ.method, rtol=integ.rtol,
                          atol=integ.atol, compile=compile_, derived=model_structure(cfg, p, **opts),
                          library_values=bool(compile_), **opts)
-
-
-def firing_interval(cfg: Config) -> Optional[float]:
-    """The fixed interval between rounds (s), None when each round fires as the carrier locks."""
-    return cfg.firing.interval_s if cfg.firing.mode == "fixed_interval" else None
 
 
 def model_structure(cfg: Config, p, cfg_p: Optional[Config] = None, exclude=(), **opts) -> tuple:

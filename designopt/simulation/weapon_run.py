@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Optional
 
 import casadi as ca
 import numpy as np
@@ -43,6 +44,11 @@ ROUND_METRICS = (
 )
 
 
+def firing_interval(cfg: Config) -> Optional[float]:
+    """The fixed interval between rounds (s), None when each round fires as the carrier locks."""
+    return cfg.firing.interval_s if cfg.firing.mode == "fixed_interval" else None
+
+
 @dataclass
 class WeaponModel:
     """The compiled rigid-mount system plus the metric graph for ``paths`` as free parameters."""
@@ -57,7 +63,7 @@ class WeaponModel:
     def build(cls, cfg: Config, paths=()):
         cfg_sym, p, theta = symbolic_config(cfg, list(paths), prefix="weapon.")
         integ = cfg.integration
-        interval = cfg.firing.interval_s if cfg.firing.mode == "fixed_interval" else None
+        interval = firing_interval(cfg)
         # the weapon's libraries hold its values (rigid_mount.build): a cached one would rarely match
         compile_ = compiles(integ.compile, many=bool(paths)) is True
         mount = rm.build(cfg_sym.weapon, p, method=integ.method, rtol=integ.rtol, atol=integ.atol,
