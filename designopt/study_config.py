@@ -110,6 +110,13 @@ class CollocationOptions:
                                  "from the start takes about 5 passes", default=12, ge=1, le=50)
     refresh_tol: float = param(unit="-", doc="stop the passes when no design variable moves more than this, "
                                              "relative to its scale", default=1e-3, gt=0, le=1)
+    kkt_scaling: Literal["matching", "mc64", "auction", "ruiz", "none"] = param(
+        doc="how SPRAL scales each KKT system before factorizing it (IPOPT's spral_scaling; matching is IPOPT's "
+            "default). On the one-shot mount-spring problem of the tests (20k variables, 3 passes) none took the "
+            "collocation from 91 s (matching, 19 IPOPT iterations) to 66 s (20 iterations) at the same optimum to "
+            "1e-4 (measured 2026-12-24; auction and ruiz were no faster than matching). Not measured on the 3-round "
+            "burst",
+        default="matching")
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -166,9 +166,13 @@ def test_collocation_optimum_is_the_shooting_optimum():
     driven parts relative) and moved nothing that is asked. With them inertial (2026-12-21):
     shooting 22613.4 N/m, objective 0.996413; collocation 22613.5 N/m in 4 passes, 0.996406 by
     the full model (the fourth pass's step is below refresh_tol: a fixed point, though the full
-    model's merit of it, within rtol's noise, was not lower)."""
+    model's merit of it, within rtol's noise, was not lower). SPRAL without scaling
+    (design.collocation.kkt_scaling: none): on this problem the collocation took 66 s against
+    91 s with IPOPT's matching (both 3 passes, 2026-12-24, after a full-model violation within
+    the feasibility tolerance stopped rejecting passes; 116 s and 4 passes before)."""
     from designopt.problems.solve import optimize
     cfg = replace_path(replace_path(_config(), "integration.rtol", 1e-6), "integration.atol", 1e-7)
+    cfg = replace_path(cfg, "design.collocation.kkt_scaling", "none")
     shooting = optimize(cfg, echo=False)
     assert shooting.success, shooting.status
     # the collocation through optimize(), as `designopt optimize` runs it (design.transcription)

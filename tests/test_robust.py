@@ -18,7 +18,7 @@ from designopt.problems.design import WHEEL_LOADS
 from designopt.problems.design_config import check_design, scenario_config, without_scenarios
 from designopt.problems.robust import RobustDesignProblem, compare_designs, scenario_norms
 from designopt.problems.terms import term_value
-from designopt.schema import ConfigError
+from designopt.schema import ConfigError, replace_path
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -148,6 +148,21 @@ def test_each_scenario_is_normalized_by_the_baseline_in_that_scenario(problem):
     assert base["scenarios"]["stiff"]["pitch_peak"] < 0.8 * base["scenarios"]["soft"]["pitch_peak"]
     # the nominal metrics (the config's own ground) are between the two
     assert (base["scenarios"]["stiff"]["pitch_peak"] < base["pitch_peak"] < base["scenarios"]["soft"]["pitch_peak"])
+
+
+@pytest.mark.slow
+def test_a_worker_rebuilds_the_problem_from_its_normalization_without_simulating(problem):
+    """A multi-start worker gets ``worker_norm``: every scenario's normalization and the
+    nominal's are the parent's, no baseline is measured, and the worker's objective at a design
+    equals the parent's."""
+    worker = RobustDesignProblem(problem.cfg, problem.worker_norm)
+    assert all("baseline" not in p.__dict__ for p in [worker.nominal, *worker.scenarios.values()])
+    for name, p in worker.scenarios.items():
+        assert p.norm == problem.scenarios[name].norm
+    assert worker.norm == problem.norm
+    theta = problem.theta0 * 1.05
+    assert worker.objective(worker.evaluate(theta)) == pytest.approx(problem.objective(problem.evaluate(theta)),
+                                                                     rel=1e-12)
 
 
 @pytest.fixture(scope="module")
@@ -290,6 +305,29 @@ def test_mean_mode_averages_the_scenario_objectives(problem):
     f = float(ca.Function("f", [nlp["x"]], [nlp["f"]])(x0))
     assert f == pytest.approx(np.mean(list(problem.baseline["scenario_objectives"].values())), rel=1e-9)
     assert mean.objective(problem.baseline) == pytest.approx(f, rel=1e-9)
+
+
+@pytest.mark.slow
+def test_the_nominal_problem_runs_in_the_robust_starts_pool_as_it_would_alone(tmp_path):
+    """Two robust starts in two workers, the nominal problem's two starts queued behind them in
+    the same pool: its result is the one it gets solved alone (in this process, one start after
+    the other), start by start; each of its starts is reported, and it is not solved again."""
+    from designopt.problems.solve import optimize
+    text = TINY.replace("max_iter: 25", "max_iter: 2").replace(
+        "  scenarios:", "  multistart: {starts: 2, seed: 1, workers: 2}\n  scenarios:")
+    cfg = load_config(_config(tmp_path, text))[0]
+    lines = []
+    res = optimize(cfg, echo=False, say=lines.append)
+    alone = optimize(replace_path(without_scenarios(cfg), "design.multistart.workers", 1), echo=False,
+                     say=lambda *_: None)
+    assert len(res.nominal.starts) == 2
+    for beside, own in zip(res.nominal.starts, alone.starts):
+        assert beside["objective"] == pytest.approx(own["objective"], rel=1e-9)
+        np.testing.assert_allclose(beside["final"], own["final"], rtol=1e-9)
+    np.testing.assert_allclose(res.nominal.final, alone.final, rtol=1e-9)
+    assert sum(line.startswith("nominal problem, start") for line in lines) == 2, lines
+    assert not any("solving the nominal problem" in line for line in lines), lines
+    assert 0 < res.wall_time_s
 
 
 # --------------------------------------------------------------------------- the command

@@ -13,6 +13,18 @@ from designopt.engine.records import Trajectory
 from designopt.errors import SimulationError
 
 
+class _Once:
+    """A value made by ``make()`` on the first call, then kept."""
+
+    def __init__(self, make):
+        self._make, self._value = make, None
+
+    def __call__(self):
+        if self._value is None:
+            self._value = self._make()
+        return self._value
+
+
 class DesignGraph:
     """HybridSystem's symbolic rebuild of a located trajectory (a mixin)."""
 
@@ -279,8 +291,11 @@ class HybridFunction(ExactJacobianCallback):
             out = self._outputs(res["x_ends"], res["x_peaks"], res["t_events"], p, traj, res["x_samples"])
             # forward mode, one direction per parameter (jtimes with the identity): for many
             # parameters and few outputs ca.jacobian picks the adjoint, which fails through the
-            # weapon phases (NaN in CVODES's backward quadratures)
-            jac = ca.Function("graph_jacobian", [p, dur, frac], [ca.jtimes(out, p, ca.DM.eye(self.system.n_p))])
+            # weapon phases (NaN in CVODES's backward quadratures). Formed on first use: a problem
+            # that only measures designs (the parent process of a multi-start) never needs it, and
+            # forming it took 1.1 s of each scenario's first evaluation on the flagship
+            jac = _Once(lambda: ca.Function("graph_jacobian", [p, dur, frac],
+                                            [ca.jtimes(out, p, ca.DM.eye(self.system.n_p))]))
             # the value needs no second integration: the same outputs of the numeric pass's states
             # (equal to the graph's to the integration tolerance; the graph is for derivatives)
             xe = ca.MX.sym("x_ends", *traj.x_ends().shape)
@@ -302,4 +317,4 @@ class HybridFunction(ExactJacobianCallback):
 
     def jacobian_at(self, theta):
         _, dur, frac, _, jac_fn, _ = self._evaluate(theta)
-        return np.asarray(jac_fn(np.asarray(theta).ravel(), dur, frac))
+        return np.asarray(jac_fn()(np.asarray(theta).ravel(), dur, frac))

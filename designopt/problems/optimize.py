@@ -46,6 +46,7 @@ the design section designopt.problems.design_config.
 from __future__ import annotations
 
 import copy
+import functools
 from typing import Optional
 
 import casadi as ca
@@ -66,6 +67,9 @@ from designopt.schema import replace_path
 _DROOP_SCALE_M = 1e-3
 #: relative distance to a bound or a limit at which it is reported active
 _ACTIVE = 1e-4
+#: a constraint violated by at most this, relative to its limit (or to the mean static wheel load),
+#: is met: IPOPT's default constr_viol_tol on the NLP's scaled constraints
+FEASIBLE_RTOL = 1e-4
 
 
 class DesignProblem(ShootingProblem):
@@ -99,11 +103,10 @@ class DesignProblem(ShootingProblem):
             for fn in (self.F, self.freq):
                 if fn is not None:
                     fn.second_order = "finite-difference"
-        self.baseline = self.evaluate(self.theta0)
         #: the reference design's `simulate` metrics (design.reference; None: the start is the reference,
         #: or ``norm`` was given, as to a worker process)
         self.reference = None
-        if norm is None:
+        if norm is None:   # a worker process gets it (``worker_norm``), and measures no baseline of its own
             norm = {t: max(term_value(self.baseline, t), 1e-12) for t in OBJECTIVE_TERMS
                     if TERMS[t].summary_key in self.baseline}
             if design.reference is not None:
@@ -112,6 +115,17 @@ class DesignProblem(ShootingProblem):
         self.norm = norm
         # wheel loads are scaled by the baseline's mean static load
         self.load_scale = float(np.mean(list(self.dm.model.rest["wheel_loads"].values())))
+
+    @functools.cached_property
+    def baseline(self) -> dict:
+        """Every design metric at the configured start."""
+        return self.evaluate(self.theta0)
+
+    @property
+    def worker_norm(self) -> dict:
+        """What a worker process needs to rebuild this problem without measuring its baseline or
+        its reference: ``design_problem(cfg, problem.worker_norm)``."""
+        return self.norm
 
     # ------------------------------------------------------------------ numbers
 
@@ -171,7 +185,7 @@ class DesignProblem(ShootingProblem):
             out["natural_frequency_max_Hz"] = max(freqs) - limits.natural_frequency_max_Hz
         return out
 
-    def feasible(self, metrics: dict, rtol: float = 1e-4) -> bool:
+    def feasible(self, metrics: dict, rtol: float = FEASIBLE_RTOL) -> bool:
         """Every constraint met, to ``rtol`` of the mean static wheel load (loads) or of the limit
         (IPOPT's default constr_viol_tol on the NLP's scaled constraints)."""
         limits = self.cfg.design.constraints

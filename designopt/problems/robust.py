@@ -23,6 +23,7 @@ Pareto studies (``designopt pareto``).
 """
 from __future__ import annotations
 
+import functools
 from typing import Optional
 
 import casadi as ca
@@ -30,7 +31,7 @@ import numpy as np
 
 from designopt.config import Config
 from designopt.problems.design_config import check_case_config, check_design, scenario_config, without_scenarios
-from designopt.problems.optimize import DesignProblem
+from designopt.problems.optimize import FEASIBLE_RTOL, DesignProblem
 from designopt.problems.shooting import ShootingProblem
 from designopt.problems.terms import SIMULATED_TERM, simulated_objective, simulated_violations, term_value
 from designopt.schema import with_values
@@ -47,30 +48,48 @@ class RobustDesignProblem(ShootingProblem):
 
     ``evaluate`` gives the nominal case's metrics (the config's own ground: what `simulate` of
     the optimized config reproduces) with every scenario's under ``"scenarios"``; ``objective``
-    is the worst or mean scenario objective. ``norm`` is the nominal case's normalization (passed
-    to worker processes like DesignProblem's); each scenario computes its own baseline.
+    is the worst or mean scenario objective. ``norm``: None, and each scenario measures its own
+    baseline (and reference) for its normalization; or a parent process's ``worker_norm``, the
+    nominal case's and every scenario's, and none is measured again.
     """
 
     def __init__(self, cfg: Config, norm: Optional[dict] = None):
         check_design(cfg, "config")
         self.cfg, self.mode = cfg, cfg.design.robust
-        self.scenarios = {sc.name: DesignProblem(scenario_config(cfg, i)) for i, sc in enumerate(cfg.design.scenarios)}
+        norm = norm or {"nominal": None, "scenarios": {}}
+        self.scenarios = {sc.name: DesignProblem(scenario_config(cfg, i), norm["scenarios"].get(sc.name))
+                          for i, sc in enumerate(cfg.design.scenarios)}
         same = next((p for sc, p in zip(cfg.design.scenarios, self.scenarios.values()) if not sc.set), None)
-        self.nominal = same if same is not None else DesignProblem(without_scenarios(cfg), norm)
+        self.nominal = same if same is not None else DesignProblem(without_scenarios(cfg), norm["nominal"])
         nom = self.nominal
         for name, p in self.scenarios.items():  # one design vector for all: same variables, start and scale
             assert np.array_equal(p.theta0, nom.theta0) and np.array_equal(p.scale, nom.scale), name
         self.rounds, self.paths, self.theta0, self.scale = nom.rounds, nom.paths, nom.theta0, nom.scale
         self.lower, self.upper, self.weights, self.norm = nom.lower, nom.upper, nom.weights, nom.norm
         self.load_scale, self.reference = nom.load_scale, nom.reference
-        self.baseline = self.evaluate(self.theta0)
+
+    @functools.cached_property
+    def baseline(self) -> dict:
+        """``evaluate`` at the configured start, of the scenarios' own baselines."""
+        return self._combined(self.nominal.baseline, {name: p.baseline for name, p in self.scenarios.items()})
+
+    @property
+    def worker_norm(self) -> dict:
+        """Every scenario's normalization and the nominal case's: what a worker process needs to
+        rebuild this problem without measuring any baseline or reference (each costs a simulation
+        per scenario): ``design_problem(cfg, problem.worker_norm)``."""
+        return {"nominal": self.nominal.norm, "scenarios": {name: p.norm for name, p in self.scenarios.items()}}
 
     # ------------------------------------------------------------------ numbers
 
     def evaluate(self, theta) -> dict:
-        out = dict(self.nominal.evaluate(theta))
-        out["scenarios"] = {name: p.evaluate(theta) for name, p in self.scenarios.items()}
-        out["scenario_objectives"] = {name: p.objective(out["scenarios"][name]) for name, p in self.scenarios.items()}
+        return self._combined(self.nominal.evaluate(theta), {name: p.evaluate(theta) for name, p in self.scenarios.items()})
+
+    def _combined(self, nominal: dict, scenarios: dict) -> dict:
+        """The nominal case's metrics with every scenario's under "scenarios" and their objectives."""
+        out = dict(nominal)
+        out["scenarios"] = scenarios
+        out["scenario_objectives"] = {name: p.objective(scenarios[name]) for name, p in self.scenarios.items()}
         return out
 
     def objective(self, metrics: dict) -> float:
@@ -87,7 +106,7 @@ class RobustDesignProblem(ShootingProblem):
         return {f"{name}: {k}": v for name, p in self.scenarios.items()
                 for k, v in p.violations(metrics["scenarios"][name]).items()}
 
-    def feasible(self, metrics: dict, rtol: float = 1e-4) -> bool:
+    def feasible(self, metrics: dict, rtol: float = FEASIBLE_RTOL) -> bool:
         return all(p.feasible(metrics["scenarios"][name], rtol) for name, p in self.scenarios.items())
 
     def active_constraints(self, metrics: dict) -> list[str]:

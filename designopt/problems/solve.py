@@ -6,6 +6,7 @@ import math
 import os
 import signal
 import time
+from pathlib import Path
 from typing import Optional
 
 import numpy as np
@@ -49,8 +50,9 @@ def design_problem(cfg: Config, norm: Optional[dict] = None) -> DesignProblem:
 
 def _solve_in_worker(cfg: Config, norm: dict, theta_start, log_file, report: Optional[WorkerProgress] = None,
                      k: int = 0, n: int = 1) -> StartResult:
-    """A worker process's start k of n: its own model (CasADi objects do not cross processes), its
-    progress sinks built here from ``report``."""
+    """A worker process's start k of n: its own model (CasADi objects do not cross processes) with
+    the parent's normalization (``norm``: the problem's ``worker_norm``, so that no baseline or
+    reference is simulated again here), its progress sinks built here from ``report``."""
     interrupts.check()   # a start queued to a worker the interrupt already reached is not begun
     try:
         return design_problem(cfg, norm).solve(theta_start, echo=False, log_file=log_file,
@@ -61,43 +63,118 @@ def _solve_in_worker(cfg: Config, norm: dict, theta_start, log_file, report: Opt
                            feasible=False, error=f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}")
 
 
+class Companion:
+    """A second design problem solved beside a design's own: a robust design's nominal problem
+    (the config's own case, for comparison). Its starts queue in the same worker pool behind the
+    design's, so that a worker freed by a finished start begins one of them: on the flagship a
+    core idled 46 s after the first robust start ended, and the nominal problem's two starts then
+    took 93 s more (measured, 2026-12-24). Its problem is built in this process while the workers
+    build theirs; ``starts`` and ``wall_time_s`` are set when they ran beside the design's, else
+    they stay None and the companion is solved after it (``solve``)."""
+
+    def __init__(self, cfg: Config, log_dir: Optional[Path], label: str, what: str):
+        self.cfg, self.log_dir, self.label, self.what = cfg, log_dir, label, what
+        self.starts: Optional[list] = None
+        self.wall_time_s: Optional[float] = None     # from its starts' queueing to the last one's end
+        self.design_done_at: Optional[float] = None  # time.perf_counter() when the design's own starts had ended
+        self._problem = None
+
+    @property
+    def problem(self):
+        if self._problem is None:
+            self._problem = design_problem(self.cfg)
+        return self._problem
+
+    def log(self, k: int) -> Optional[Path]:
+        if self.log_dir is None:
+            return None
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        return self.log_dir / ("ipopt.log" if k == 0 else f"ipopt_start_{k:02d}.log")
+
+    def solve(self, say) -> "DesignResult":
+        """The companion's DesignResult: of the starts that ran beside the design's, else solved now."""
+        if self.starts is None:
+            return optimize(self.cfg, log_file=self.log(0), echo=False, say=say)
+        return _design_result(self.problem, self.starts, None, self.wall_time_s)
+
+
+def _start_points(problem) -> np.ndarray:
+    """The configured start, then a Latin hypercube of ``design.multistart.starts - 1`` more."""
+    ms = problem.cfg.design.multistart
+    if ms.starts <= 1:
+        return problem.theta0[None, :]
+    return np.vstack([problem.theta0[None, :], latin_hypercube(problem.lower, problem.upper, ms.starts - 1, ms.seed)])
+
+
+def _start_line(label: str, k: int, n: int, result: StartResult) -> str:
+    return (f"{label}start {k + 1}/{n}: {result.status}, objective {result.objective:.5g}"
+            + (f" ({result.error})" if result.error else ""))
+
+
 def _run_starts(problem: DesignProblem, points: np.ndarray, *, echo, log_dir, say, progress=(),
-                worker_progress: Optional[WorkerProgress] = None) -> list[StartResult]:
+                worker_progress: Optional[WorkerProgress] = None,
+                companion: Optional[Companion] = None) -> list[StartResult]:
     """The multi-start runs: in this process (the first's IPOPT log on the terminal if ``echo``, its
     iterations to the ``progress`` sinks) or in worker processes (each reporting as
-    ``worker_progress`` says)."""
+    ``worker_progress`` says), with a ``companion``'s starts queued behind them there.
+
+    Long: the worker path waits on both problems' futures and, interrupted, stops them all.
+    """
     ms = problem.cfg.design.multistart
     workers = ms.workers or os.cpu_count() or 1
     log = (lambda k: None) if log_dir is None else (
         lambda k: log_dir / ("ipopt.log" if k == 0 else f"ipopt_start_{k:02d}.log"))
     results: list = [None] * len(points)
+    own_say = say if len(points) > 1 else (lambda *_: None)   # a single start's line is the run's own
     if len(points) == 1 or workers == 1:
         try:
             for k, pt in enumerate(points):
                 results[k] = problem.solve(pt, echo=echo and k == 0, log_file=log(k),
                                            progress=progress if k == 0 else ())
-                say(f"start {k + 1}/{len(points)}: {results[k].status}, objective {results[k].objective:.5g}")
+                own_say(_start_line("", k, len(points), results[k]))
         except KeyboardInterrupt as err:
             raise _interrupted_starts(err, None, {}, results, points) from None
         return results
-    executor = ProcessExecutor(min(workers, len(points)))
+    n_companion = 0 if companion is None else companion.cfg.design.multistart.starts
+    executor = ProcessExecutor(min(workers, len(points) + n_companion))
     futures: dict = {}
+    t0 = time.perf_counter()
     try:
-        futures = {executor.submit(_solve_in_worker, problem.cfg, problem.norm, pt, log(k), worker_progress, k,
+        futures = {executor.submit(_solve_in_worker, problem.cfg, problem.worker_norm, pt, log(k), worker_progress, k,
                                    len(points)): k
                    for k, pt in enumerate(points)}
-        pending = set(futures)
+        queued: dict = {}
+        if companion is not None:
+            say(f"designopt optimize: {companion.what}: its {n_companion} start(s) queued behind these in the same "
+                f"{executor.workers} worker processes")
+            other = companion.problem
+            c_points = _start_points(other)
+            companion.starts = [None] * len(c_points)
+            queued = {executor.submit(_solve_in_worker, other.cfg, other.worker_norm, pt, companion.log(k), None, k,
+                                      len(c_points)): k
+                      for k, pt in enumerate(c_points)}
+        pending = set(futures) | set(queued)
         while pending:
             for fut in executor.wait_first(pending):
                 pending.discard(fut)
-                k = futures[fut]
-                results[k] = fut.result()
-                say(f"start {k + 1}/{len(points)}: {results[k].status}, objective {results[k].objective:.5g}"
-                    + (f" ({results[k].error})" if results[k].error else ""))
+                if fut in futures:
+                    k = futures[fut]
+                    results[k] = fut.result()
+                    own_say(_start_line("", k, len(points), results[k]))
+                    if companion is not None and all(r is not None for r in results):
+                        companion.design_done_at = time.perf_counter()
+                else:
+                    k = queued[fut]
+                    companion.starts[k] = fut.result()
+                    say(_start_line(companion.label, k, len(companion.starts), companion.starts[k]))
+                    if all(r is not None for r in companion.starts):
+                        companion.wall_time_s = time.perf_counter() - t0
     except (Exception, KeyboardInterrupt) as err:
         interrupt = interrupts.as_interrupt(err)
         if interrupt is None:
             raise
+        if all(r is not None for r in results) and companion is not None:
+            companion.starts = None   # the design was found; its comparison was not
         raise _interrupted_starts(interrupt, executor, futures, results, points) from None
     finally:
         executor.close()
@@ -132,15 +209,13 @@ class Shooting:
     integrated inside every evaluation), from the configured start and a Latin hypercube of
     ``design.multistart.starts - 1`` more, solved in worker processes."""
 
-    def solve(self, problem, *, echo, log_file, say, progress, notice, worker_progress) -> tuple[list, None]:
-        """(every start's StartResult, no transcription report)."""
-        ms = problem.cfg.design.multistart
-        points = (np.vstack([problem.theta0[None, :], latin_hypercube(problem.lower, problem.upper, ms.starts - 1,
-                                                                      ms.seed)])
-                  if ms.starts > 1 else problem.theta0[None, :])
+    def solve(self, problem, *, echo, log_file, say, progress, notice, worker_progress,
+              companion: Optional[Companion] = None) -> tuple[list, None]:
+        """(every start's StartResult, no transcription report); a ``companion``'s starts queued
+        behind them in the worker pool when there is one."""
+        points = _start_points(problem)
         return _run_starts(problem, points, echo=echo, log_dir=None if log_file is None else log_file.parent,
-                           say=say if ms.starts > 1 else (lambda *_: None), progress=progress,
-                           worker_progress=worker_progress), None
+                           say=say, progress=progress, worker_progress=worker_progress, companion=companion), None
 
 
 class Collocation:
@@ -148,8 +223,10 @@ class Collocation:
     states as NLP variables on the full model's mesh, refreshed from the full model pass by pass;
     one start."""
 
-    def solve(self, problem, *, echo, log_file, say, progress, notice, worker_progress) -> tuple[list, dict]:
-        """([the StartResult], the passes, the NLP's size and the reduction's error)."""
+    def solve(self, problem, *, echo, log_file, say, progress, notice, worker_progress,
+              companion: Optional[Companion] = None) -> tuple[list, dict]:
+        """([the StartResult], the passes, the NLP's size and the reduction's error); no companion
+        (robust design is shooting only)."""
         col = solve_collocation(problem.cfg, problem.paths, theta0=problem.theta0, scale=problem.scale,
                                 lower=problem.lower, upper=problem.upper, norm=problem.norm, weights=problem.weights,
                                 echo=echo, log_file=log_file, notice=notice)
@@ -173,15 +250,34 @@ def optimize(cfg: Config, *, log_file=None, echo=True, say=print, progress=(), n
     designopt.io.progress); ``worker_progress``: the same for starts in worker processes;
     ``notice``: where the collocation's pass lines go (default: stdout if ``echo``)."""
     problem = design_problem(cfg)
-    design = cfg.design
     t0 = time.perf_counter()
-    transcription = TRANSCRIPTIONS[design.transcription]
-    starts, collocation_report = transcription.solve(problem, echo=echo, log_file=log_file, say=say, progress=progress,
-                                                     notice=notice, worker_progress=worker_progress)
+    companion = None
+    if cfg.design.scenarios:
+        companion = Companion(without_scenarios(cfg), None if log_file is None else Path(log_file).parent / "nominal",
+                              "nominal problem, ", "the nominal problem (the config's own case, for comparison)")
+    starts, collocation_report = TRANSCRIPTIONS[cfg.design.transcription].solve(
+        problem, echo=echo, log_file=log_file, say=say, progress=progress, notice=notice,
+        worker_progress=worker_progress, companion=companion)
+    # the design's own time: to its last start's end, not its companion's beside it
+    wall = (companion.design_done_at if companion is not None and companion.design_done_at is not None
+            else time.perf_counter()) - t0
+    best = _best_start(starts)
+    nominal = None if companion is None else _nominal_optimum(companion, best, say)
+    return _design_result(problem, starts, collocation_report, wall, nominal)
+
+
+def _best_start(starts: list) -> StartResult:
+    """Lowest objective among converged feasible starts, else among feasible ones, else all."""
     ranked = ([r for r in starts if r.success and r.feasible] or [r for r in starts if r.feasible]
               or [r for r in starts if np.isfinite(r.objective)] or starts)
-    best = min(ranked, key=lambda r: r.objective if np.isfinite(r.objective) else np.inf)
-    wall = time.perf_counter() - t0
+    return min(ranked, key=lambda r: r.objective if np.isfinite(r.objective) else np.inf)
+
+
+def _design_result(problem, starts: list, collocation_report: Optional[dict], wall: float,
+                   nominal: Optional[DesignResult] = None) -> DesignResult:
+    """The DesignResult of ``problem``'s ``starts`` (the best one's design, re-evaluated)."""
+    design, cfg = problem.cfg.design, problem.cfg
+    best = _best_start(starts)
     final = problem.evaluate(best.theta)
     tol = _SAME_OPTIMUM * max(abs(best.objective), 1e-12)
     n_best = sum(1 for r in starts if r.feasible and np.isfinite(r.objective) and abs(r.objective - best.objective) <= tol)
@@ -204,21 +300,18 @@ def optimize(cfg: Config, *, log_file=None, echo=True, say=print, progress=(), n
             "objective": simulated_objective(problem.reference, problem.weights, problem.norm)},
         scenario_normalization=({name: {t: p.norm[t] for t in problem.weights} for name, p in problem.scenarios.items()}
                                 if design.scenarios else None),
-        history=best.history, best_start=next(k for k, r in enumerate(starts) if r is best), cfg=cfg,
-        nominal=_nominal_optimum(cfg, best, log_file, say) if design.scenarios else None)
+        history=best.history, best_start=next(k for k, r in enumerate(starts) if r is best), cfg=cfg, nominal=nominal)
 
 
-def _nominal_optimum(cfg: Config, robust: StartResult, log_file, say) -> DesignResult:
-    """A robust design's comparison: the nominal problem (the config's own case, no scenarios)
-    solved too (its IPOPT log: nominal/ipopt.log beside the robust one's). Interrupted, the run's
-    last iterate is the robust optimum, which was found."""
-    say("designopt optimize: solving the nominal problem (the config's own case) for comparison")
-    log = None
-    if log_file is not None:
-        log = log_file.parent / "nominal" / "ipopt.log"
-        log.parent.mkdir(parents=True, exist_ok=True)
+def _nominal_optimum(companion: Companion, robust: StartResult, say) -> DesignResult:
+    """A robust design's comparison: the nominal problem (the config's own case, no scenarios),
+    of the starts that ran beside the robust ones, else solved now (its IPOPT logs in nominal/
+    beside the robust one's). Interrupted, the run's last iterate is the robust optimum, which
+    was found."""
     try:
-        return optimize(without_scenarios(cfg), log_file=log, echo=False, say=say)
+        if companion.starts is None:
+            say("designopt optimize: solving the nominal problem (the config's own case) for comparison")
+        return companion.solve(say)
     except (Exception, KeyboardInterrupt) as err:
         interrupt = interrupts.as_interrupt(err)
         if interrupt is None:

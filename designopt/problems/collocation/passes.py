@@ -13,6 +13,7 @@ from designopt.problems.collocation.reduced import ReducedRobot
 from designopt.problems.collocation.reference import design_config, reference
 from designopt.problems.collocation.transcription import (PEAK_TERMS, RMS_TERMS, Scales, Transcription, full_metrics,
                                                           point_functions, point_metrics, suspension_scale)
+from designopt.problems.optimize import FEASIBLE_RTOL
 
 #: trust radius of the first pass: a positive design variable moves at most by the factor 1 + this,
 #: another at most this times its scale
@@ -87,7 +88,7 @@ def solve_collocation(cfg: Config, paths, *, theta0, scale, lower, upper, norm: 
     tol = min(design.tol, 1e-6)
     ipopt = {"max_iter": max(design.max_iter, 100), "tol": tol, "acceptable_tol": 10 * tol, "acceptable_iter": 10,
              "print_level": 5 if echo else 0, "sb": "yes", "linear_solver": _LINEAR_SOLVER,
-             "mu_init": 1e-6, "bound_push": 1e-6, "bound_frac": 1e-6}
+             "mu_init": 1e-6, "bound_push": 1e-6, "bound_frac": 1e-6, "spral_scaling": opts.kkt_scaling}
     duration = cfg.simulation.duration_s
 
     def merit(ref):
@@ -100,7 +101,11 @@ def solve_collocation(cfg: Config, paths, *, theta0, scale, lower, upper, norm: 
                            ("static_sinkage_max_m", cons.static_sinkage_max_m)):
             if limit is not None and key in m:
                 violation.append((m[key] - limit) / limit)
-        return float(sum(w * metrics[t] / norm[t] for t, w in weights.items())), max(0.0, max(violation))
+        # a violation within the design problem's feasibility tolerance is none: the reduced model
+        # puts an active limit on its bound, and the full model then exceeds it by the reduction's
+        # error (2e-5 of a 7 mm recoil limit on the tests' problem), which rejected pass after pass
+        worst = max(violation)
+        return float(sum(w * metrics[t] / norm[t] for t, w in weights.items())), worst if worst > FEASIBLE_RTOL else 0.0
 
     J, violation = merit(ref)
     trust = _TRUST
