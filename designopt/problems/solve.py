@@ -150,9 +150,13 @@ def _run_starts(problem: DesignProblem, points: np.ndarray, *, echo, log_dir, sa
             other = companion.problem
             c_points = _start_points(other)
             companion.starts = [None] * len(c_points)
-            queued = {executor.submit(_solve_in_worker, other.cfg, other.worker_norm, pt, companion.log(k), None, k,
-                                      len(c_points)): k
-                      for k, pt in enumerate(c_points)}
+            # the last first: the configured start, a working design, converged faster than the
+            # Latin-hypercube point in both of the flagship's problems (robust 233 s against 280 s,
+            # nominal 65 s against 104 s), so the longest of the companion's starts goes to the
+            # first worker freed, and the shortest fills the gap the design's last start leaves
+            queued = {executor.submit(_solve_in_worker, other.cfg, other.worker_norm, c_points[k], companion.log(k),
+                                      None, k, len(c_points)): k
+                      for k in reversed(range(len(c_points)))}
         pending = set(futures) | set(queued)
         while pending:
             for fut in executor.wait_first(pending):
