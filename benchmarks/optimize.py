@@ -9,8 +9,9 @@ without designopt, on the same model and the same objective:
 
   designopt: ``designopt.problems.optimize.optimize`` (IPOPT, single shooting through CVODES,
       exact derivatives: event times by the implicit-function theorem, peaks by the envelope
-      theorem); the same with ``integration.compile: true`` (the DAEs compiled to C and cached;
-      the build, about 2 minutes once per robot, is timed apart); and its ``collocation``
+      theorem) interpreted (``integration.compile: false``); the same compiled, what the default
+      (auto) does for a design (the DAE compiled to C once per model structure and cached; the
+      build, about 20 s, is timed apart); and its ``collocation``
       transcription when designopt.problems.collocation exists;
   (a) scipy.optimize.minimize(method="SLSQP"), finite-difference gradients, each function value
       a scipy.integrate.solve_ivp run of the hybrid system (benchmarks/simulate.py's
@@ -469,11 +470,12 @@ def main():
 
     # ---------------------------------------------------------------- designopt
     print("\n== designopt optimize (IPOPT, shooting, exact derivatives)")
-    rows.append(run_designopt("designopt (shooting)", cfg))
+    # interpreted explicitly: integration.compile's default (auto) compiles a design model
+    rows.append(run_designopt("designopt (shooting)", replace_path(cfg, "integration.compile", False)))
     print(f"  {rows[-1]['status']}, objective {fmt(rows[-1]['objective'], '.6g')}, {rows[-1]['wall_s']:.1f} s")
     if args.compiled:
-        # integration.compile: the phases' DAEs as C (gcc -O2), cached by content: built once per
-        # robot (values other than the design variables are constants in the code), timed apart
+        # integration.compile: the DAE as C (gcc -Og), cached by its structure, not its values: built once,
+        # whatever its values (every design point reuses it), timed apart
         cfg_c = replace_path(cfg, "integration.compile", True)
         t0 = time.perf_counter()
         DesignProblem(cfg_c)
@@ -491,7 +493,7 @@ def main():
         record["collocation"] = "not available"
 
     # the design problem's numbers, untimed setup: scale, bounds, gradient cost
-    problem = DesignProblem(cfg)
+    problem = DesignProblem(replace_path(cfg, "integration.compile", args.compiled))
     med_f, med_j, t_f, t_j = gradient_cost(problem, args.repeats)
     record["gradient"] = dict(simulation_s=t_f, gradient_s=t_j, ratio=med_j / med_f)
     print(f"design gradient F.jacobian_at(theta) {med_j:.3f} s vs F(theta) {med_f:.3f} s (medians of "

@@ -105,6 +105,8 @@ def test_reported_recoil_impulse_is_the_momentum_the_robot_gains(rounds, duratio
 
 
 @pytest.mark.slow
+@pytest.mark.interpreted   # the impulses' quadrature states: a structure of its own, one 0.08 s run (4 s
+#                            interpreted against 21 s with its library's build, measured 2026-12-24)
 def test_firing_forces_are_internal_except_the_gas_force():
     """A weaker return spring changes the carrier's motion but not the momentum balance:
     internal forces cannot move the system's momentum."""

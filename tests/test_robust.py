@@ -307,29 +307,6 @@ def test_mean_mode_averages_the_scenario_objectives(problem):
     assert mean.objective(problem.baseline) == pytest.approx(f, rel=1e-9)
 
 
-@pytest.mark.slow
-def test_the_nominal_problem_runs_in_the_robust_starts_pool_as_it_would_alone(tmp_path):
-    """Two robust starts in two workers, the nominal problem's two starts queued behind them in
-    the same pool: its result is the one it gets solved alone (in this process, one start after
-    the other), start by start; each of its starts is reported, and it is not solved again."""
-    from designopt.problems.solve import optimize
-    text = TINY.replace("max_iter: 25", "max_iter: 2").replace(
-        "  scenarios:", "  multistart: {starts: 2, seed: 1, workers: 2}\n  scenarios:")
-    cfg = load_config(_config(tmp_path, text))[0]
-    lines = []
-    res = optimize(cfg, echo=False, say=lines.append)
-    alone = optimize(replace_path(without_scenarios(cfg), "design.multistart.workers", 1), echo=False,
-                     say=lambda *_: None)
-    assert len(res.nominal.starts) == 2
-    for beside, own in zip(res.nominal.starts, alone.starts):
-        assert beside["objective"] == pytest.approx(own["objective"], rel=1e-9)
-        np.testing.assert_allclose(beside["final"], own["final"], rtol=1e-9)
-    np.testing.assert_allclose(res.nominal.final, alone.final, rtol=1e-9)
-    assert sum(line.startswith("nominal problem, start") for line in lines) == 2, lines
-    assert not any("solving the nominal problem" in line for line in lines), lines
-    assert 0 < res.wall_time_s
-
-
 # --------------------------------------------------------------------------- the command
 
 
@@ -341,13 +318,23 @@ def test_optimize_command_writes_the_scenario_table(tmp_path):
     report.md the side-by-side table; optimized.yaml is again a robust config.
 
     What is checked is the command's bookkeeping, not an optimum: one IPOPT iteration (robust and
-    nominal) is enough for it."""
-    text = TINY.replace("max_iter: 25", "max_iter: 1").replace("  scenarios:", "  robust: mean\n  scenarios:")
+    nominal) is enough for it. Two starts in two workers: the nominal problem's starts queue behind
+    the robust ones in the same pool, each is reported, and its result is the one it gets solved
+    alone (in this process, one start after the other)."""
+    from designopt.problems.solve import optimize
+    text = TINY.replace("max_iter: 25", "max_iter: 1").replace(
+        "  scenarios:", "  robust: mean\n  multistart: {starts: 2, seed: 1, workers: 2}\n  scenarios:")
     out = tmp_path / "run"
     r = subprocess.run([sys.executable, "-m", "designopt.cli", "optimize", str(_config(tmp_path, text)),
                         "--out", str(out), "--json"], capture_output=True, text=True, timeout=1500)
     assert r.returncode in (0, 4) and "Traceback" not in r.stderr, r.stderr
     summary = json.loads((out / "summary.json").read_text())
+    assert r.stderr.count("nominal problem, start") == 2 and "solving the nominal problem" not in r.stderr, r.stderr
+    alone = optimize(replace_path(without_scenarios(load_config(_config(tmp_path, text))[0]),
+                                  "design.multistart.workers", 1), echo=False, say=lambda *_: None)
+    beside = summary["scenarios"]["nominal_optimization"]
+    assert beside["objective_final"] == pytest.approx(alone.objective_final, rel=1e-9)
+    assert list(beside["final"].values()) == pytest.approx(list(alone.final), rel=1e-9)
     block = summary["scenarios"]
     assert block["robust"] == "mean" and set(block["by_scenario"]) == {"soft", "stiff"}
     for name, row in block["by_scenario"].items():

@@ -214,6 +214,8 @@ def test_without_salib_the_message_names_the_extra(monkeypatch):
 
 
 @pytest.mark.slow
+@pytest.mark.interpreted   # the muzzle's position as the one parameter: a library of its own for one value and
+#                            one run (11 s interpreted against 23 s with the build, measured 2026-12-24)
 def test_the_muzzle_geometry_is_a_parameter_of_the_impact_too(tiny):
     """With the muzzle's position a model parameter (as `sensitivity` makes every geometry key),
     the design model's impact of the shot is the numeric simulation's: the muzzle kinematics take

@@ -232,8 +232,23 @@ class PhaseIntegrators:
                         out[name] = loaded
                 print(f" {'failed' if failures else 'done'} in {time.perf_counter() - started:.0f} s",
                       file=sys.stderr if not _quiet() else io.StringIO(), flush=True)
+                _log_builds(todo, time.perf_counter() - started)
         if failures:
             n = sum(v is None for v in out.values())
             print(f"designopt: warning: {n} of {len(out)} phase(s) not compiled, using the interpreted "
                   f"right-hand side ({failures[0]})", file=sys.stderr)
         return out
+
+
+def _log_builds(todo: dict, seconds: float) -> None:
+    """$DESIGNOPT_BUILD_LOG=FILE: a line per library built (its name, the build's seconds, the
+    phases it serves and, under pytest, the test that built it), to find which tests of the
+    suite pay for a model structure of their own."""
+    path = os.environ.get("DESIGNOPT_BUILD_LOG")
+    if not path:
+        return
+    test = os.environ.get("PYTEST_CURRENT_TEST", "").rsplit(" (", 1)[0]
+    with open(path, "a") as log:
+        for fname, (_, _, names, _) in todo.items():
+            log.write(f"{fname}\t{seconds:.1f}\t{','.join(names)}\t{test}\n")
+
