@@ -361,8 +361,9 @@ def yardstick(cfg, paths, weights, theta, norm=None):
     m = robot_run.simulate(with_design(cfg, paths, theta) if theta is not None else cfg).metrics
     terms = {"pitch": m["pitch_max_rad"], "x": m["x_max_m"]}
     norm = norm or terms
+    total = sum(weights.values())   # relative weights, as designopt's objective (1 at the baseline)
     return dict(terms=terms, wheel_load_min_N=m["wheel_load_min_N"],
-                objective=float(sum(w * terms[t] / norm[t] for t, w in weights.items()))), norm
+                objective=float(sum(w / total * terms[t] / norm[t] for t, w in weights.items()))), norm
 
 
 # ============================================================================== main
@@ -500,11 +501,13 @@ def main():
           f"{args.repeats}, a new theta each call; both include the simulation): ratio {med_j / med_f:.2f}")
 
     # ---------------------------------------------------------------- scipy peers
-    base_run = robot_run.simulate(cfg)
-    atol_vec = cfg.integration.atol * base_run.model.system.x_scale
+    # the peers' state vector: the coupled model without simulate's impulse quadratures
+    base_model = S.build_designopt(cfg)
+    base_traj = S.designopt_simulate(base_model, cfg.firing.rounds)
+    atol_vec = cfg.integration.atol * base_model.system.x_scale
     nm0 = numpy_model(cfg)
-    rows_np, worst_rhs = S.verify_numpy(base_run.model, nm0, base_run.traj, np.random.default_rng(20240601))
-    worst_load = check_numpy_loads(cfg, base_run.model, base_run.traj, nm0)
+    rows_np, worst_rhs = S.verify_numpy(base_model, nm0, base_traj, np.random.default_rng(20240601))
+    worst_load = check_numpy_loads(cfg, base_model, base_traj, nm0)
     record["numpy_check"] = dict(rhs_worst_rel=worst_rhs, wheel_load_worst_rel=worst_load)
     print(f"\nNumPy peer vs designopt's CasADi (baseline): rhs worst relative difference {worst_rhs:.1e} "
           f"(4 random states per phase), wheel loads {worst_load:.1e}")
