@@ -410,7 +410,9 @@ def report_aims(rows, ratio_g):
         same = (d["check"] is not None and r["check"] is not None
                 and d["check"]["objective"] <= r["check"]["objective"] * (1 + SAME))
         diff = (d["check"]["objective"] / r["check"]["objective"] - 1) if (d["check"] and r["check"]) else None
-        if not same:
+        if r["check"] is None:   # the peer reached no design point to compare with
+            verdict = "undetermined (scipy has no objective: " + str(r["status"]) + ")"
+        elif not same:
             verdict = "NOT met (designopt's objective worse)"
         elif ratio >= AIMS[key]:
             verdict = "met"
@@ -423,8 +425,9 @@ def report_aims(rows, ratio_g):
         if ratio < 1:
             verdict += f"; designopt is {1 / ratio:.2f}x SLOWER"
         stalls = f", {r['wall_s'] / d['wall_s']:.2f} with its stalled attempts" if r.get("stall_lost_s") else ""
+        compared = "-" if r["check"] is None else ("same or better" if same else "WORSE")
         print(f"designopt vs {r['label']}: wall time ratio scipy / designopt {bound}{ratio:.2f}{stalls} "
-              f"(aim >= {AIMS[key]:g}); designopt's checked objective {'same or better' if same else 'WORSE'} "
+              f"(aim >= {AIMS[key]:g}); designopt's checked objective {compared} "
               f"({fmt(diff and 100 * diff, '+.3f')} % relative to scipy's): {verdict}")
     if ratio_g is not None:
         aims["gradient"] = dict(ratio=ratio_g, verdict="met" if ratio_g <= AIMS["gradient"] else "NOT met")
