@@ -89,13 +89,18 @@ class Companion:
         if self.log_dir is None:
             return None
         self.log_dir.mkdir(parents=True, exist_ok=True)
-        return self.log_dir / ("ipopt.log" if k == 0 else f"ipopt_start_{k:02d}.log")
+        return _start_log(self.log_dir, k)
 
     def solve(self, say) -> "DesignResult":
         """The companion's DesignResult: of the starts that ran beside the design's, else solved now."""
         if self.starts is None:
             return optimize(self.cfg, log_file=self.log(0), echo=False, say=say)
         return _design_result(self.problem, self.starts, None, self.wall_time_s)
+
+
+def _start_log(log_dir: Path, k: int) -> Path:
+    """IPOPT's log of start k (0: the configured start) in ``log_dir``."""
+    return log_dir / ("ipopt.log" if k == 0 else f"ipopt_start_{k:02d}.log")
 
 
 def _start_points(problem) -> np.ndarray:
@@ -122,8 +127,7 @@ def _run_starts(problem: DesignProblem, points: np.ndarray, *, echo, log_dir, sa
     """
     ms = problem.cfg.design.multistart
     workers = ms.workers or os.cpu_count() or 1
-    log = (lambda k: None) if log_dir is None else (
-        lambda k: log_dir / ("ipopt.log" if k == 0 else f"ipopt_start_{k:02d}.log"))
+    log = (lambda k: None) if log_dir is None else (lambda k: _start_log(log_dir, k))
     results: list = [None] * len(points)
     own_say = say if len(points) > 1 else (lambda *_: None)   # a single start's line is the run's own
     if len(points) == 1 or workers == 1:
@@ -177,8 +181,6 @@ def _run_starts(problem: DesignProblem, points: np.ndarray, *, echo, log_dir, sa
         interrupt = interrupts.as_interrupt(err)
         if interrupt is None:
             raise
-        if all(r is not None for r in results) and companion is not None:
-            companion.starts = None   # the design was found; its comparison was not
         raise _interrupted_starts(interrupt, executor, futures, results, points) from None
     finally:
         executor.close()
