@@ -5,6 +5,7 @@ first run compiles (a few seconds for the weapon's five phases; the coupled mode
 """
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -244,6 +245,44 @@ def test_rates_at_many_states_come_from_the_library_and_equal_the_interpreted_on
         want = np.asarray(system.phases[seg.phase].rhs.map(cols.size)(traj.x[:, cols], []))
         size = np.abs(want).max(axis=1, keepdims=True)   # each state's largest rate in the segment
         assert np.all(np.abs(got - want) <= 1e-12 * size), seg.phase
+
+
+@pytest.mark.slow
+def test_signals_along_a_run_come_from_a_library_of_their_own_and_equal_the_interpreted_ones(
+        coupled_cache, cache_dir, monkeypatch, tmp_path, capsys):
+    """history.csv's signals (wheel loads, forces, pressures: one column per row) are evaluated by
+    a compiled library of the structure's signal function, built with the DAE's (the module's
+    fixture built it) and found again without a compiler: equal, row by row, to the SX signals
+    bound to the run's values, to 1e-12 of each signal's largest value over the run. In a single
+    run on an empty cache (compile auto) nothing is built: the signals are the interpreted ones."""
+    from designopt.model import coupled
+    from designopt.simulation.robot_run import history, output_rows, simulate
+    monkeypatch.setenv("DESIGNOPT_CACHE", str(cache_dir))
+    path = os.environ["PATH"]
+    monkeypatch.setenv("PATH", str(tmp_path))   # no gcc: the library must be the cached one
+    capsys.readouterr()
+    run = simulate(replace_path(coupled_cache, "integration.compile", True))
+    model = run.model
+    fast = model.system.compiled_outputs(model.signals_values)
+    assert fast is not None and fast.name().endswith("_compiled") and capsys.readouterr().err == ""
+    rows = output_rows(run)
+    got = coupled.signals_along(model, rows, [])
+    want = np.zeros_like(got)
+    for k, seg in enumerate(rows.segments):
+        cols = np.nonzero(rows.phase_index == k)[0]
+        want[:, cols] = np.asarray(model.signals[seg.phase].map(cols.size)(rows.x[:, cols], []))
+    size = np.abs(want).max(axis=1, keepdims=True)
+    assert np.count_nonzero(size) >= 20 and np.all(np.abs(got - want) <= 1e-12 * size)
+    header, table = history(run, rows)
+    column = [h.rsplit(" [", 1)[0] for h in header].index("F_sum")
+    np.testing.assert_array_equal(table[:, column], got[model.signal_names.index("F_sum")])
+    monkeypatch.setenv("PATH", path)   # a compiler at hand, and still no build
+    monkeypatch.delenv("DESIGNOPT_COMPILE", raising=False)
+    monkeypatch.setenv("DESIGNOPT_CACHE", str(tmp_path / "empty"))
+    single = simulate(replace_path(coupled_cache, "integration.compile", "auto"))
+    assert single.model.system.compile and not single.model.system._build   # "cached": load, never build
+    assert single.model.system.compiled_outputs(single.model.signals_values) is None
+    assert not (tmp_path / "empty").exists()
 
 
 @pytest.mark.slow

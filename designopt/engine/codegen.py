@@ -4,7 +4,9 @@ built once per model structure (a content hash names the library in $DESIGNOPT_C
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import os
+import platform
 import subprocess
 import sys
 import tempfile
@@ -29,6 +31,8 @@ _CC = "gcc"
 _CFLAGS = ("-Og", "-fPIC", "-shared")
 #: what ``_dae_source`` generates (part of the cache key: change it when the generated code changes)
 _RECIPE = "dae + blockwise jac + fwd1, v2 (constant trailing parameters)"
+#: what ``_plain_source`` generates (an output function: no derivatives)
+_PLAIN_RECIPE = "plain function, v1"
 #: seconds one library of the coupled model takes to build on an idle 2-core machine (the estimate the
 #: first build announces): at -Og the paper burst's took 22 s and a design model's 13 s, idle
 _BUILD_ESTIMATE_S = 20
@@ -66,6 +70,22 @@ def _note_once(line: str) -> None:
 def _cflags() -> tuple:
     opt = os.environ.get("DESIGNOPT_OPT")
     return _CFLAGS if not opt else (opt,) + _CFLAGS[1:]
+
+
+def _compiler() -> str:
+    return os.environ.get("DESIGNOPT_CC", _CC)
+
+
+def _cache_dir() -> Path:
+    return Path(os.environ.get("DESIGNOPT_CACHE") or Path.home() / ".cache" / "designopt")
+
+
+def _library_name(prefix: str, recipe: str, serialized: str, n_diff=None) -> str:
+    """A library's name (a C identifier): ``prefix`` and a hash of what its source is generated
+    from (the serialized Function, the recipe, casadi version, machine, compiler and flags)."""
+    key = hashlib.sha256("\0".join([recipe, ca.__version__, platform.machine(), _compiler(), *_cflags(),
+                                     str(n_diff), serialized]).encode())
+    return f"{prefix}_{key.hexdigest()[:20]}"
 
 
 def _blockwise_jacobian(g: ca.Function, ins, outs, n_diff: Optional[int] = None) -> ca.Function:
@@ -146,6 +166,14 @@ def _dae_source(fd: ca.Function, n_diff: Optional[int] = None) -> str:
     return cg.dump()
 
 
+def _plain_source(fd: ca.Function) -> str:
+    """C source of ``fd`` alone (``_PLAIN_RECIPE``): a function evaluated along trajectories, never
+    differentiated (an output's derivatives come from its SX expression where they are needed)."""
+    cg = ca.CodeGenerator(f"{fd.name()}.c")
+    cg.add(fd)
+    return cg.dump()
+
+
 def _build_library(exe: str, source: str, lib: Path) -> Optional[str]:
     """Compile ``source`` to the shared library ``lib`` atomically; None, or why it failed."""
     try:
@@ -169,8 +197,9 @@ def _build_library(exe: str, source: str, lib: Path) -> Optional[str]:
 
 
 def build_libraries(exe: str, todo: dict, workers: int) -> dict:
-    """Generate and compile the libraries ``todo`` (fname -> (DAE Function, library path, n_diff))
-    that no other process has built; fname -> None, or why it failed.
+    """Generate and compile the libraries ``todo`` (fname -> (DAE Function, library path, n_diff), or
+    (Function, library path, "plain") for a function alone, ``_plain_source``) that no other process
+    has built; fname -> None, or why it failed.
 
     Each library is built under an exclusive lock on a file beside it, so that concurrent
     processes (Pareto workers, test workers, two commands) build it once; the locks are taken in
@@ -193,7 +222,7 @@ def build_libraries(exe: str, todo: dict, workers: int) -> dict:
                 if lib.exists() and _load_dae(fd.name(), lib) is not None:   # built while we waited
                     errors[fname] = None
                     continue
-                sources[fname] = _dae_source(fd, n_diff)
+                sources[fname] = _plain_source(fd) if n_diff == "plain" else _dae_source(fd, n_diff)
             except (OSError, RuntimeError) as err:
                 errors[fname] = _last_line(err)
         with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:

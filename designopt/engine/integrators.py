@@ -2,11 +2,9 @@
 (designopt.engine.codegen) or interpreted, built on first use."""
 from __future__ import annotations
 
-import hashlib
 import io
 import math
 import os
-import platform
 import shutil
 import sys
 import time
@@ -16,8 +14,9 @@ from typing import Optional
 import casadi as ca
 import numpy as np
 
-from designopt.engine.codegen import (_BUILD_ESTIMATE_S, _CC, _RECIPE, _cflags, _dae_function, _last_line, _load_dae,
-                                      _note_once, _quiet, _with_constants, build_libraries)
+from designopt.engine.codegen import (_BUILD_ESTIMATE_S, _PLAIN_RECIPE, _RECIPE, _cache_dir, _cflags, _compiler,
+                                      _dae_function, _last_line, _library_name, _load_dae, _note_once, _quiet,
+                                      _with_constants, build_libraries)
 from designopt.engine.records import _CHUNKS, Phase
 
 
@@ -110,6 +109,49 @@ class PhaseIntegrators:
             self._rhs_fns[name] = fn
         return self._rhs_fns[name]
 
+    def compiled_outputs(self, fn: ca.Function) -> Optional[ca.Function]:
+        """``fn`` (x, p, c) compiled to C: a function of the state whose numbers all come in c (the
+        model's ``values`` then a phase's ``values_tail``, e.g. coupled's signals), evaluated along
+        trajectories (history.csv's rows, the metrics' samples). A library of its own, without
+        derivatives (``_plain_source``), cached by a content hash as the DAEs' are, built where this
+        system builds its DAEs' and only then (``integration.compile`` auto loads a cached one in a
+        single run). None, and the caller evaluates ``fn``'s SX: not compiled on value-independent
+        libraries, not cached in a single run, or no build possible (a line says why)."""
+        if not self.compile or self.values is None:
+            return None
+        key = fn.name()
+        if key not in self._outputs:
+            self._outputs[key] = self._compiled_output(fn)
+        return self._outputs[key]
+
+    def _compiled_output(self, fn: ca.Function) -> Optional[ca.Function]:
+        fname = _library_name("out", _PLAIN_RECIPE, fn.serialize())
+        cache = _cache_dir()
+        lib = cache / f"{fname}.so"
+        fd = ca.Function(fname, fn.sx_in(), fn.call(fn.sx_in()))
+        if not lib.exists() or (loaded := _load_dae(fname, lib)) is None:
+            exe = shutil.which(_compiler())
+            if not self._build or exe is None:
+                return None
+            started = time.perf_counter()
+            print(f"designopt: compiling the output signals of this model to C ({Path(exe).name} {_cflags()[0]}, "
+                  f"a few seconds; once for its structure: cached in {cache}) ...", end="",
+                  file=sys.stderr if not _quiet() else io.StringIO(), flush=True)
+            try:
+                cache.mkdir(parents=True, exist_ok=True)
+                error = build_libraries(exe, {fname: (fd, lib, "plain")}, 1)[fname]
+            except OSError as err:
+                error = _last_line(err)
+            loaded = _load_dae(fname, lib) if error is None else None
+            print(f" {'failed' if loaded is None else 'done'} in {time.perf_counter() - started:.0f} s",
+                  file=sys.stderr if not _quiet() else io.StringIO(), flush=True)
+            _log_builds({fname: (fd, lib, ["output signals"], None)}, time.perf_counter() - started)
+            if loaded is None:
+                print(f"designopt: warning: the output signals stay interpreted ({error or f'cannot load {lib}'})",
+                      file=sys.stderr)
+                return None
+        return loaded
+
     def _flow(self, name: str) -> tuple:
         """(x, p, the right-hand side of phase ``name``) as SX: expanded once per phase for the
         rates of its guards and peaks (each call copies the whole right-hand side)."""
@@ -170,8 +212,8 @@ class PhaseIntegrators:
         Long: the build of missing libraries (hash, lock, parallel gcc, atomic move) and the
         message when none can be built share the list of phases and their hashes.
         """
-        cc = os.environ.get("DESIGNOPT_CC", _CC)
-        cache = Path(os.environ.get("DESIGNOPT_CACHE") or Path.home() / ".cache" / "designopt")
+        cc = _compiler()
+        cache = _cache_dir()
         out: dict[str, Optional[ca.Function]] = {}
         todo: dict[str, tuple] = {}   # fname -> (DAE Function, library, phases)
         # with values, the derivatives by p and the duration only: c and the scale are constants
@@ -183,9 +225,7 @@ class PhaseIntegrators:
             shared = named.get(which)
             if shared is None:
                 dae = self._scaled_dae(ph, values=self.values is not None)[1]
-                key = hashlib.sha256("\0".join([_RECIPE, ca.__version__, platform.machine(), cc, *_cflags(),
-                                                 str(n_diff), _dae_function("dae", dae).serialize()]).encode())
-                fname = f"dae_{key.hexdigest()[:20]}"   # a C identifier
+                fname = _library_name("dae", _RECIPE, _dae_function("dae", dae).serialize(), n_diff)
                 lib = cache / f"{fname}.so"
                 shared = named[which] = (fname, dae, _load_dae(fname, lib) if lib.exists() else None)
             fname, dae, out[ph.name] = shared

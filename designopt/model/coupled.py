@@ -65,6 +65,9 @@ class CoupledModel:
     round_phases: tuple
     duration_s: float
     p: ca.SX = None                  # the parameter symbols the expressions hold (design variables)
+    #: Structure.signals, (x, p, c_kind) -> the signal column: what ``signals_along`` evaluates
+    #: compiled (HybridSystem.compiled_outputs) where the system runs on compiled libraries
+    signals_values: Optional[ca.Function] = None
 
     def schedule(self, rounds: int) -> list[str]:
         return list(self.round_phases) * rounds + ["settle"]
@@ -343,7 +346,7 @@ def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duratio
                           state_names=structure.states, compile=compile,
                           values=cc if (values is not None or derived is not None) and library_values else None)
     return CoupledModel(rm, weapon, system, structure.states, x0, q_rest, rest, signal_fns, structure.signal_names,
-                        structure.round_phases, duration_s, p)
+                        structure.round_phases, duration_s, p, structure.signals)
 
 
 def driven_parts_energy(robot: robot_model.RobotModel, mech) -> ca.SX:
@@ -366,9 +369,21 @@ def driven_parts_energy(robot: robot_model.RobotModel, mech) -> ca.SX:
 
 
 def signals_along(model: CoupledModel, traj, p) -> np.ndarray:
+    """The signals (``signal_names``) at every sample of ``traj`` (a Trajectory or OutputRows), each
+    with its segment's phase: by the compiled library where the model runs on value-independent
+    ones (``HybridSystem.compiled_outputs``; the paper burst's 9.5k history rows took 0.76 s
+    interpreted, 0.17 s compiled, equal to 5e-16 of each signal's largest value), else the SX
+    functions bound to the model's values (``signals``)."""
+    system = model.system
+    compiled = system.compiled_outputs(model.signals_values) if model.signals_values is not None else None
     out = np.zeros((len(model.signal_names), traj.t.size))
     for k, seg in enumerate(traj.segments):
         cols = np.nonzero(traj.phase_index == k)[0]
-        if cols.size:
+        if not cols.size:
+            continue
+        if compiled is not None:
+            c_kind = np.concatenate([system.values, system.phases[seg.phase].values_tail])
+            out[:, cols] = np.asarray(compiled.map(cols.size)(traj.x[:, cols], p, c_kind))
+        else:
             out[:, cols] = np.asarray(model.signals[seg.phase].map(cols.size)(traj.x[:, cols], p))
     return out
