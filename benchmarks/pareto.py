@@ -208,6 +208,7 @@ def main():
     ap.add_argument("--gens", type=int, default=8, help="NSGA-II's generations at most")
     ap.add_argument("--budget-ratio", type=float, default=10.0,
                     help="NSGA-II's wall time at most, in designopt's 2-worker wall times (the aim's ratio)")
+    ap.add_argument("--max-nsga-s", type=float, default=None, help="NSGA-II's wall time at most, s (a cap on the ratio)")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--skip-serial", action="store_true", help="no 1-worker run (no speed-up measured)")
     ap.add_argument("--skip-nsga", action="store_true")
@@ -238,7 +239,7 @@ def main():
         except ImportError:
             print("NSGA-II: pymoo is not installed (pip install -e '.[bench]'); skipped")
         else:
-            budget = args.budget_ratio * wall2
+            budget = min(args.budget_ratio * wall2, args.max_nsga_s or np.inf)
             F, wall_n, n_eval, history, answer = nsga2(config, s2, args.pop, args.gens, args.seed, budget)
             hv = hypervolume_2d(F, np.asarray(s2["reference_point"])) if len(F) else 0.0
             hv_answer = answer[-1][1] if answer else 0.0
