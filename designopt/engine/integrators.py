@@ -116,8 +116,9 @@ class PhaseIntegrators:
         derivatives (``_plain_source``), cached by a content hash as the DAEs' are, built where this
         system builds its DAEs' and only then (``integration.compile`` auto loads a cached one in a
         single run). None, and the caller evaluates ``fn``'s SX: not compiled on value-independent
-        libraries, not cached in a single run, or no build possible (a line says why)."""
-        if not self.compile or self.values is None:
+        libraries, no DAE library (whose warning said why: the outputs do not try gcc again), not
+        cached in a single run, or its build failed (a line says why)."""
+        if not self.compile or self.values is None or not any((self._compiled or {}).values()):
             return None
         key = fn.name()
         if key not in self._outputs:
