@@ -107,7 +107,9 @@ def evaluate(config: str, paths, theta, objectives, norm):
         vals.append((max(v) if isinstance(v, list) else v) / norm[o])
     viol = simulated_violations(m, cfg)
     g = [v / (100.0 if k.startswith("wheel_load") else 1e-3) for k, v in sorted(viol.items())]
-    return vals, (g + [-1.0] * N_CONSTRAINTS)[:N_CONSTRAINTS]
+    if len(g) > N_CONSTRAINTS:
+        raise ValueError(f"{len(g)} constraints for {N_CONSTRAINTS} slots: raise N_CONSTRAINTS")
+    return vals, g + [-1.0] * (N_CONSTRAINTS - len(g))
 
 
 #: constraint slots NSGA-II sees (the violations of ``evaluate``, padded with met ones)
