@@ -6,6 +6,7 @@ first run compiles (a few seconds for the weapon's five phases; the coupled mode
 from __future__ import annotations
 
 import os
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -254,7 +255,8 @@ def test_signals_along_a_run_come_from_a_library_of_their_own_and_equal_the_inte
     a compiled library of the structure's signal function, built with the DAE's (the module's
     fixture built it) and found again without a compiler: equal, row by row, to the SX signals
     bound to the run's values, to 1e-12 of each signal's largest value over the run. In a single
-    run on an empty cache (compile auto) nothing is built: the signals are the interpreted ones."""
+    run on an empty cache (compile auto) nothing is built: the signals are the interpreted ones; in
+    one that finds the DAE libraries cached but not the signals', the signals' is built."""
     from designopt.model import coupled
     from designopt.simulation.robot_run import history, output_rows, simulate
     monkeypatch.setenv("DESIGNOPT_CACHE", str(cache_dir))
@@ -283,6 +285,15 @@ def test_signals_along_a_run_come_from_a_library_of_their_own_and_equal_the_inte
     assert single.model.system.compile and not single.model.system._build   # "cached": load, never build
     assert single.model.system.compiled_outputs(single.model.signals_values) is None
     assert not (tmp_path / "empty").exists()
+    daes_only = tmp_path / "daes_only"
+    daes_only.mkdir()
+    for lib in cache_dir.glob("dae_*.so"):
+        shutil.copy(lib, daes_only / lib.name)
+    monkeypatch.setenv("DESIGNOPT_CACHE", str(daes_only))
+    capsys.readouterr()
+    single = simulate(replace_path(coupled_cache, "integration.compile", "auto"))
+    assert single.model.system.compiled_outputs(single.model.signals_values) is not None
+    assert [f.name for f in daes_only.glob("out_*.so")] and "output signals" in capsys.readouterr().err
 
 
 @pytest.mark.slow

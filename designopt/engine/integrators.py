@@ -113,11 +113,12 @@ class PhaseIntegrators:
         """``fn`` (x, p, c) compiled to C: a function of the state whose numbers all come in c (the
         model's ``values`` then a phase's ``values_tail``, e.g. coupled's signals), evaluated along
         trajectories (history.csv's rows, the metrics' samples). A library of its own, without
-        derivatives (``_plain_source``), cached by a content hash as the DAEs' are, built where this
-        system builds its DAEs' and only then (``integration.compile`` auto loads a cached one in a
-        single run). None, and the caller evaluates ``fn``'s SX: not compiled on value-independent
-        libraries, no DAE library (whose warning said why: the outputs do not try gcc again), not
-        cached in a single run, or its build failed (a line says why)."""
+        derivatives (``_plain_source``), cached by a content hash as the DAEs' are, built wherever
+        this system runs on compiled DAEs: also in a single run on ``integration.compile`` auto that
+        found them cached (1.5-3 s of gcc once, where the DAEs' build is minutes and a single run
+        does not start one). None, and the caller evaluates ``fn``'s SX: not compiled on
+        value-independent libraries, no DAE library (whose warning said why: the outputs do not try
+        gcc again), no compiler, or its build failed (a line says why)."""
         if not self.compile or self.values is None or not any((self._compiled or {}).values()):
             return None
         key = fn.name()
@@ -132,7 +133,7 @@ class PhaseIntegrators:
         fd = ca.Function(fname, fn.sx_in(), fn.call(fn.sx_in()))
         if not lib.exists() or (loaded := _load_dae(fname, lib)) is None:
             exe = shutil.which(_compiler())
-            if not self._build or exe is None:
+            if exe is None:
                 return None
             started = time.perf_counter()
             print(f"designopt: compiling the output signals of this model to C ({Path(exe).name} {_cflags()[0]}, "
