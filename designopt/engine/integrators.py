@@ -130,11 +130,11 @@ class PhaseIntegrators:
         fname = _library_name("out", _PLAIN_RECIPE, fn.serialize())
         cache = _cache_dir()
         lib = cache / f"{fname}.so"
-        fd = ca.Function(fname, fn.sx_in(), fn.call(fn.sx_in()))
         if not lib.exists() or (loaded := _load_dae(fname, lib)) is None:
             exe = shutil.which(_compiler())
             if exe is None:
                 return None
+            fd = ca.Function(fname, fn.sx_in(), fn.call(fn.sx_in()))   # named as the library's symbol
             started = time.perf_counter()
             print(f"designopt: compiling the output signals of this model to C ({Path(exe).name} {_cflags()[0]}, "
                   f"a few seconds; once for its structure: cached in {cache}) ...", end="",
@@ -293,4 +293,3 @@ def _log_builds(todo: dict, seconds: float) -> None:
     with open(path, "a") as log:
         for fname, (_, _, names, _) in todo.items():
             log.write(f"{fname}\t{seconds:.1f}\t{','.join(names)}\t{test}\n")
-
