@@ -1,6 +1,6 @@
 """Cost of one exact design gradient on the flagship design problem, in simulations.
 
-Run: python benchmarks/design_gradient.py [--rounds 1] [--duration 0.1] [--repeats 3]
+Run: python benchmarks/design_gradient.py [--rounds 1] [--duration 0.1] [--repeats 3] [--set PATH=VALUE ...]
 
 The flagship's design model (configs/burst3_optimize.yaml: 4 design variables, the peak grid at
 0.5 ms) at a reduced scale by default (1 round, 0.1 s: "1/3 scale"); --rounds 3 --duration 0.3
@@ -42,9 +42,11 @@ def main():
     ap.add_argument("--compare", action="store_true",
                     help="also measure, in the same run, the graph with one piece per grid time (the path before "
                          "runs of equal grid intervals were integrated by one call each)")
+    ap.add_argument("--set", action="append", default=[], metavar="PATH=VALUE",
+                    help="a config override, as designopt's --set (repeatable), e.g. integration.rtol=1e-6")
     args = ap.parse_args()
     print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f} at start")
-    overrides = [f"firing.rounds={args.rounds}", f"simulation.duration_s={args.duration}"]
+    overrides = [f"firing.rounds={args.rounds}", f"simulation.duration_s={args.duration}"] + args.set
     cfg, _ = load_config(args.config, overrides + ([] if args.compiled else ["integration.compile=false"]))
     paths = [v.path for v in cfg.design.variables]
     rows = {}

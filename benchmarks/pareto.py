@@ -31,8 +31,8 @@ error). No assertion is made on any time; results go to results/benchmarks/paret
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import csv
+import importlib.util
 import json
 import subprocess
 import sys

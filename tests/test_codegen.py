@@ -23,9 +23,15 @@ NAMES = ["p_max_Pa", "v_muzzle_m_s", "t_cycle_s", "bolt_v_max_m_s", "bolt_stroke
 
 
 @pytest.fixture(scope="module")
-def cache_dir(request, tmp_path_factory):
-    cache = getattr(request.config, "cache", None)
-    return Path(cache.mkdir("designopt-codegen")) if cache is not None else tmp_path_factory.mktemp("codegen")
+def cache_dir():
+    """The cache every test worker shares ($DESIGNOPT_CACHE or ~/.cache/designopt): the libraries
+    built here serve the other modules' tests of the same structures (a cache of this module's own
+    built the coupled and design models' twice in the suite, 41 s of gcc); the tests that need an
+    empty or partial cache make one under tmp_path."""
+    from designopt.engine import codegen
+    cache = codegen._cache_dir()
+    cache.mkdir(parents=True, exist_ok=True)
+    return cache
 
 
 @pytest.fixture(scope="module")
@@ -287,8 +293,8 @@ def test_signals_along_a_run_come_from_a_library_of_their_own_and_equal_the_inte
     assert not (tmp_path / "empty").exists()
     daes_only = tmp_path / "daes_only"
     daes_only.mkdir()
-    for lib in cache_dir.glob("dae_*.so"):
-        shutil.copy(lib, daes_only / lib.name)
+    for lib in {f.name().removesuffix("_compiled") for f in run.model.system._compiled.values()}:
+        shutil.copy(cache_dir / f"{lib}.so", daes_only / f"{lib}.so")   # this model's DAE libraries only
     monkeypatch.setenv("DESIGNOPT_CACHE", str(daes_only))
     capsys.readouterr()
     single = simulate(replace_path(coupled_cache, "integration.compile", "auto"))
