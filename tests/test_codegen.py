@@ -260,9 +260,9 @@ def test_signals_along_a_run_come_from_a_library_of_their_own_and_equal_the_inte
     """history.csv's signals (wheel loads, forces, pressures: one column per row) are evaluated by
     a compiled library of the structure's signal function, built with the DAE's (the module's
     fixture built it) and found again without a compiler: equal, row by row, to the SX signals
-    bound to the run's values, to 1e-12 of each signal's largest value over the run. In a single
-    run on an empty cache (compile auto) nothing is built: the signals are the interpreted ones; in
-    one that finds the DAE libraries cached but not the signals', the signals' is built."""
+    bound to the run's values, to 1e-12 of each signal's largest value over the run. A single run
+    (compile auto) that finds the DAE libraries cached but not the signals' (a cache an optimize
+    filled) builds the signals'."""
     from designopt.model import coupled
     from designopt.simulation.robot_run import history, output_rows, simulate
     monkeypatch.setenv("DESIGNOPT_CACHE", str(cache_dir))
@@ -284,13 +284,8 @@ def test_signals_along_a_run_come_from_a_library_of_their_own_and_equal_the_inte
     header, table = history(run, rows)
     column = [h.rsplit(" [", 1)[0] for h in header].index("F_sum")
     np.testing.assert_array_equal(table[:, column], got[model.signal_names.index("F_sum")])
-    monkeypatch.setenv("PATH", path)   # a compiler at hand, and still no build
+    monkeypatch.setenv("PATH", path)   # a compiler at hand
     monkeypatch.delenv("DESIGNOPT_COMPILE", raising=False)
-    monkeypatch.setenv("DESIGNOPT_CACHE", str(tmp_path / "empty"))
-    single = simulate(replace_path(coupled_cache, "integration.compile", "auto"))
-    assert single.model.system.compile and not single.model.system._build   # "cached": load, never build
-    assert single.model.system.compiled_outputs(single.model.signals_values) is None
-    assert not (tmp_path / "empty").exists()
     daes_only = tmp_path / "daes_only"
     daes_only.mkdir()
     for lib in {f.name().removesuffix("_compiled") for f in run.model.system._compiled.values()}:
@@ -303,27 +298,34 @@ def test_signals_along_a_run_come_from_a_library_of_their_own_and_equal_the_inte
 
 
 @pytest.mark.slow
-def test_a_single_run_on_auto_takes_a_cached_library_and_never_builds_one(coupled_cache, cache_dir, monkeypatch,
-                                                                          tmp_path, capsys):
-    """integration.compile auto in a single simulate: the libraries in the cache when there are, no
-    build (no compiler on the PATH is needed); an empty cache: interpreted, with one line saying how
-    to build them, and nothing written to the cache."""
-    from designopt.engine import codegen
+def test_a_single_run_on_auto_takes_a_cached_library_and_builds_a_missing_one(coupled_cache, cache_dir, monkeypatch,
+                                                                              tmp_path, capsys):
+    """integration.compile auto in a single simulate: the libraries in the cache when there are (no
+    compiler on the PATH is needed, nothing printed); an empty cache: the build is started, as by
+    compile true (a library serves every later run of the structure). Here gcc fails at once: one
+    line says what was compiled and that it failed, one warning that the run is interpreted, the
+    metrics are the compiled run's to integration tolerance, and nothing is left in the cache."""
     from designopt.simulation import robot_run
     monkeypatch.delenv("DESIGNOPT_COMPILE", raising=False)
     monkeypatch.setenv("PATH", str(tmp_path))
-    monkeypatch.setattr(codegen, "_NOTED", set())
     auto = replace_path(coupled_cache, "integration.compile", "auto")
     monkeypatch.setenv("DESIGNOPT_CACHE", str(cache_dir))
+    capsys.readouterr()
     cached = robot_run.simulate(auto)
     assert cached.model.system.values is not None and all(f is not None for f in cached.model.system._compiled.values())
     assert capsys.readouterr().err == ""
+    fake = tmp_path / "bin" / "gcc"
+    fake.parent.mkdir()
+    fake.write_text("#!/bin/sh\necho 'fake-gcc: internal compiler error' >&2\nexit 1\n")
+    fake.chmod(0o755)
+    monkeypatch.setenv("PATH", f"{fake.parent}:/usr/bin:/bin")
     monkeypatch.setenv("DESIGNOPT_CACHE", str(tmp_path / "empty"))
     fresh = robot_run.simulate(auto)
     assert all(f is None for f in fresh.model.system._compiled.values())
     err = capsys.readouterr().err.splitlines()
-    assert len(err) == 1 and "interpreted" in err[0] and "not built yet" in err[0], err
-    assert not (tmp_path / "empty").exists()
+    assert len(err) == 2 and "compiling" in err[0] and "failed" in err[0], err
+    assert "warning" in err[1] and "interpreted" in err[1], err
+    assert not [f.name for f in (tmp_path / "empty").iterdir() if f.suffix != ".lock"]
     assert fresh.metrics["pitch_max_rad"] == pytest.approx(cached.metrics["pitch_max_rad"], rel=1e-6)
 
 
@@ -351,12 +353,13 @@ def test_a_compiled_design_model_has_the_interpreted_value_and_jacobian(cache_di
 
 
 def test_compile_auto_is_decided_by_the_command_or_the_environment(monkeypatch):
-    """integration.compile auto: compiled where one model is integrated many times (a design
-    model), on the cached libraries only for a single run; $DESIGNOPT_COMPILE (set to 1 by optimize, pareto,
-    sensitivity and calibrate, to 0 by this suite) decides it everywhere; true and false stand."""
+    """integration.compile auto: compiled where the caller's library pays for its build (``many``:
+    a design model, the robot's every run), not otherwise (the weapon alone); $DESIGNOPT_COMPILE
+    (set to 1 by optimize, pareto, sensitivity and calibrate, to 0 by this suite) decides it
+    everywhere; true and false stand."""
     from designopt.engine.hybrid import compiles
     monkeypatch.delenv("DESIGNOPT_COMPILE", raising=False)
-    assert compiles("auto", many=True) is True and compiles("auto", many=False) == "cached"
+    assert compiles("auto", many=True) is True and compiles("auto", many=False) is False
     for env, want in (("1", True), ("0", False)):
         monkeypatch.setenv("DESIGNOPT_COMPILE", env)
         assert compiles("auto", many=True) is want and compiles("auto", many=False) is want

@@ -50,8 +50,8 @@ def test_a_failing_sink_is_dropped_with_one_warning_and_the_others_go_on(capsys)
 
 
 def test_quiet_silences_notices_in_the_command_and_leaves_the_environment_as_it_was(capsys, monkeypatch):
-    """-q: the once-per-process notices (a library compiled or not) are off, for the command and
-    its workers (DESIGNOPT_QUIET), and a command run in process does not leave it set."""
+    """-q: the notices (a library being compiled) are off, for the command and its workers
+    (DESIGNOPT_QUIET, which every notice asks), and a command run in process does not leave it set."""
     import os
     from pathlib import Path
 
@@ -59,11 +59,9 @@ def test_quiet_silences_notices_in_the_command_and_leaves_the_environment_as_it_
     from designopt.engine import codegen
     monkeypatch.delenv("DESIGNOPT_QUIET", raising=False)
     monkeypatch.setenv("DESIGNOPT_QUIET", "1")
-    codegen._note_once("designopt: a notice that -q silences")
-    assert "silences" not in capsys.readouterr().err
+    assert codegen._quiet()
     monkeypatch.delenv("DESIGNOPT_QUIET")
-    codegen._note_once("designopt: a notice without -q")
-    assert "without -q" in capsys.readouterr().err
+    assert not codegen._quiet()
     config = Path(__file__).resolve().parents[1] / "configs" / "paper_single_15deg.yaml"
     assert main(["check", str(config), "-q"]) == 0
     assert "DESIGNOPT_QUIET" not in os.environ

@@ -8,7 +8,6 @@ import hashlib
 import os
 import platform
 import subprocess
-import sys
 import tempfile
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -38,33 +37,23 @@ _PLAIN_RECIPE = "plain function, v1"
 _BUILD_ESTIMATE_S = 20
 
 
-def compiles(mode, many: bool):
-    """How integration.compile ``mode`` (True, False or "auto") compiles: True (build what is not
-    cached), False (interpreted) or "cached" (the cached libraries, else interpreted). auto:
-    $DESIGNOPT_COMPILE ("1" True, "0" False) if set (the CLI sets 1 for the commands that
-    integrate one model many times), else True where the caller integrates this model many times
-    (``many``: a design model), "cached" for a single run (a library costs minutes to build once)."""
+def compiles(mode, many: bool) -> bool:
+    """Whether integration.compile ``mode`` (True, False or "auto") compiles (building what is not
+    cached). auto: $DESIGNOPT_COMPILE ("1" True, "0" False) if set (the CLI sets 1 for the commands
+    that integrate one model many times), else ``many``: whether the caller's library pays for its
+    build (the robot's, 20-25 s of gcc once per structure, serves every later run of it, whatever
+    its values; the weapon alone runs in about a second interpreted)."""
     if mode == "auto":
         env = os.environ.get("DESIGNOPT_COMPILE", "").strip()
         if env in ("0", "1"):
             return env == "1"
-        return True if many else "cached"
+        return bool(many)
     return bool(mode)
-
-
-_NOTED: set = set()
 
 
 def _quiet() -> bool:
     """``designopt -q``: notices off (warnings stay); inherited by worker processes."""
     return os.environ.get("DESIGNOPT_QUIET") == "1"
-
-
-def _note_once(line: str) -> None:
-    """``line`` on stderr, once per process (not with -q)."""
-    if line not in _NOTED and not _quiet():
-        _NOTED.add(line)
-        print(line, file=sys.stderr)
 
 
 def _cflags() -> tuple:

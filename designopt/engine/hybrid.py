@@ -53,7 +53,7 @@ class HybridSystem(PhaseIntegrators, Sampling, DesignGraph):
     compile: generate each phase's integrator DAE (with its derivatives) as C, build it with gcc
     -Og (cached by a content hash in $DESIGNOPT_CACHE or ~/.cache/designopt) and load it with
     ``casadi.external`` for cvodes, idas or collocation; falls back to the interpreted DAE, with a
-    warning, when the compiler is missing or fails; "cached": the cached libraries only (``compiles``).
+    warning, when the compiler is missing or fails.
     values: the numeric values c of the phases' ``rhs_values``: the libraries are then generated
     from those (no number of the model in them, so one serves every value) and each integrator
     call appends c (and the state scale) to its parameters.
@@ -73,8 +73,6 @@ class HybridSystem(PhaseIntegrators, Sampling, DesignGraph):
         self.rtol, self.atol = rtol, atol
         self.state_names = tuple(state_names)
         self.compile = bool(compile)
-        #: "cached": use the cached libraries only, build none (``compiles``)
-        self._build = compile != "cached"
         #: the numeric values c of every phase's ``rhs_values`` (None: the libraries are generated
         #: from ``rhs``, values built in)
         self.values = None if values is None else np.asarray(values, dtype=float).ravel()

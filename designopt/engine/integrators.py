@@ -15,7 +15,7 @@ import casadi as ca
 import numpy as np
 
 from designopt.engine.codegen import (_BUILD_ESTIMATE_S, _PLAIN_RECIPE, _RECIPE, _cache_dir, _cflags, _compiler,
-                                      _dae_function, _last_line, _library_name, _load_dae, _note_once, _quiet,
+                                      _dae_function, _last_line, _library_name, _load_dae, _quiet,
                                       _with_constants, build_libraries)
 from designopt.engine.records import _CHUNKS, Phase
 
@@ -114,9 +114,8 @@ class PhaseIntegrators:
         model's ``values`` then a phase's ``values_tail``, e.g. coupled's signals), evaluated along
         trajectories (history.csv's rows, the metrics' samples). A library of its own, without
         derivatives (``_plain_source``), cached by a content hash as the DAEs' are, built wherever
-        this system runs on compiled DAEs: also in a single run on ``integration.compile`` auto that
-        found them cached (1.5-3 s of gcc once, where the DAEs' build is minutes and a single run
-        does not start one). None, and the caller evaluates ``fn``'s SX: not compiled on
+        this system runs on compiled DAEs (1.5-3 s of gcc once, also where the DAEs' libraries were
+        cached by a command that evaluates no signals). None, and the caller evaluates ``fn``'s SX: not compiled on
         value-independent libraries, no DAE library (whose warning said why: the outputs do not try
         gcc again), no compiler, or its build failed (a line says why)."""
         if not self.compile or self.values is None or not any((self._compiled or {}).values()):
@@ -235,11 +234,6 @@ class PhaseIntegrators:
                 entry = todo.setdefault(fname, (_dae_function(fname, dae), cache / f"{fname}.so", [], n_diff))
                 entry[2].append(ph.name)
         if not todo:
-            return out
-        if not self._build:   # a single run: interpreted rather than minutes of gcc first
-            _note_once("designopt: interpreted: this model's C library is not built yet (integration.compile "
-                       "auto builds it in optimize, pareto, sensitivity and calibrate; true builds it here, "
-                       "about 20 s once on an idle machine, then every run of this model is 2-4x faster)")
             return out
         failures = []
         exe = shutil.which(cc)
