@@ -115,9 +115,9 @@ class PhaseIntegrators:
         trajectories (history.csv's rows, the metrics' samples). A library of its own, without
         derivatives (``_plain_source``), cached by a content hash as the DAEs' are, built wherever
         this system runs on compiled DAEs (1.5-3 s of gcc once, also where the DAEs' libraries were
-        cached by a command that evaluates no signals). None, and the caller evaluates ``fn``'s SX: not compiled on
-        value-independent libraries, no DAE library (whose warning said why: the outputs do not try
-        gcc again), no compiler, or its build failed (a line says why)."""
+        cached by a command that evaluates no signals). None, and the caller evaluates ``fn``'s SX:
+        not compiled on value-independent libraries, no DAE library (whose warning said why: the
+        outputs do not try gcc again), no compiler, or its build failed (a line says why)."""
         if not self.compile or self.values is None or not any((self._compiled or {}).values()):
             return None
         key = fn.name()

@@ -88,8 +88,8 @@ def build_coupled(cfg: Config, impulses=()) -> coupled.CoupledModel:
     library's inputs.)"""
     integ = cfg.integration
     # auto compiles a single run too: the library is built once per structure (20-25 s of gcc on the
-    # idle 2-core machine) and serves every later run of it, whatever its values (the paper burst:
-    # 21 s interpreted, 33 s with the build, 7.5 s after it, machine loaded; README, Performance)
+    # 2-core machine) and serves every later run of it, whatever its values (the paper burst: 29.7 s
+    # from an empty cache, then 5.6 s, against 17.6 s each time interpreted; README, Performance)
     compile_ = compiles(integ.compile, many=True)
     opts = dict(duration_s=cfg.simulation.duration_s, step_scale=integ.max_step_scale,
                 interval_s=firing_interval(cfg), impulses=tuple(impulses))
