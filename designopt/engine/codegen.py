@@ -30,6 +30,9 @@ _CC = "gcc"
 _CFLAGS = ("-Og", "-fPIC", "-shared")
 #: what ``_dae_source`` generates (part of the cache key: change it when the generated code changes)
 _RECIPE = "dae + blockwise jac + fwd1, v2 (constant trailing parameters)"
+#: what ``_dae_source`` generates with the implicit Jacobian (``PhaseIntegrators._implicit_jacobian``;
+#: forward directions through it, no forward derivative of its own)
+_IMPLICIT_RECIPE = "dae + blockwise jac, accelerations implicit, v1 (constant trailing parameters)"
 #: what ``_plain_source`` generates (an output function: no derivatives)
 _PLAIN_RECIPE = "plain function, v1"
 #: seconds one library of the coupled model takes to build on an idle 2-core machine (the estimate the
@@ -77,7 +80,7 @@ def _library_name(prefix: str, recipe: str, serialized: str, n_diff=None) -> str
     return f"{prefix}_{key.hexdigest()[:20]}"
 
 
-def _blockwise_jacobian(g: ca.Function, ins, outs, n_diff: Optional[int] = None) -> ca.Function:
+def _blockwise_jacobian(g: ca.Function, ins, outs, n_diff: Optional[int] = None, ode_blocks=None) -> ca.Function:
     """``g.jacobian()`` (same name, scheme and sparsity) with each block ``jacobian(out_i, in_j)``.
 
     The integrator's Newton matrix of an interpreted DAE is ``jacobian(ode, x)``; built the same
@@ -87,14 +90,17 @@ def _blockwise_jacobian(g: ca.Function, ins, outs, n_diff: Optional[int] = None)
     ``n_diff``: only the first n_diff parameters (input 3) are differentiated; the blocks of the
     others are structurally zero, because they are constants wherever the library is used (the
     model's values, ``HybridSystem``'s ``values``): d/dc of 140 values in every Newton matrix made
-    the compiled simulation slower than the interpreted one (measured, issue 12).
+    the compiled simulation slower than the interpreted one (measured, issue 12). ``ode_blocks``:
+    input index -> the block of the first output (the ODE) by it, given (the implicit Jacobian).
     """
     J = g.jacobian()
     extra = [ca.SX.sym(J.name_in(g.n_in() + k), J.sparsity_in(g.n_in() + k)) for k in range(g.n_out())]
     blocks = []
-    for o in outs:
+    for k, o in enumerate(outs):
         for j, i in enumerate(ins):
-            if j == 3 and n_diff is not None:
+            if k == 0 and ode_blocks and j in ode_blocks:
+                b = ode_blocks[j]
+            elif j == 3 and n_diff is not None:
                 b = ca.horzcat(ca.jacobian(o, i[:n_diff]), ca.SX(o.numel(), i.numel() - n_diff))
             else:
                 b = ca.jacobian(o, i)
@@ -102,7 +108,22 @@ def _blockwise_jacobian(g: ca.Function, ins, outs, n_diff: Optional[int] = None)
     for k, b in enumerate(blocks):
         if n_diff is None and b.sparsity() != J.sparsity_out(k):
             raise RuntimeError(f"Jacobian block {J.name_out(k)} of {g.name()} has an unexpected sparsity")
-    return ca.Function(J.name(), list(ins) + extra, blocks, J.name_in(), J.name_out())
+    return ca.Function(J.name(), list(ins) + extra, blocks, J.name_in(), J.name_out(),
+                       {"cse": True} if ode_blocks else {})
+
+
+def _implicit_dae(fd: ca.Function, jacobian: ca.Function) -> ca.Function:
+    """The interpreted DAE ``fd`` whose derivatives are ``jacobian``'s (``fd.jacobian()``'s scheme):
+    CasADi's own of ``fd`` switched off, so that the Newton matrix is ``jacobian`` and forward
+    directions are ``jacobian`` times their seeds, the same arithmetic as the library generated
+    from both (``_load_dae`` with ``implicit``); an MX call of it (``ad_weight`` 1), as that
+    library's is."""
+    inner = ca.Function(fd.name(), fd.sx_in(), fd.call(fd.sx_in()), fd.name_in(), fd.name_out(),
+                        {"custom_jacobian": jacobian, "jac_penalty": 0, "enable_forward": False,
+                         "enable_reverse": False, "enable_fd": False, "never_inline": True})
+    args = inner.mx_in()
+    return ca.Function(f"{fd.name()}_interpreted", args, inner.call(args), inner.name_in(), inner.name_out(),
+                       {"ad_weight": 1})
 
 
 def _forward_derivative(g: ca.Function, ins, outs, n_diff: Optional[int] = None) -> ca.Function:
@@ -134,7 +155,7 @@ def _dae_function(fname: str, dae: dict) -> ca.Function:
     return ca.Function(fname, ins, [dae["ode"], none, none, none], ca.dyn_in(), ca.dyn_out())
 
 
-def _dae_source(fd: ca.Function, n_diff: Optional[int] = None) -> str:
+def _dae_source(fd: ca.Function, n_diff: Optional[int] = None, jacobian: Optional[ca.Function] = None) -> str:
     """C source of a DAE Function with the derivatives its integrators use (``_RECIPE``).
 
     CasADi looks an external's derivatives up in its library by name, so they go into the same
@@ -146,11 +167,14 @@ def _dae_source(fd: ca.Function, n_diff: Optional[int] = None) -> str:
     and fail with "Derivatives cannot be calculated for fwd1_dae_...": nothing here takes them,
     and the model's second derivatives are NaN in places (the interpreted ones fail as well).
     ``n_diff``: derivatives by the first n_diff parameters only (``_blockwise_jacobian``).
+    ``jacobian``: this Jacobian instead, and no forward derivative (``_IMPLICIT_RECIPE``).
     """
     ins = fd.sx_in()
     outs = fd.call(ins)
     cg = ca.CodeGenerator(f"{fd.name()}.c")
-    for g in (fd, _blockwise_jacobian(fd, ins, outs, n_diff), _forward_derivative(fd, ins, outs, n_diff)):
+    fns = ((fd, jacobian) if jacobian is not None else
+           (fd, _blockwise_jacobian(fd, ins, outs, n_diff), _forward_derivative(fd, ins, outs, n_diff)))
+    for g in fns:
         cg.add(g)
     return cg.dump()
 
@@ -186,9 +210,9 @@ def _build_library(exe: str, source: str, lib: Path) -> Optional[str]:
 
 
 def build_libraries(exe: str, todo: dict, workers: int) -> dict:
-    """Generate and compile the libraries ``todo`` (fname -> (DAE Function, library path, n_diff), or
-    (Function, library path, "plain") for a function alone, ``_plain_source``) that no other process
-    has built; fname -> None, or why it failed.
+    """Generate and compile the libraries ``todo`` (fname -> (DAE Function, library path, n_diff[,
+    its implicit Jacobian]), or (Function, library path, "plain") for a function alone,
+    ``_plain_source``) that no other process has built; fname -> None, or why it failed.
 
     Each library is built under an exclusive lock on a file beside it, so that concurrent
     processes (Pareto workers, test workers, two commands) build it once; the locks are taken in
@@ -203,15 +227,16 @@ def build_libraries(exe: str, todo: dict, workers: int) -> dict:
     sources: dict = {}
     with contextlib.ExitStack() as locks:
         for fname in sorted(todo):
-            fd, lib, n_diff = todo[fname]
+            fd, lib, n_diff, *jacobian = todo[fname]
+            jacobian = jacobian[0] if jacobian else None
             try:
                 lock = locks.enter_context(open(lib.with_suffix(".lock"), "a"))
                 if fcntl is not None:
                     fcntl.flock(lock, fcntl.LOCK_EX)
-                if lib.exists() and _load_dae(fd.name(), lib) is not None:   # built while we waited
+                if lib.exists() and _load_dae(fd.name(), lib, jacobian is not None) is not None:   # built meanwhile
                     errors[fname] = None
                     continue
-                sources[fname] = _plain_source(fd) if n_diff == "plain" else _dae_source(fd, n_diff)
+                sources[fname] = _plain_source(fd) if n_diff == "plain" else _dae_source(fd, n_diff, jacobian)
             except (OSError, RuntimeError) as err:
                 errors[fname] = _last_line(err)
         with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
@@ -226,7 +251,7 @@ def _last_line(err: BaseException) -> str:
     return text.splitlines()[-1] if text else type(err).__name__
 
 
-def _load_dae(fname: str, lib) -> Optional[ca.Function]:
+def _load_dae(fname: str, lib, implicit: bool = False) -> Optional[ca.Function]:
     """The compiled DAE ``fname`` of library ``lib`` (None if it cannot be loaded), wrapped so that
     CasADi differentiates it with the same arithmetic as the interpreted SX DAE, and compiled and
     interpreted runs take the very same integrator steps.
@@ -238,10 +263,14 @@ def _load_dae(fname: str, lib) -> Optional[ca.Function]:
     never through the Jacobian), bit-identical to the interpreted forward mode. Adjoint
     sensitivities use the transposed Jacobian. (By default CasADi would build the Newton matrix
     from reverse directions, which differ from ``jacobian(ode, x)`` by round-off; the step
-    sequence then differs and so do the results, at tolerance level.)
+    sequence then differs and so do the results, at tolerance level.) ``implicit``: a library of
+    ``_IMPLICIT_RECIPE``, without a forward derivative: forward directions are its Jacobian times
+    their seeds, as the interpreted ``_implicit_dae``'s.
     """
+    opts = ({"enable_reverse": False, "enable_forward": False, "jac_penalty": 0} if implicit else
+            {"enable_reverse": False, "jac_penalty": -1})
     try:
-        fe = ca.external(fname, str(lib), {"enable_reverse": False, "jac_penalty": -1})
+        fe = ca.external(fname, str(lib), opts)
     except RuntimeError:
         return None
     args = fe.mx_in()

@@ -14,9 +14,9 @@ from typing import Optional
 import casadi as ca
 import numpy as np
 
-from designopt.engine.codegen import (_BUILD_ESTIMATE_S, _PLAIN_RECIPE, _RECIPE, _cache_dir, _cflags, _compiler,
-                                      _dae_function, _last_line, _library_name, _load_dae, _quiet,
-                                      _with_constants, build_libraries)
+from designopt.engine.codegen import (_BUILD_ESTIMATE_S, _IMPLICIT_RECIPE, _PLAIN_RECIPE, _RECIPE, _blockwise_jacobian,
+                                      _cache_dir, _cflags, _compiler, _dae_function, _implicit_dae, _last_line,
+                                      _library_name, _load_dae, _quiet, _with_constants, build_libraries)
 from designopt.engine.records import _CHUNKS, Phase
 
 
@@ -37,6 +37,9 @@ class PhaseIntegrators:
             # interpreted, from the same value-independent DAE a library is generated from (the
             # reference compiled runs are compared with bit for bit)
             dae = self._scaled_dae(ph, values=True)[1]
+            if ph.implicit_values is not None:   # its derivatives the implicit ones, as the library's
+                fd = _dae_function(f"dae_{ph.name}", dae)
+                dae = _implicit_dae(fd, self._implicit_jacobian(ph, fd, self.n_p + 1))
             constants = np.concatenate([self.values, ph.values_tail, self.x_scale])
         grid = list(np.linspace(0, 1, ph.samples + 1)[1:])
         chunk = ph.max_duration_s / _CHUNKS
@@ -196,6 +199,33 @@ class PhaseIntegrators:
         f = ph.rhs(xs * scale, p)
         return p, {"x": xs, "p": ca.vertcat(p, dur), "ode": dur * f / scale}
 
+    def _implicit_jacobian(self, ph: Phase, fd: ca.Function, n_diff: int) -> ca.Function:
+        """``fd.jacobian()`` (name and scheme; ``fd`` a ``_scaled_dae(ph, values=True)``) with the
+        robot's accelerations a differentiated implicitly: the right-hand side and the residual
+        r = M a - (Q - bias) of ``ph.implicit_values`` differentiated with a held, then
+        da = -M^-1 dr, M = dr/da (eq. 11; the implicit-function theorem), instead of through the
+        operations of the symbolic solve that gives a. The same derivatives to round-off, in a
+        fraction of the operations (benchmarks/implicit_accelerations.py). The blocks by the state
+        and the first ``n_diff`` parameters (p and the duration); the others' are structurally zero,
+        as in ``codegen._blockwise_jacobian``. Forward directions are this Jacobian times their
+        seeds (``_implicit_dae``, ``codegen._load_dae``)."""
+        rhs_a, accelerations = ph.implicit_values
+        ins = fd.sx_in()
+        xs, pf = ins[1], ins[3]
+        n_c = self.values.size + len(ph.values_tail)
+        p, dur = pf[:self.n_p], pf[self.n_p]
+        c, scale = pf[self.n_p + 1:self.n_p + 1 + n_c], pf[self.n_p + 1 + n_c:]
+        a = ca.SX.sym("a", accelerations.size1_out(0))
+        f_a, r = rhs_a(xs * scale, p, c, a)
+        ode_a = dur * f_a / scale
+        by = [xs, pf[:n_diff]]
+        da = -ca.solve(ca.jacobian(r, a), ca.horzcat(*[ca.jacobian(r, v) for v in by]))
+        total = ca.horzcat(*[ca.jacobian(ode_a, v) for v in by]) + ca.mtimes(ca.jacobian(ode_a, a), da)
+        total = ca.substitute(total, a, accelerations(xs * scale, p, c))
+        ode_x = total[:, :xs.numel()]
+        ode_p = ca.horzcat(total[:, xs.numel():], ca.SX(xs.numel(), pf.numel() - n_diff))
+        return _blockwise_jacobian(fd, ins, fd.call(ins), n_diff, ode_blocks={1: ode_x, 3: ode_p})
+
     def _compile_daes(self) -> dict[str, Optional[ca.Function]]:
         """Every phase's integrator DAE compiled to C (``_CFLAGS``) and loaded by ``casadi.external``.
 
@@ -226,13 +256,19 @@ class PhaseIntegrators:
             shared = named.get(which)
             if shared is None:
                 dae = self._scaled_dae(ph, values=self.values is not None)[1]
-                fname = _library_name("dae", _RECIPE, _dae_function("dae", dae).serialize(), n_diff)
+                implicit = self.values is not None and ph.implicit_values is not None
+                fname = _library_name("dae", _IMPLICIT_RECIPE if implicit else _RECIPE,
+                                      _dae_function("dae", dae).serialize(), n_diff)
                 lib = cache / f"{fname}.so"
-                shared = named[which] = (fname, dae, _load_dae(fname, lib) if lib.exists() else None)
-            fname, dae, out[ph.name] = shared
+                shared = named[which] = (fname, dae, implicit,
+                                         _load_dae(fname, lib, implicit) if lib.exists() else None)
+            fname, dae, implicit, out[ph.name] = shared
             if out[ph.name] is None:   # missing, or unreadable (e.g. truncated by a crash)
-                entry = todo.setdefault(fname, (_dae_function(fname, dae), cache / f"{fname}.so", [], n_diff))
-                entry[2].append(ph.name)
+                if fname not in todo:
+                    fd = _dae_function(fname, dae)
+                    todo[fname] = (fd, cache / f"{fname}.so", [], n_diff,
+                                   self._implicit_jacobian(ph, fd, n_diff) if implicit else None)
+                todo[fname][2].append(ph.name)
         if not todo:
             return out
         failures = []
@@ -255,11 +291,11 @@ class PhaseIntegrators:
                       f"{'for its structure, whatever its values' if self.values is not None else 'for its values'}: "
                       f"cached in {cache}) ...", end="", file=sys.stderr if not _quiet() else io.StringIO(),
                       flush=True)
-                errors = build_libraries(exe, {fname: (fd, lib, n_d) for fname, (fd, lib, _, n_d) in todo.items()},
-                                         workers)
-                for fname, (_, lib, names, _) in todo.items():
+                errors = build_libraries(exe, {fname: (fd, lib, n_d, jac) for fname, (fd, lib, _, n_d, jac)
+                                               in todo.items()}, workers)
+                for fname, (_, lib, names, _, jac) in todo.items():
                     error = errors[fname]
-                    loaded = _load_dae(fname, lib) if error is None else None
+                    loaded = _load_dae(fname, lib, jac is not None) if error is None else None
                     if error is None and loaded is None:
                         error = f"cannot load {lib}"
                     if error is not None:
@@ -285,5 +321,5 @@ def _log_builds(todo: dict, seconds: float) -> None:
         return
     test = os.environ.get("PYTEST_CURRENT_TEST", "").rsplit(" (", 1)[0]
     with open(path, "a") as log:
-        for fname, (_, _, names, _) in todo.items():
+        for fname, (_, _, names, *_) in todo.items():
             log.write(f"{fname}\t{seconds:.1f}\t{','.join(names)}\t{test}\n")

@@ -49,6 +49,10 @@ class Phase:
     #: this phase's values after the system's (c = [values, values_tail]): phases with one
     #: ``rhs_values`` told apart by a value share one library
     values_tail: tuple = ()
+    #: (rhs_implicit(x, p, c, a) -> (dx/dt, r), accelerations(x, p, c) -> a) where ``rhs_values``
+    #: solves r(a) = M a - F = 0 for accelerations a: the integrators' Jacobian is then taken with a
+    #: held and da = -M^-1 dr (implicit-function theorem), instead of through the solve's operations
+    implicit_values: Optional[tuple] = None
 
 
 @dataclass(frozen=True)

@@ -142,6 +142,7 @@ class Structure:
     phases: tuple                    # PhaseSpec per phase of a round, then settle
     peaks: tuple                     # (name, Function (x, p, c), phases)
     n_c: int                         # len(c)
+    implicit: Optional[tuple] = None  # the accelerations' implicit form (``Phase.implicit_values``)
 
 
 def derive(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, c: ca.SX, *, duration_s: float,
@@ -211,12 +212,20 @@ def derive(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, c: ca.SX,
     # 24 in the bore, Bravin's law after), the net force on the carrier, the pressures, the front
     # stop (F_RPP, eq. 33) and rear buffer (F_RZP, eq. 32) contacts; F_sum in momentum form
     # (designopt.model.weapon) with the carrier's acceleration relative to the gun
-    F_sum = f["F_barrel"] - mech_model.group_momentum_rate(X, V, acc[b], mech)
-    sig = dict(zip(sig_names, list(robot_sig.values()) + [F_sum, f["F_barrel"], f["F_carrier"], f["p_breech"],
-                                                           f["p_chamber"], f["F_front"], f["F_buffer"]]))
-    dx = ca.vertcat(1, dw, qdot, acc, -f["F_barrel"] * rm.barrel_direction[0], ground_x,
-                    *integrands, *[sig[s_] for s_ in impulses])
+    def rates(accelerations):   # dx/dt and the signals, with ``accelerations`` the robot's qddot
+        F_sum = f["F_barrel"] - mech_model.group_momentum_rate(X, V, accelerations[b], mech)
+        sig = dict(zip(sig_names, list(robot_sig.values()) + [F_sum, f["F_barrel"], f["F_carrier"], f["p_breech"],
+                                                               f["p_chamber"], f["F_front"], f["F_buffer"]]))
+        dx = ca.vertcat(1, dw, qdot, accelerations, -f["F_barrel"] * rm.barrel_direction[0], ground_x,
+                        *integrands, *[sig[s_] for s_ in impulses])
+        return dx, sig
+    dx, sig = rates(acc)
     rhs = ca.Function("rhs_values", [x, p, c_kind], [dx])
+    # dx/dt with the accelerations a free and eq. 11's residual M a - (Q - bias), which they zero
+    a, forces = ca.SX.sym("a", n), ca.vertcat(f["F_barrel"], f["F_carrier"])
+    residual = ca.mtimes(eom.M, a) - ca.substitute(eom.Q - eom.bias, ca.vertcat(Fb, Fc), forces)
+    implicit = (ca.Function("rhs_implicit", [x, p, c_kind, a], [rates(a)[0], residual]),
+                ca.Function("accelerations", [x, p, c_kind], [acc]))
     signals = ca.Function("signals_values", [x, p, c_kind], [ca.vertcat(*sig.values())])
 
     specs = []
@@ -260,7 +269,8 @@ def derive(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, c: ca.SX,
         value = q[names.index(name)] if name in names else robot_sig[name]
         peaks += [(f"{name}_max", ca.Function(f"{name}_up", [x, p, cc], [value]), all_phases),
                   (f"{name}_min", ca.Function(f"{name}_down", [x, p, cc], [-value]), all_phases)]
-    return Structure(states, scales, sig_names, order, kinds, rhs, signals, tuple(specs), tuple(peaks), cc.numel())
+    return Structure(states, scales, sig_names, order, kinds, rhs, signals, tuple(specs), tuple(peaks), cc.numel(),
+                     implicit)
 
 
 def bind(fn: ca.Function, n_x: int, n_p: int, tail, name: Optional[str] = None) -> ca.Function:
@@ -338,7 +348,7 @@ def build(robot: robot_model.RobotModel, weapon: wm.Weapon, p: ca.SX, *, duratio
             armed=ca.Function(f"armed_{sp.name}", [x_, p_], [armed]),
             transition=None if sp.transition is None else bind(sp.transition, n_x, n_p, cc),
             max_duration_s=sp.max_duration_s, max_step_s=sp.max_step_s, samples=sp.samples,
-            rhs_values=structure.rhs, values_tail=(float(sp.kind),),
+            rhs_values=structure.rhs, implicit_values=structure.implicit, values_tail=(float(sp.kind),),
             splits=tuple(bind(s_, n_x, n_p, cc) for s_ in sp.splits), passed=sp.passed))
         signal_fns[sp.name] = bind(structure.signals, n_x, n_p, np.append(cc, sp.kind), f"signals_{sp.name}")
     peaks = [Peak(name, bind(fn, n_x, n_p, cc), phases_) for name, fn, phases_ in structure.peaks]
