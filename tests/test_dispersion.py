@@ -215,7 +215,10 @@ def test_simulate_reports_the_group_from_the_exit_states(burst2):
     assert len(h) == len(v) == 2
     spread = math.hypot(h[1] - h[0], v[1] - v[0])
     assert m["dispersion_extreme_spread_mm"] == pytest.approx(1e3 * spread, rel=1e-12)
-    assert m["dispersion_mean_radius_mm"] == pytest.approx(1e3 * spread / 2, abs=1e-6)
+    # two rounds: each at half the spread from their centre, less the smoothing length (1 nm; an
+    # abs=1e-6 mm check sat on that length and passed or not by round-off)
+    smooth = dispersion._SMOOTH_M
+    assert m["dispersion_mean_radius_mm"] == pytest.approx(1e3 * (math.hypot(spread / 2, smooth) - smooth), rel=1e-9)
     assert m["dispersion_extreme_spread_mil"] == pytest.approx(spread / R / (2 * math.pi / 6400), rel=1e-12)
     # the first-order sum of angle, displacement and jump terms, each from the exit state
     model, traj = run.model, run.traj
