@@ -35,9 +35,10 @@ _RECIPE = "dae + blockwise jac + fwd1, v2 (constant trailing parameters)"
 _IMPLICIT_RECIPE = "dae + blockwise jac, accelerations implicit, v1 (constant trailing parameters)"
 #: what ``_plain_source`` generates (an output function: no derivatives)
 _PLAIN_RECIPE = "plain function, v1"
-#: seconds one library of the coupled model takes to build on an idle 2-core machine (the estimate the
-#: first build announces): at -Og the paper burst's took 22 s and a design model's 13 s, idle
-_BUILD_ESTIMATE_S = 20
+#: seconds one library of the coupled model takes to build on the 2-core machine (the estimate the
+#: first build announces): with the implicit Jacobian the paper burst's took 6 s and a design
+#: model's 8-10 s (22 s and 13-16 s before it), 2026-12-24
+_BUILD_ESTIMATE_S = 10
 
 
 def compiles(mode, many: bool) -> bool:
