@@ -73,9 +73,9 @@ class Integration:
             "cvodes, 18x with collocation on the paper burst (measured). One "
             "library per model structure, cached in $DESIGNOPT_CACHE or ~/.cache/designopt by a hash of the "
             "DAE, which holds no value of the config: every design, soil, aim and Pareto, robust or Sobol' "
-            "point of the same model reuses it; building it takes about 20 s idle (minutes on a busy machine), "
+            "point of the same model reuses it; building it takes 6-10 s idle (longer on a busy machine), "
             "once. auto: compiled for every robot command (the first simulate of a structure builds its "
-            "library: about 20 s once, then each run is about 3x faster); weapon runs interpreted "
+            "library: 6-10 s once, then each run is about 4x faster); weapon runs interpreted "
             "($DESIGNOPT_COMPILE=1 or 0 decides auto everywhere). Without a working gcc: "
             "interpreted, with a warning", default="auto")
 

@@ -64,7 +64,7 @@ def _momentum_change_and_impulse(cfg):
 
 
 @pytest.mark.slow
-@pytest.mark.interpreted   # its structure (no x spring) is the driven-parts test's: 21 s of gcc for 1 s of runs
+@pytest.mark.interpreted   # its structure (no x spring) is the driven-parts test's: a build (6-21 s) for 1 s of runs
 def test_momentum_balance_over_a_shot_without_horizontal_ground():
     """k_x = c_x = 0: the change of the total x momentum equals the x impulse of the gas force.
 
@@ -118,7 +118,7 @@ def test_firing_forces_are_internal_except_the_gas_force():
 
 
 @pytest.mark.slow
-@pytest.mark.interpreted   # its structure (no x spring) is run by one other test, also interpreted: 26 s of gcc for 1 s
+@pytest.mark.interpreted   # its structure (no x spring) is run by one other test, also interpreted: a build for 1 s
 def test_momentum_balance_holds_during_the_stroke_with_the_driven_parts():
     """k_x = c_x = 0: at every instant of a shot, bodies' x momentum plus the driven parts'
     (m_i K_i times the carrier's velocity relative to the gun, while engaged) changes by the gas

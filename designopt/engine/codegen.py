@@ -45,7 +45,7 @@ def compiles(mode, many: bool) -> bool:
     """Whether integration.compile ``mode`` (True, False or "auto") compiles (building what is not
     cached). auto: $DESIGNOPT_COMPILE ("1" True, "0" False) if set (the CLI sets 1 for the commands
     that integrate one model many times), else ``many``: whether the caller's library pays for its
-    build (the robot's, 20-25 s of gcc once per structure, serves every later run of it, whatever
+    build (the robot's, 6-10 s of gcc once per structure, serves every later run of it, whatever
     its values; the weapon alone runs in about a second interpreted)."""
     if mode == "auto":
         env = os.environ.get("DESIGNOPT_COMPILE", "").strip()
