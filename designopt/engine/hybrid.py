@@ -89,6 +89,7 @@ class HybridSystem(PhaseIntegrators, Sampling, DesignGraph):
         self._flows: dict[str, tuple] = {}
         self._rhs_fns: dict[str, ca.Function] = {}
         self._outputs: dict[str, Optional[ca.Function]] = {}   # compiled_outputs, by function name
+        self._implicit_daes: dict[int, ca.Function] = {}   # interpreted implicit DAEs, by id(rhs_values)
         self._rate = _Lazy(self._guard_rate)          # (phase, guard) -> its rate Function
         self._peak_rate = _Lazy(self._extremum_rate)  # (peak, phase) -> its rates Function
         self._pieces: dict[tuple[str, int], ca.Function] = {}

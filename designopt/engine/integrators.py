@@ -38,8 +38,11 @@ class PhaseIntegrators:
             # reference compiled runs are compared with bit for bit)
             dae = self._scaled_dae(ph, values=True)[1]
             if ph.implicit_values is not None:   # its derivatives the implicit ones, as the library's
-                fd = _dae_function(f"dae_{ph.name}", dae)
-                dae = _implicit_dae(fd, self._implicit_jacobian(ph, fd, self.n_p + 1))
+                key = id(ph.rhs_values)   # one for the phases that share it, as their library
+                if key not in self._implicit_daes:
+                    fd = _dae_function("dae_interpreted", dae)
+                    self._implicit_daes[key] = _implicit_dae(fd, self._implicit_jacobian(ph, fd, self.n_p + 1))
+                dae = self._implicit_daes[key]
             constants = np.concatenate([self.values, ph.values_tail, self.x_scale])
         grid = list(np.linspace(0, 1, ph.samples + 1)[1:])
         chunk = ph.max_duration_s / _CHUNKS
