@@ -364,3 +364,41 @@ def test_compile_auto_is_decided_by_the_command_or_the_environment(monkeypatch):
         monkeypatch.setenv("DESIGNOPT_COMPILE", env)
         assert compiles("auto", many=True) is want and compiles("auto", many=False) is want
         assert compiles(True, many=False) and not compiles(False, many=True)
+
+
+@pytest.mark.slow
+def test_the_implicit_jacobian_is_the_derivative_through_the_solve(cache_dir, monkeypatch):
+    """The integrators' Jacobian of a design model's DAE with the accelerations differentiated
+    implicitly (eq. 11: da = -M^-1 dr, ``PhaseIntegrators._implicit_jacobian``) equals CasADi's
+    derivative through the symbolic solve (``codegen._blockwise_jacobian``), by the state and by
+    the design parameters and the duration, at the end state of every segment of a run: to 1e-8
+    of each row's largest entry (round-off: the two differ only in the order of operations)."""
+    from designopt.engine.codegen import _blockwise_jacobian, _dae_function
+    from designopt.problems.design import DesignModel
+    paths = ["robot.suspension.front.stiffness_N_m", "robot.mount.stiffness_N_m"]
+    base = replace_path(load_config(ROOT / "configs" / "paper_single_15deg.yaml")[0], "simulation.duration_s", 0.08)
+    base = replace_path(replace_path(base, "robot.mount.mode", "elastic"), "integration.compile", True)
+    monkeypatch.setenv("DESIGNOPT_CACHE", str(cache_dir))
+    dm = DesignModel.build(base, paths)
+    system = dm.model.system
+    assert system.values is not None
+    traj = system.simulate(np.asarray(dm.model.x0(dm.theta)).ravel(), dm.theta, dm.model.schedule(1))
+    n_diff = system.n_p + 1
+    checked = set()
+    for k, seg in enumerate(traj.segments):
+        ph = system.phases[seg.phase]
+        fd = _dae_function("dae", system._scaled_dae(ph, values=True)[1])
+        ins = fd.sx_in()
+        implicit = system._implicit_jacobian(ph, fd, n_diff)
+        through = _blockwise_jacobian(fd, ins, fd.call(ins), n_diff)
+        x = traj.x[:, np.nonzero(traj.phase_index == k)[0][-1]] / system.x_scale
+        pf = np.concatenate([dm.theta, [1e-3], system.values, ph.values_tail, system.x_scale])
+        args = [0.0, x, np.zeros(0), pf, np.zeros(0)] + [np.zeros(fd.sparsity_out(i).shape) for i in range(fd.n_out())]
+        got_all, want_all = implicit(*args), through(*args)
+        for block in ("jac_ode_x", "jac_ode_p"):
+            want = np.asarray(want_all[through.name_out().index(block)])
+            got = np.asarray(got_all[implicit.name_out().index(block)])
+            size = np.abs(want).max(axis=1, keepdims=True)
+            assert np.count_nonzero(size) > 2 and np.all(np.abs(got - want) <= 1e-8 * size), (seg.phase, block)
+        checked.add(seg.phase)
+    assert checked >= {"bore_closed", "bore_open", "rearward", "return", "settle"}, checked
