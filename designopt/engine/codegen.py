@@ -94,8 +94,10 @@ def _blockwise_jacobian(g: ca.Function, ins, outs, n_diff: Optional[int] = None,
     the compiled simulation slower than the interpreted one (measured, issue 12). ``ode_blocks``:
     input index -> the block of the first output (the ODE) by it, given (the implicit Jacobian).
     """
-    J = g.jacobian()
-    extra = [ca.SX.sym(J.name_in(g.n_in() + k), J.sparsity_in(g.n_in() + k)) for k in range(g.n_out())]
+    # g.jacobian()'s scheme, named without forming it (its symbolic Jacobian is what is replaced here)
+    name_in = list(g.name_in()) + [f"out_{o}" for o in g.name_out()]
+    name_out = [f"jac_{o}_{i}" for o in g.name_out() for i in g.name_in()]
+    extra = [ca.SX.sym(f"out_{g.name_out(k)}", ca.Sparsity(*g.size_out(k))) for k in range(g.n_out())]   # unused
     blocks = []
     for k, o in enumerate(outs):
         for j, i in enumerate(ins):
@@ -106,10 +108,14 @@ def _blockwise_jacobian(g: ca.Function, ins, outs, n_diff: Optional[int] = None,
             else:
                 b = ca.jacobian(o, i)
             blocks.append(b)
-    for k, b in enumerate(blocks):
-        if n_diff is None and b.sparsity() != J.sparsity_out(k):
-            raise RuntimeError(f"Jacobian block {J.name_out(k)} of {g.name()} has an unexpected sparsity")
-    return ca.Function(J.name(), list(ins) + extra, blocks, J.name_in(), J.name_out(),
+    if n_diff is None:
+        J = g.jacobian()
+        if (J.name_in(), J.name_out()) != (name_in, name_out):
+            raise RuntimeError(f"the Jacobian scheme of {g.name()} is not the expected one")
+        for k, b in enumerate(blocks):
+            if b.sparsity() != J.sparsity_out(k):
+                raise RuntimeError(f"Jacobian block {J.name_out(k)} of {g.name()} has an unexpected sparsity")
+    return ca.Function(f"jac_{g.name()}", list(ins) + extra, blocks, name_in, name_out,
                        {"cse": True} if ode_blocks else {})
 
 
