@@ -45,6 +45,24 @@ __all__ = ["HybridSystem", "HybridFunction", "ExactJacobianCallback", "Phase", "
            "Trajectory", "OutputEvent", "OutputRows", "SimulationError", "compiles"]
 
 
+#: an extremum's time is converged when the next Newton step is below this fraction of its segment:
+#: its value is then off by |e''| dt^2 / 2 (1e-13 of it for a 0.1 ms oscillation in a 10 ms segment)
+_PEAK_TIME_TOL = 1e-9
+
+
+def _hermite_root(t0: float, s0: float, c0: float, t1: float, s1: float, c1: float) -> Optional[float]:
+    """The root in (t0, t1) of the cubic Hermite interpolant of s with s(t0) = s0 > 0 > s(t1) = s1
+    and the rates c0, c1 at the ends; None when it has none there (a kink in the bracket)."""
+    h = t1 - t0
+    if not (h > 0 and s0 > 0 > s1 and np.isfinite([c0, c1]).all()):
+        return None
+    # s(u) on u in [0, 1] in the power basis: the Hermite basis h00, h10, h01, h11 collected
+    m0, m1 = h * c0, h * c1
+    coeffs = [2 * s0 + m0 - 2 * s1 + m1, -3 * s0 - 2 * m0 + 3 * s1 - m1, m0, s0]
+    roots = [r.real for r in np.roots(coeffs) if abs(r.imag) <= 1e-12 and 0 < r.real < 1]
+    return t0 + h * min(roots) if roots else None
+
+
 class HybridSystem(PhaseIntegrators, Sampling, DesignGraph):
     """A set of phases over one state vector, compiled once into integrators.
 
@@ -92,6 +110,7 @@ class HybridSystem(PhaseIntegrators, Sampling, DesignGraph):
         self._implicit_daes: dict[int, ca.Function] = {}   # interpreted implicit DAEs, by id(rhs_values)
         self._rate = _Lazy(self._guard_rate)          # (phase, guard) -> its rate Function
         self._peak_rate = _Lazy(self._extremum_rate)  # (peak, phase) -> its rates Function
+        self._peak_values: Optional[ca.Function] = None   # every peak's expr stacked (``_find_peaks``)
         self._pieces: dict[tuple[str, int], ca.Function] = {}
         self._runs: dict[tuple[str, int, int], ca.Function] = {}
         #: ``sample_plan`` joins equal inner stretches into runs (False: one piece per sample, the
@@ -259,8 +278,18 @@ class HybridSystem(PhaseIntegrators, Sampling, DesignGraph):
         return best
 
     def _find_peaks(self, traj: Trajectory, p) -> list[PeakHit]:
+        if not self.peaks:
+            return []
+        if self._peak_values is None:
+            # every peak's expr in one Function, called once on all samples: a call per peak converted
+            # the samples to a DM each time (0.21 s of a 0.72 s flagship simulation; this, 0.015 s)
+            sym = ca.SX if all(pk.expr.is_a("SXFunction") for pk in self.peaks) else ca.MX
+            xs, ps = sym.sym("x", self.n_x), sym.sym("p", self.n_p)
+            self._peak_values = ca.Function("peak_values", [xs, ps],
+                                            [ca.vertcat(*[pk.expr(xs, ps) for pk in self.peaks])])
+        all_values = np.asarray(self._peak_values(traj.x, p)).reshape(len(self.peaks), -1)
         hits = []
-        for pk in self.peaks:
+        for row, pk in enumerate(self.peaks):
             runs, current = [], []
             for i, name in enumerate(s.phase for s in traj.segments):
                 if name in pk.phases:
@@ -273,7 +302,7 @@ class HybridSystem(PhaseIntegrators, Sampling, DesignGraph):
                 mask = np.isin(traj.phase_index, run)
                 mask[0] = mask[0] and 0 in run
                 cols = np.nonzero(mask)[0]
-                vals = np.asarray(pk.expr.map(cols.size)(traj.x[:, cols], p)).ravel()
+                vals = all_values[row, cols]
                 j = cols[int(np.argmax(vals))]
                 seg_i = int(traj.phase_index[j])
                 seg = traj.segments[seg_i]
@@ -299,9 +328,13 @@ class HybridSystem(PhaseIntegrators, Sampling, DesignGraph):
         The samples bracket the maximum but may straddle a fast transition (a part engaging),
         so Newton alone is not safe: each step is Newton's on the slope (its derivative, the
         second derivative of expr along the flow, comes with it) where that stays inside the
-        bracket and the slope falls, else Illinois (modified regula falsi) on the bracket. On
-        the flagship's 21 peaks this takes about 3 short integrations a peak (Illinois alone
-        took 9, measured). Returns the bracket end when the maximum is at a boundary.
+        bracket and the slope falls, else Illinois (modified regula falsi) on the bracket. The
+        first point is the root of the slope's cubic Hermite interpolant on the bracket (slope
+        and its rate at both ends: no integration), and the search stops when the Newton step
+        from the last point is within ``_PEAK_TIME_TOL`` of the segment: on the flagship's 21
+        peaks 98 -> 53 short integrations a simulation (Newton from the better end, stopping on
+        a step below 1e-13; Illinois alone took 9 a peak). Returns the bracket end when the
+        maximum is at a boundary.
         """
         rate = self._peak_rate[(pk.name, seg.phase)]
 
@@ -334,14 +367,19 @@ class HybridSystem(PhaseIntegrators, Sampling, DesignGraph):
         side, previous = 0, None
         # the Newton step from the better end, when the slope falls there
         t_n, s_n, c_n = (lo, s_lo, c_lo) if abs(s_lo) <= abs(s_hi) else (hi, s_hi, c_hi)
+        guess = _hermite_root(lo, s_lo, c_lo, hi, s_hi, c_hi)
+        tol = _PEAK_TIME_TOL * max(seg.duration, 1e-300)
         for _ in range(60):
             newton = t_n - s_n / c_n if c_n < 0 else None
-            if newton is not None and lo < newton < hi:
+            if guess is not None:
+                mid, guess = guess, None
+            elif newton is not None and lo < newton < hi:
                 mid = newton
             else:
                 mid = hi - s_hi * (hi - lo) / (s_hi - s_lo)
             s_mid, c_mid = slope(mid)
-            if previous is not None and abs(mid - previous) <= 1e-13 * max(seg.duration, 1e-300):
+            # converged: the next Newton step, or the last one, is within the tolerance
+            if (c_mid < 0 and abs(s_mid / c_mid) <= tol) or (previous is not None and abs(mid - previous) <= tol):
                 return at(mid)
             previous = mid
             if s_mid > 0:

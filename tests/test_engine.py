@@ -1,0 +1,62 @@
+"""The hybrid engine (designopt/engine/hybrid.py) on a system with a closed-form solution: a damped
+oscillator x'' + 2 zeta omega x' + omega^2 x = 0 from x = 0, x' = 1, whose extrema are at
+t_k = (atan(omega_d / (zeta omega)) + k pi) / omega_d with x = exp(-zeta omega t) sin(omega_d t) / omega_d.
+"""
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from designopt.engine.hybrid import HybridSystem, Peak, Phase, _hermite_root
+
+OMEGA, ZETA, END_S = 2 * math.pi * 40.0, 0.05, 0.06   # 40 Hz, 5 % damping: 2.4 periods
+
+
+def _oscillator() -> HybridSystem:
+    x, p = ca.SX.sym("x", 3), ca.SX.sym("p", 2)   # (t s, position m, velocity m/s); (omega rad/s, zeta)
+    omega, zeta = p[0], p[1]
+    rhs = ca.Function("rhs", [x, p], [ca.vertcat(1, x[2], -2 * zeta * omega * x[2] - omega ** 2 * x[1])])
+    guard = ca.Function("guard", [x, p], [END_S - x[0]])
+    phase = Phase("free", rhs, guard, max_duration_s=0.1, max_step_s=1e-3, samples=40)
+    peaks = [Peak("x_max", ca.Function("x", [x, p], [x[1]]), ("free",)),
+             Peak("x_min", ca.Function("minus_x", [x, p], [-x[1]]), ("free",))]
+    return HybridSystem([phase], peaks, [1.0, 1e-3, 1.0], 2, rtol=1e-10, atol=1e-12)
+
+
+def _exact(k: int) -> tuple[float, float]:
+    wd = OMEGA * math.sqrt(1 - ZETA ** 2)
+    t = (math.atan(wd / (ZETA * OMEGA)) + k * math.pi) / wd
+    return t, math.exp(-ZETA * OMEGA * t) * math.sin(wd * t) / wd
+
+
+def test_located_extrema_are_the_oscillators_closed_form_ones():
+    """The first maximum (k = 0) and the first minimum (k = 1), which the samples (every 0.25 ms,
+    against a 25 ms period) only bracket, are located to 1e-9 s, and their values agree to 1e-8
+    relative (the integration's global error at rtol 1e-10; a 1e-9 s error in time would move a
+    value by only (1/2) omega^2 dt^2 ~ 3e-14 of it)."""
+    system = _oscillator()
+    traj = system.simulate(np.array([0.0, 0.0, 1.0]), np.array([OMEGA, ZETA]), ["free"])
+    hits = {pk.name: pk for pk in traj.peaks}
+    for name, k, sign in (("x_max", 0, 1.0), ("x_min", 1, -1.0)):
+        t, x = _exact(k)
+        assert hits[name].t == pytest.approx(t, abs=1e-9), name
+        assert hits[name].value == pytest.approx(sign * x, rel=1e-8), name
+        assert hits[name].x[2] == pytest.approx(0.0, abs=1e-7), name   # the velocity vanishes there
+    # and the samples alone would have missed them by up to half an interval
+    sampled = traj.t[np.argmax(traj.x[1])]
+    assert abs(sampled - _exact(0)[0]) > 1e-6
+
+
+def test_the_hermite_first_guess_is_exact_for_a_cubic_slope():
+    """The cubic Hermite interpolant of a cubic is the cubic: its root is the root of s, whatever
+    the bracket; with no sign change, or a root outside, there is no guess."""
+    roots = (0.3, 1.7, -2.0)
+    def s(t): return (t - roots[0]) * (t - roots[1]) * (t - roots[2])
+    def ds(t): return ((t - roots[1]) * (t - roots[2]) + (t - roots[0]) * (t - roots[2]) + (t - roots[0]) * (t - roots[1]))
+    for lo, hi in ((0.0, 1.0), (-0.5, 0.9), (0.29, 0.31)):
+        assert _hermite_root(lo, s(lo), ds(lo), hi, s(hi), ds(hi)) == pytest.approx(0.3, abs=1e-12)
+    assert _hermite_root(0.4, s(0.4), ds(0.4), 1.0, s(1.0), ds(1.0)) is None   # s < 0 at both ends
+    assert _hermite_root(0.0, 1.0, np.nan, 1.0, -1.0, 0.0) is None
