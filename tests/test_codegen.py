@@ -333,7 +333,10 @@ def test_a_single_run_on_auto_takes_a_cached_library_and_builds_a_missing_one(co
 def test_a_compiled_design_model_has_the_interpreted_value_and_jacobian(cache_dir, monkeypatch):
     """The design model's library (design variables as its differentiated parameters, every other
     value a constant input) gives the interpreted metrics and forward sensitivities to
-    integration tolerance."""
+    integration tolerance. For the Jacobian that is a few 1e-3 of a row's largest entry: every
+    graph piece restarts CVODES's step sequence at its ends, and moving a peak by 1e-12 s (the
+    peak refinement of b0c465b, each path against itself) moved rows by up to 1.3e-3 (x_below
+    compiled, rear_compression_min_m interpreted; compiled against interpreted, 1.15e-3)."""
     from designopt.problems.design import DesignModel
     paths = ["robot.suspension.front.stiffness_N_m", "robot.mount.stiffness_N_m"]
     base = replace_path(load_config(ROOT / "configs" / "paper_single_15deg.yaml")[0], "simulation.duration_s", 0.08)
@@ -349,7 +352,7 @@ def test_a_compiled_design_model_has_the_interpreted_value_and_jacobian(cache_di
     np.testing.assert_allclose(v1, v0, rtol=1e-5, atol=1e-12)
     scale = np.max(np.abs(J0), axis=1, keepdims=True)
     assert np.count_nonzero(scale) > 10
-    assert np.all(np.abs(J1 - J0) <= 1e-3 * scale + 1e-300)
+    assert np.all(np.abs(J1 - J0) <= 3e-3 * scale + 1e-300)
 
 
 def test_compile_auto_is_decided_by_the_command_or_the_environment(monkeypatch):

@@ -455,6 +455,17 @@ def test_peak_grid_bounds_the_located_peaks_and_is_differentiated_exactly(tmp_pa
         assert np.max(np.abs(e_fd)) > 1e-2   # the damper moves the trajectory: not zeros compared
 
 
+def _grid_run(tmp_path):
+    """The small elastic-mount design on the 0.5 ms peak grid at its start: (model, theta, grid,
+    trajectory, its graph_inputs, its sample_plan)."""
+    path = tmp_path / "grid.yaml"
+    path.write_text(SMALL.format(base=ROOT / "configs" / "paper_single_15deg.yaml") + "  peak_grid_s: 5.0e-4\n")
+    prob = DesignProblem(load_config(path)[0])
+    model, theta, grid = prob.dm.model, prob.theta0, prob.grid
+    traj = prob.F.trajectory(theta)
+    return model, theta, grid, traj, model.system.graph_inputs(traj), model.system.sample_plan(traj, grid)
+
+
 @pytest.mark.slow
 def test_peak_grid_runs_are_the_chained_pieces_flow_map(tmp_path):
     """The graph reaches a run of equal grid intervals in one integrator call with an output at each
@@ -463,14 +474,8 @@ def test_peak_grid_runs_are_the_chained_pieces_flow_map(tmp_path):
     HybridSystem.unrolled, kept as this oracle) to the integration tolerance, and so do their
     Jacobians (measured 2026-12-23: states 5e-7 of the largest deviation, Jacobians 9e-5 of the
     largest entry; 14 integrator calls for 159 grid times)."""
-    path = tmp_path / "grid.yaml"
-    path.write_text(SMALL.format(base=ROOT / "configs" / "paper_single_15deg.yaml") + "  peak_grid_s: 5.0e-4\n")
-    prob = DesignProblem(load_config(path)[0])
-    model, theta, grid = prob.dm.model, prob.theta0, prob.grid
+    model, theta, grid, traj, (durations, fractions, names), plan = _grid_run(tmp_path)
     system = model.system
-    traj = prob.F.trajectory(theta)
-    durations, fractions, names = system.graph_inputs(traj)
-    plan = system.sample_plan(traj, grid)
     assert system.plan_samples(plan) == grid.size
     assert sum(len(pieces) for pieces in plan) < grid.size / 4
     x0 = model.x0(theta)
@@ -511,3 +516,44 @@ def test_peak_grid_epigraph_reaches_the_located_peak_optimum(small_optimum):
     assert gridded.success, gridded.status
     assert gridded.objective == pytest.approx(located.objective, rel=2e-3)
     assert gridded.theta[0] == pytest.approx(located.theta[0], rel=5e-2)
+
+
+@pytest.mark.slow
+def test_peaks_reached_from_the_grid_are_the_chained_peaks_flow_map(tmp_path):
+    """On the peak grid the graph reaches each located peak from the last grid state before it in
+    its segment (HybridSystem.peak_starts), not along a chain from the segment's start (the graph
+    before, ``peaks_from_samples`` False, kept as this oracle): the same flow map, so the peak
+    states agree with the chain's and the numeric pass's to the integration tolerance, and so do
+    their Jacobians; and every peak of a sampled segment is reached from a sample of its own
+    segment, less than one grid interval before it."""
+    model, theta, grid, traj, (durations, fractions, names), plan = _grid_run(tmp_path)
+    system = model.system
+    starts = system.peak_starts(traj, grid)
+    seg_of = system.sample_segments(traj, grid)
+    from_grid = 0
+    for pk, (i, length) in zip(traj.peaks, starts):
+        if i >= 0:
+            from_grid += 1
+            assert seg_of[i] == pk.segment and 0 <= length < 5.0e-4 + 1e-12 and grid[i] + length == pytest.approx(pk.t)
+    assert from_grid >= len(traj.peaks) // 2   # the case this test is about
+
+    def peak_states_and_jacobian(peak_starts):
+        g = system.graph(traj.structure(), names, fractions, durations, plan, peak_starts)
+        th = ca.MX.sym("theta", theta.size)
+        xk = g(x0=model.x0(th), p=th, durations=durations, peak_fractions=fractions, sample_times=grid)["x_peaks"]
+        f = ca.Function("f", [th], [ca.vec(xk), ca.jtimes(ca.vec(xk), th, ca.DM.eye(theta.size))])
+        return (np.asarray(v) for v in f(theta))
+
+    x_new, J_new = peak_states_and_jacobian(starts)
+    x_chain, J_chain = peak_states_and_jacobian(None)
+    x_num = traj.x_peaks()
+    n_x = system.n_x
+    for q in ("x", "z", "pitch", "recoil"):
+        i = model.index(q)
+        rows = np.arange(len(traj.peaks)) * n_x + i
+        size = np.max(np.abs(x_num[i] - np.asarray(model.x0(theta)).ravel()[i]))
+        assert np.max(np.abs(x_new[rows, 0] - x_num[i])) <= 1e-6 * size, q
+        assert np.max(np.abs(x_new[rows, 0] - x_chain[rows, 0])) <= 1e-6 * size, q
+        scale = np.max(np.abs(J_chain[rows]))
+        assert scale > 0
+        assert np.max(np.abs(J_new[rows] - J_chain[rows])) <= 1e-3 * scale, q

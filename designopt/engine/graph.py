@@ -3,6 +3,7 @@ inputs, event times corrected by one Newton step (the implicit-function theorem)
 envelope theorem, and the callbacks that give IPOPT its exact Jacobian."""
 from __future__ import annotations
 
+import math
 from typing import Optional, Sequence
 
 import casadi as ca
@@ -30,7 +31,7 @@ class DesignGraph:
 
     def graph(self, structure: Sequence[tuple[str, int]], peak_names: Sequence[tuple[str, int]],
               fractions: Optional[Sequence[float]] = None, durations: Optional[Sequence[float]] = None,
-              sample_plan: Sequence[tuple] = ()) -> ca.Function:
+              sample_plan: Sequence[tuple] = (), peak_starts: Optional[Sequence[tuple]] = None) -> ca.Function:
         """MX Function (x0, p, durations, peak_fractions, sample_times) -> (x_ends, x_peaks, t_events, x_samples).
 
         ``structure``: (phase, ended_by) per segment (``Trajectory.structure``); ``peak_names``
@@ -49,9 +50,12 @@ class DesignGraph:
         t_i (the sample_times input, ascending): x_samples[:, i] = x(t_i), reached from the
         segment's start over t_i - t_start(p), so its derivative carries the shift of the event
         times before it. A segment with samples reaches its end along the samples; its peaks
-        are still chained from its start. Equal inner intervals (the peak grid) are one
-        integrator call per run with an output at each sample (``_advance_run``): on the flagship
-        model at 1/3 scale this halved the exact Jacobian (benchmarks/design_gradient.py --compare).
+        are chained from its start, unless ``peak_starts`` (``peak_starts``) gives each the sample
+        of its segment it is reached from: the same flow map, without integrating a sampled
+        segment twice (the flagship's peak chains covered 89 of its 300 ms). Equal inner intervals
+        (the peak grid) are one integrator call per run with an output at each sample
+        (``_advance_run``): on the flagship model at 1/3 scale this halved the exact Jacobian
+        (benchmarks/design_gradient.py --compare).
 
         Long: a third of it is this docstring; the rest is one pass over the segments, whose chained
         pieces, samples and peaks share the running state and time.
@@ -68,12 +72,21 @@ class DesignGraph:
                 return self._piece(structure[k][0], None)
             a, b = spans[k][m]
             return self._piece(structure[k][0], max(b - a, 0.0) * float(durations[k]))
-        bins = tuple(tuple(piece(k, m)[1] for m in range(len(spans[k]))) for k in range(len(structure)))
+
+        def from_sample(k):   # the peaks of segment k are reached from its samples
+            return peak_starts is not None and k < len(sample_plan) and bool(sample_plan[k])
+        bins = tuple(() if from_sample(k) else tuple(piece(k, m)[1] for m in range(len(spans[k])))
+                     for k in range(len(structure)))
         # extrema on a segment's end (e.g. a load still falling when the run ends) are boundary
         # extrema: the state at the event, whose time moves with p by the implicit-function
         # theorem (or stays put, for the run's end); not the state a fixed time after the start
         at_end = tuple(j for j in range(len(peak_names)) if fractions is not None and fractions[j] >= 1 - 1e-9)
-        key = (tuple(structure), tuple(peak_names), order, bins, tuple(sample_plan), at_end)
+        def start(j, i, length):   # (sample, pieces, bin) of peak j's piece, as sample_plan's stretches
+            phase = structure[peak_names[j][1]][0]
+            n = max(1, math.ceil(length / self._chunk[phase] * (1 - 1e-9)))
+            return i, n, self._bin(phase, length / n)
+        starts = None if peak_starts is None else tuple(start(j, *ij) for j, ij in enumerate(peak_starts))
+        key = (tuple(structure), tuple(peak_names), order, bins, tuple(sample_plan), at_end, starts)
         if key in self._graphs:
             return self._graphs[key]
         n_seg = len(structure)
@@ -92,12 +105,13 @@ class DesignGraph:
             # correction needed), each integrated on from the one before
             x_piece, reached, m = x, 0, 0     # the state at fraction ``reached`` of the segment
             for j in order:
-                if peak_names[j][1] == k:
+                if peak_names[j][1] == k and not from_sample(k):
                     step = frac[j] - reached
                     xs = piece(k, m)[0](x0=x_piece / scale, p=ca.vertcat(p, step * dur0[k]))["xf"] * scale
                     peaks_x[j] = x_piece = ca.if_else(step > 0, xs, x_piece)
                     reached, m = frac[j], m + 1
             pieces = sample_plan[k] if k < len(sample_plan) else ()
+            first = len(samples_x)
             if pieces:   # the segment's end along its sample times
                 x_at, t_at = x, x[0]
                 for n, bin_, reps in pieces[:-1]:
@@ -110,6 +124,13 @@ class DesignGraph:
                         samples_x += self._advance_run(name, x_at, p, (t_i - t_at) / reps, reps, bin_)
                         x_at, t_at = samples_x[-1], t_i
                 xe = self._advance(name, x_at, p, x[0] + dur0[k] - t_at, *pieces[-1][:2])
+                for j in (j for j in order if peak_names[j][1] == k and from_sample(k) and j not in at_end):
+                    i, n, bin_ = starts[j]   # from sample i (of this segment), or its start
+                    x_from, t_from = (x, x[0]) if i < 0 else (samples_x[i], t_samples[i])
+                    assert i < 0 or first <= i < len(samples_x), (j, i)
+                    step = x[0] + frac[j] * dur0[k] - t_from
+                    xs = self._advance(name, x_from, p, step, n, bin_)
+                    peaks_x[j] = ca.if_else(step > 0, xs, x_from)
             else:        # on from its last peak
                 rest = 1 - reached
                 xe = piece(k, m)[0](x0=x_piece / scale, p=ca.vertcat(p, rest * dur0[k]))["xf"] * scale
@@ -135,6 +156,19 @@ class DesignGraph:
         """Peak indices by segment, then by time within it (what ``graph`` chains)."""
         return tuple(sorted(range(len(peak_names)), key=lambda j: (
             peak_names[j][1], 0.0 if fractions is None else float(fractions[j]), j)))
+
+    def peak_starts(self, traj: Trajectory, times) -> tuple:
+        """Per located peak of ``traj``: (the index in ``times`` of the last sample time of its
+        segment at or before it, -1 for none: its segment's start; the length (s) from there), by
+        which ``graph`` reaches each peak from a sample."""
+        times = np.asarray(times, dtype=float).ravel()
+        seg_of = self.sample_segments(traj, times)
+        out = []
+        for pk in traj.peaks:
+            before = np.nonzero((seg_of == pk.segment) & (times <= pk.t))[0]
+            out.append((int(before[-1]), pk.t - times[before[-1]]) if before.size
+                       else (-1, pk.t - traj.segments[pk.segment].t_start))
+        return tuple(out)
 
     @staticmethod
     def graph_inputs(traj: Trajectory):
@@ -279,8 +313,10 @@ class HybridFunction(ExactJacobianCallback):
         return self.outputs_fn(x_ends, x_peaks, t_events, p, traj, x_samples)
 
     def _functions(self, traj: Trajectory, names, plan=()):
+        starts = (self.system.peak_starts(traj, self.sample_times)
+                  if self.sample_times is not None and self.system.peaks_from_samples else None)
         g = self.system.graph(traj.structure(), names, [pk.fraction for pk in traj.peaks],
-                              [s.duration for s in traj.segments], plan)   # cached by the system
+                              [s.duration for s in traj.segments], plan, starts)   # cached by the system
         key = id(g)
         if key not in self._fns:
             p = ca.MX.sym("p", self.system.n_p)

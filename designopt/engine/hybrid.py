@@ -116,6 +116,8 @@ class HybridSystem(PhaseIntegrators, Sampling, DesignGraph):
         #: ``sample_plan`` joins equal inner stretches into runs (False: one piece per sample, the
         #: path before runs, for benchmarks/design_gradient.py --compare)
         self.grid_runs = True
+        #: ``graph`` reaches a sampled segment's peaks from its samples (False: chained from its start)
+        self.peaks_from_samples = True
         for ph in phases:
             self._compile(ph)
         self._graphs: dict[tuple, ca.Function] = {}
