@@ -362,3 +362,21 @@ def test_optimize_command_writes_the_scenario_table(tmp_path):
     assert [s.name for s in again.design.scenarios] == ["soft", "stiff"] and again.design.robust == "mean"
     assert again.robot.mount.damping_N_s_m == pytest.approx(summary["design"]["robot.mount.damping_N_s_m"]["final"])
     assert (out / "nominal" / "ipopt.log").exists()
+
+
+def test_a_report_simulates_each_distinct_run_once(monkeypatch):
+    """robot_run.Simulations: the flagship's config in its own scenario (the first, with no
+    overrides), the config itself without its design section (a reference that is the start) and
+    the config are one simulation; another elevation, or another design value, is another."""
+    from designopt.simulation import robot_run
+    calls = []
+    monkeypatch.setattr(robot_run, "simulate", lambda cfg: calls.append(cfg) or object())
+    cfg = load_config(ROOT / "configs" / "burst3_optimize_elevations.yaml")[0]
+    assert cfg.design.scenarios[0].set == {}
+    sim = robot_run.Simulations()
+    run = sim(cfg)
+    assert sim(scenario_config(cfg, 0)) is run and sim(replace_path(cfg, "design", None)) is run
+    assert len(calls) == 1
+    other_aim, other_design = sim(scenario_config(cfg, 1)), sim(replace_path(cfg, "robot.tires.hertz_coefficient_N_m1_5", 2.0e7))
+    assert len({id(run), id(other_aim), id(other_design)}) == 3 and len(calls) == 3
+    assert calls[1].aim.elevation_deg == 0.0

@@ -164,7 +164,7 @@ class RobustDesignProblem(ShootingProblem):
         return dict(zip(self.scenarios, lam.tolist()))
 
 
-def compare_designs(cfg: Config, designs: dict, norms: dict, runs: Optional[dict] = None) -> dict:
+def compare_designs(cfg: Config, designs: dict, norms: dict, runs: Optional[dict] = None, sim=simulate) -> dict:
     """Every design (label -> theta) re-simulated by `simulate` in every scenario of ``cfg``
     (with ``runs`` given, each RobotRun is kept in it: scenario -> label -> run, for plots).
 
@@ -172,7 +172,8 @@ def compare_designs(cfg: Config, designs: dict, norms: dict, runs: Optional[dict
     NLP's normalization), so that a scenario's ``objective`` here is the NLP's J_s measured by
     `simulate`. Returns per scenario and design the weighted terms' metrics (SI, `simulate`'s
     names), the wheel-load minimum, the objective and constraint violations (> 0: violated);
-    per design the worst and mean objective and the worst scenario.
+    per design the worst and mean objective and the worst scenario. ``sim``: the ``simulate`` to
+    use (a robot_run.Simulations shares the runs of a report).
     """
     weights = {t: w for t, w in cfg.design.weights.items() if w > 0}   # relative (simulated_objective)
     keys = sorted({SIMULATED_TERM[t] for t in weights} | {"wheel_load_min_N"})
@@ -183,7 +184,7 @@ def compare_designs(cfg: Config, designs: dict, norms: dict, runs: Optional[dict
         table[sc.name] = {}
         for label, theta in designs.items():
             case = with_values(base, paths, theta)
-            run = simulate(case)
+            run = sim(case)
             if runs is not None:
                 runs.setdefault(sc.name, {})[label] = run
             metrics = run.metrics
@@ -206,16 +207,17 @@ def compare_designs(cfg: Config, designs: dict, norms: dict, runs: Optional[dict
 CHECK_METRICS = ("pitch_max_rad", "x_max_m", "wheel_load_min_N", "mount_travel_max_m", "suspension_travel_max_m")
 
 
-def check_cases(cfg: Config, designs: dict) -> dict:
+def check_cases(cfg: Config, designs: dict, sim=simulate) -> dict:
     """design.checks: each design (label -> its config) re-simulated by `simulate` in every check
     case: check -> label -> the CHECK_METRICS, the largest muzzle error, the stop contacts and (for
-    a design with the study's design section) the constraints it violates there."""
+    a design with the study's design section) the constraints it violates there (``sim``: as
+    compare_designs')."""
     out = {}
     for i, check in enumerate(cfg.design.checks):
         out[check.name] = {}
         for label, design_cfg in designs.items():
             case = check_case_config(cfg, design_cfg, i)
-            m = simulate(case).metrics
+            m = sim(case).metrics
             row = {k: m[k] for k in CHECK_METRICS if k in m}
             row["muzzle_error_max_rad"] = max(m["muzzle_error_rad"])
             row["stop_contacts"] = m["stop_contacts"]

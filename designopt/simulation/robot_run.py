@@ -1,6 +1,7 @@
 """`designopt simulate` and `designopt check`: the robot-weapon transient and the rest state."""
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -15,7 +16,7 @@ from designopt.errors import CannotStand
 from designopt.model import coupled, dispersion
 from designopt.model import robot as robot_model
 from designopt.model import robot_rest
-from designopt.schema import ConfigError
+from designopt.schema import ConfigError, to_plain
 from designopt.simulation.parameters import TIED, model_parameters
 from designopt.simulation.weapon_run import firing_interval
 from designopt.symbolic import symbolic_config
@@ -309,6 +310,22 @@ def simulate(cfg: Config) -> RobotRun:
     signals = coupled.signals_along(model, traj, [])
     wall = time.perf_counter() - t0
     return RobotRun(model, traj, signals, robot_metrics(model, traj, signals, cfg), wall)
+
+
+class Simulations:
+    """``simulate`` once per distinct simulation of a study's report: a run is kept by its config
+    without the study sections (design, pareto), which ``simulate`` does not read. The flagship's
+    report asked for 14 runs of which 3 repeat one (the start in the config's own scenario, the
+    optimum there, the reference in a check case where it is the start)."""
+
+    def __init__(self):
+        self._runs: dict[str, RobotRun] = {}
+
+    def __call__(self, cfg: Config) -> RobotRun:
+        key = repr(to_plain(dataclasses.replace(cfg, design=None, pareto=None)))
+        if key not in self._runs:
+            self._runs[key] = simulate(cfg)
+        return self._runs[key]
 
 
 def output_rows(run: RobotRun) -> OutputRows:
