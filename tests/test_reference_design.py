@@ -63,8 +63,7 @@ def test_a_bad_reference_key_is_a_config_error_naming_it(tmp_path):
     ("  reference: {name: paper, set: {}}\n", ["start = paper", "optimum"]),
     ("", ["start", "optimum"]),
 ], ids=["other-design", "the-start", "none"])
-def test_comparison_plots_draw_the_reference_design_beside_start_and_optimum(tmp_path, monkeypatch, reference,
-                                                                             labels):
+def test_comparison_plots_draw_the_reference_design_beside_start_and_optimum(tmp_path, reference, labels):
     """compare_*.png draw the reference design (design.reference, simulated for them) first, then the
     start and the optimum; a reference that is the start is drawn once, labelled as both."""
     from types import SimpleNamespace
@@ -75,8 +74,8 @@ def test_comparison_plots_draw_the_reference_design_beside_start_and_optimum(tmp
     (tmp_path / "ref.yaml").write_text(text)
     cfg = load_config(tmp_path / "ref.yaml")[0]
     simulated = []
-    monkeypatch.setattr(design_result, "simulate", lambda c: simulated.append(c) or "reference run")
-    result = SimpleNamespace(initial=[500.0], config=lambda c, theta=None: c)   # the start: the config's values
+    result = SimpleNamespace(initial=[500.0], config=lambda c, theta=None: c,   # the start: the config's values
+                             simulations=lambda c: simulated.append(c) or "reference run")
     runs = design_result.compared_runs(cfg, result, "start run", "optimum run")
     assert list(runs) == labels
     assert list(runs.values())[-2:] == ["start run", "optimum run"]

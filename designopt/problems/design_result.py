@@ -59,7 +59,7 @@ class DesignResult:
     cfg: Optional[Config] = None                      # the config it solved
     nominal: Optional["DesignResult"] = None          # robust: the nominal problem's optimum, for comparison
     _checked: Optional[dict] = field(default=None, repr=False)
-    _simulations: Simulations = field(default_factory=Simulations, repr=False)   # the report's runs, each once
+    simulations: Simulations = field(default_factory=Simulations, repr=False)   # the report's runs, each once
 
     def config(self, cfg: Optional[Config] = None, theta=None) -> Config:
         """The config at ``theta`` (default: the optimum): the optimized config."""
@@ -76,7 +76,7 @@ class DesignResult:
         asks, every design in every scenario (robust) and check case. Computed once."""
         if self._checked is None:
             cfg = self.cfg
-            sim = self._simulations
+            sim = self.simulations
             start_run, optimum_run = sim(self.config(theta=self.initial)), sim(self.config())
             checks = round_trip(self.metrics_final, optimum_run.metrics)
             out = {"start_run": start_run, "optimum_run": optimum_run, "round_trip": checks,
@@ -269,7 +269,7 @@ def compared_runs(cfg: Config, result, start_run, optimum_run) -> dict:
     start = result.config(cfg, result.initial)
     if to_plain(reference) == to_plain(replace_path(start, "design", None)):   # the start is the reference design
         return {f"start = {ref.name}": start_run, "optimum": optimum_run}
-    return {ref.name: result._simulations(reference), **runs}
+    return {ref.name: result.simulations(reference), **runs}
 
 
 def _reference_name(reference: dict) -> str:
@@ -288,7 +288,7 @@ def robust_comparison(result: DesignResult, say) -> tuple[dict, dict]:
     norms = result.scenario_normalization
     runs = {}
     designs = dict(zip(ROBUST_DESIGNS, (result.initial, nominal.final, result.final)))
-    block = compare_designs(cfg, designs, norms, runs, result._simulations)
+    block = compare_designs(cfg, designs, norms, runs, result.simulations)
     worst_nominal, worst_robust = (block["by_design"][d]["worst"] for d in ROBUST_DESIGNS[1:])
     case = block["by_design"]["robust_optimal"]["worst_scenario"]
     block["worst_case_plots"] = {"scenario": case,
