@@ -25,8 +25,8 @@ HEAVE = ("extends: {base}\n"
          "robot: {{mount: {{mode: elastic, stiffness_N_m: 5.0e+4, damping_N_s_m: 500.0, travel_m: 0.012}}}}\n"
          "simulation: {{duration_s: 0.08}}\n"
          # rtol 1e-7: at 1e-6 the constraints' integration noise (~1e-6) reached IPOPT's tol 1e-6,
-         # and which path IPOPT took near the bound then depended on round-off (b0c465b moved a peak
-         # by 1e-11 s and the line search failed at a point 2e-6 infeasible: Infeasible_Problem_Detected)
+         # and which path IPOPT took near the bound then depended on round-off (after b0c465b changed
+         # the located peaks at that level, the line search failed 2e-6 infeasible: Infeasible_Problem_Detected)
          "integration: {{rtol: 1.0e-7, atol: 1.0e-8}}\n"
          "design:\n  variables:\n    - {{path: robot.suspension.rear.stiffness_N_m, lower: 7.75e+5, upper: 3.1e+6}}\n"
          "  weights: {{z: 1.0}}\n  tol: 1.0e-6\n")
