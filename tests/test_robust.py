@@ -380,3 +380,23 @@ def test_a_report_simulates_each_distinct_run_once(monkeypatch):
     other_aim, other_design = sim(scenario_config(cfg, 1)), sim(replace_path(cfg, "robot.tires.hertz_coefficient_N_m1_5", 2.0e7))
     assert len({id(run), id(other_aim), id(other_design)}) == 3 and len(calls) == 3
     assert calls[1].aim.elevation_deg == 0.0
+
+
+@pytest.mark.slow
+def test_the_report_reuses_the_reference_runs_of_the_problem(tmp_path, monkeypatch):
+    """A robust problem whose reference is its start simulates the reference once per scenario
+    for its normalization, into its ``simulations``, which the report takes: the baseline in every
+    scenario is then not simulated again."""
+    from designopt.schema import with_values
+    from designopt.simulation import robot_run
+    calls, real = [], robot_run.simulate
+    monkeypatch.setattr(robot_run, "simulate", lambda cfg: calls.append(cfg) or real(cfg))
+    cfg = load_config(_config(tmp_path, TINY + "  reference: {name: paper, set: {}}\n"))[0]
+    problem = RobustDesignProblem(cfg)
+    runs = len(cfg.design.scenarios) + 1   # and the nominal case (the config's own ground), no scenario here
+    assert len(calls) == runs
+    for i, sc in enumerate(cfg.design.scenarios):
+        run = problem.simulations(with_values(scenario_config(cfg, i), problem.paths, problem.theta0))
+        assert run.metrics["pitch_max_rad"] == problem.scenarios[sc.name].reference["pitch_max_rad"]
+    assert problem.simulations(cfg).metrics["pitch_max_rad"] == problem.nominal.reference["pitch_max_rad"]
+    assert len(calls) == runs

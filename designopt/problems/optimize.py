@@ -62,6 +62,7 @@ from designopt.problems.shooting import ShootingProblem
 from designopt.problems.terms import (PEAK_TERMS, impact_points, reference_norm, simulate_reference, summarize,
                                       term_value)
 from designopt.schema import replace_path
+from designopt.simulation.robot_run import Simulations
 
 #: the scale of the droop-stop constraints' rows (m): about the units' static compression
 _DROOP_SCALE_M = 1e-3
@@ -75,10 +76,12 @@ FEASIBLE_RTOL = 1e-4
 class DesignProblem(ShootingProblem):
     """The design NLP of a config: variables, normalized objective, constraints (shooting)."""
 
-    def __init__(self, cfg: Config, norm: Optional[dict] = None):
+    def __init__(self, cfg: Config, norm: Optional[dict] = None, simulations: Optional[Simulations] = None):
         check_design(cfg, "config")
         design = cfg.design
         self.cfg = cfg
+        #: the `simulate` runs of this problem (its reference), which its report reuses
+        self.simulations = Simulations() if simulations is None else simulations
         self.rounds = cfg.firing.rounds
         self.paths = [v.path for v in design.variables]
         self.dm = DesignModel.build(design_start(cfg), self.paths)
@@ -110,7 +113,7 @@ class DesignProblem(ShootingProblem):
             norm = {t: max(term_value(self.baseline, t), 1e-12) for t in OBJECTIVE_TERMS
                     if TERMS[t].summary_key in self.baseline}
             if design.reference is not None:
-                self.reference = simulate_reference(cfg)
+                self.reference = simulate_reference(cfg, self.simulations)
                 norm.update(reference_norm(self.reference, norm))
         self.norm = norm
         # wheel loads are scaled by the baseline's mean static load

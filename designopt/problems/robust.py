@@ -35,7 +35,7 @@ from designopt.problems.optimize import FEASIBLE_RTOL, DesignProblem
 from designopt.problems.shooting import ShootingProblem
 from designopt.problems.terms import SIMULATED_TERM, simulated_objective, simulated_violations, term_value
 from designopt.schema import with_values
-from designopt.simulation.robot_run import simulate
+from designopt.simulation.robot_run import Simulations, simulate
 
 #: a scenario whose objective is within this (relative) of the worst one sets the worst case
 _SAME_WORST = 1e-3
@@ -57,10 +57,13 @@ class RobustDesignProblem(ShootingProblem):
         check_design(cfg, "config")
         self.cfg, self.mode = cfg, cfg.design.robust
         norm = norm or {"nominal": None, "scenarios": {}}
-        self.scenarios = {sc.name: DesignProblem(scenario_config(cfg, i), norm["scenarios"].get(sc.name))
+        self.simulations = Simulations()   # every scenario's reference run, which the report reuses
+        self.scenarios = {sc.name: DesignProblem(scenario_config(cfg, i), norm["scenarios"].get(sc.name),
+                                                 self.simulations)
                           for i, sc in enumerate(cfg.design.scenarios)}
         same = next((p for sc, p in zip(cfg.design.scenarios, self.scenarios.values()) if not sc.set), None)
-        self.nominal = same if same is not None else DesignProblem(without_scenarios(cfg), norm["nominal"])
+        self.nominal = (same if same is not None
+                        else DesignProblem(without_scenarios(cfg), norm["nominal"], self.simulations))
         nom = self.nominal
         for name, p in self.scenarios.items():  # one design vector for all: same variables, start and scale
             assert np.array_equal(p.theta0, nom.theta0) and np.array_equal(p.scale, nom.scale), name

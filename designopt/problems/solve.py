@@ -306,7 +306,8 @@ def _design_result(problem, starts: list, collocation_report: Optional[dict], wa
             "objective": simulated_objective(problem.reference, problem.weights, problem.norm)},
         scenario_normalization=({name: {t: p.norm[t] for t in problem.weights} for name, p in problem.scenarios.items()}
                                 if design.scenarios else None),
-        history=best.history, best_start=next(k for k, r in enumerate(starts) if r is best), cfg=cfg, nominal=nominal)
+        history=best.history, best_start=next(k for k, r in enumerate(starts) if r is best), cfg=cfg, nominal=nominal,
+        simulations=problem.simulations)
 
 
 def _nominal_optimum(companion: Companion, robust: StartResult, say) -> DesignResult:

@@ -88,10 +88,10 @@ def simulated_objective(metrics: dict, weights: dict, norm: dict) -> float:
     return float(sum(w / total * simulated_term(metrics, t) / norm[t] for t, w in weights.items()))
 
 
-def simulate_reference(cfg: Config) -> dict:
+def simulate_reference(cfg: Config, sim=simulate) -> dict:
     """The reference design of ``cfg`` (design.reference) run by `simulate` in the config's case:
-    its metrics."""
-    return simulate(reference_config(cfg)).metrics
+    its metrics (``sim``: the simulate to use, e.g. a robot_run.Simulations its report shares)."""
+    return sim(reference_config(cfg)).metrics
 
 
 def reference_norm(reference: dict, start_norm: dict) -> dict:

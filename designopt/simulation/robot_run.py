@@ -1,10 +1,9 @@
 """`designopt simulate` and `designopt check`: the robot-weapon transient and the rest state."""
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Optional
 
 import casadi as ca
@@ -312,20 +311,15 @@ def simulate(cfg: Config) -> RobotRun:
     return RobotRun(model, traj, signals, robot_metrics(model, traj, signals, cfg), wall)
 
 
-class Simulations:
-    """``simulate`` once per distinct simulation of a study's report: a run is kept by its config
-    without the study sections (design, pareto), which ``simulate`` does not read. The flagship's
-    report asked for 14 runs of which 3 repeat one (the start in the config's own scenario, the
-    optimum there, the reference in a check case where it is the start)."""
-
-    def __init__(self):
-        self._runs: dict[str, RobotRun] = {}
+class Simulations(dict):
+    """``simulate`` once per distinct run of a study (its reference, its report), kept by the config
+    without the study sections (design, pareto), which ``simulate`` does not read."""
 
     def __call__(self, cfg: Config) -> RobotRun:
-        key = repr(to_plain(dataclasses.replace(cfg, design=None, pareto=None)))
-        if key not in self._runs:
-            self._runs[key] = simulate(cfg)
-        return self._runs[key]
+        key = repr(to_plain(replace(cfg, design=None, pareto=None)))
+        if key not in self:
+            self[key] = simulate(cfg)
+        return self[key]
 
 
 def output_rows(run: RobotRun) -> OutputRows:
