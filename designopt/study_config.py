@@ -192,7 +192,9 @@ class Design:
             "Jacobians per iteration for n design variables; for smooth problems: where the active peak or a "
             "contact kink changes within a difference step, the differenced Jacobian jumps and is no Hessian)",
         default="limited-memory")
-    tol: float = param(unit="-", doc="IPOPT tolerance (the scaled NLP's optimality error)", default=1e-4, gt=0, le=1)
+    tol: float = param(unit="-", doc="IPOPT tolerance (the scaled NLP's optimality error); keep it "
+                       "well above the integration's noise (integration.rtol): at rtol 1e-6 a tol of 1e-6 let "
+                       "round-off decide a line search near a bound", default=1e-4, gt=0, le=1)
     acceptable_tol: Optional[float] = param(
         unit="-", doc="IPOPT stops at an 'acceptable' point (status Solved_To_Acceptable_Level, reported as such) when "
                       "this tolerance holds for 3 iterations and the objective changes by less than "
