@@ -69,6 +69,21 @@ pareto:
 """
 
 
+@pytest.fixture(autouse=True)
+def _sigint_not_ignored():
+    """These tests send SIGINT. A suite started as a background job of a shell without job control
+    inherits SIGINT ignored, and so does every process it starts, which designopt then rightly
+    leaves alone (interrupts._install): each test here runs with Python's own SIGINT handler, whose
+    children start with the default disposition, and the ignored one is put back after it."""
+    ignored = (threading.current_thread() is threading.main_thread()
+               and signal.getsignal(signal.SIGINT) is signal.SIG_IGN)
+    if ignored:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    if ignored:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def start(*args, cwd) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "designopt", *map(str, args)], cwd=cwd, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
