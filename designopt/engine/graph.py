@@ -82,6 +82,8 @@ class DesignGraph:
         # theorem (or stays put, for the run's end); not the state a fixed time after the start
         at_end = tuple(j for j in range(len(peak_names)) if fractions is not None and fractions[j] >= 1 - 1e-9)
         def start(j, i, length):   # (sample, pieces, bin) of peak j's piece, as sample_plan's stretches
+            if not from_sample(peak_names[j][1]):
+                return None   # chained from its segment's start: its bin is in ``bins``
             phase = structure[peak_names[j][1]][0]
             n = max(1, math.ceil(length / self._chunk[phase] * (1 - 1e-9)))
             return i, n, self._bin(phase, length / n)
