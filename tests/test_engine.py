@@ -60,3 +60,35 @@ def test_the_hermite_first_guess_is_exact_for_a_cubic_slope():
         assert _hermite_root(lo, s(lo), ds(lo), hi, s(hi), ds(hi)) == pytest.approx(0.3, abs=1e-12)
     assert _hermite_root(0.4, s(0.4), ds(0.4), 1.0, s(1.0), ds(1.0)) is None   # s < 0 at both ends
     assert _hermite_root(0.0, 1.0, np.nan, 1.0, -1.0, 0.0) is None
+
+
+def _crossings(rtol: float = 1e-10) -> HybridSystem:
+    """An undamped oscillator x = sin(omega t) / omega (x(0) = 0, x'(0) = 1) that splits where x
+    falls through +c (sin = 1/2 after the maximum, t = 5 pi / (6 omega)) and ends where it falls
+    through -c (sin = -1/2, t = 7 pi / (6 omega)), c = 1 / (2 omega)."""
+    x, p = ca.SX.sym("x", 3), ca.SX.sym("p", 1)   # (t s, position m, velocity m/s); (omega rad/s,)
+    c = 0.5 / p[0]
+    rhs = ca.Function("rhs", [x, p], [ca.vertcat(1, x[2], -p[0] ** 2 * x[1])])
+    guard = ca.Function("below", [x, p], [x[1] + c])
+    split = ca.Function("above", [x, p], [x[1] - c])
+    phase = Phase("swing", rhs, guard, max_duration_s=0.1, max_step_s=1e-3, samples=40, splits=(split,))
+    return HybridSystem([phase], [], [1.0, 1e-3, 1.0], 1, rtol=rtol, atol=1e-12)
+
+
+def test_located_events_and_splits_are_the_closed_form_crossings():
+    """The split (x falling through +c) and the event (through -c) are located at their closed-form
+    times to 1e-10 s, though the samples are 0.625 ms apart; at the event the state is on the guard
+    (x = -c to 1e-12 m: the last Newton step is taken along the flow) and the velocity is cos(7 pi / 6);
+    the split's state is its last point before the crossing (the guard >= 0 there, within 1e-12 m)."""
+    system = _crossings()
+    traj = system.simulate(np.array([0.0, 0.0, 1.0]), np.array([OMEGA]), ["swing"])
+    split, event = traj.segments
+    assert split.ended_by == 0 and event.ended_by == -1
+    assert split.duration == pytest.approx(5 * math.pi / (6 * OMEGA), abs=1e-10)
+    assert split.duration + event.duration == pytest.approx(7 * math.pi / (6 * OMEGA), abs=1e-10)
+    c = 0.5 / OMEGA
+    assert 0 <= event.x_start[1] - c < 1e-12
+    x_end = traj.x_ends()[:, -1]
+    assert x_end[0] == pytest.approx(7 * math.pi / (6 * OMEGA), abs=1e-10)
+    assert x_end[1] == pytest.approx(-c, abs=1e-12)
+    assert x_end[2] == pytest.approx(math.cos(7 * math.pi / 6), abs=1e-8)

@@ -48,6 +48,14 @@ __all__ = ["HybridSystem", "HybridFunction", "ExactJacobianCallback", "Phase", "
 #: an extremum's time is converged when the next Newton step is below this fraction of its segment:
 #: its value is then off by |e''| dt^2 / 2 (1e-13 of it for a 0.1 ms oscillation in a 10 ms segment)
 _PEAK_TIME_TOL = 1e-9
+#: an event (a phase's own guard) is located when the next Newton step is below this fraction of
+#: its sample interval h: that step is then taken along the flow instead of integrated, x(t - s) =
+#: x(t) - f s + O(s^2), and Newton's time error is O(s^2) too (s <= 1e-10 s for h = 0.1 ms)
+_EVENT_STEP_TOL = 1e-6
+#: a split (a kink) is located when Newton's step from a point before it is below this fraction of
+#: h: that point is the split's, within 1e-13 s for h = 0.1 ms (bisection past the kink, where the
+#: guard's rate is zero, took the paper burst's bore-open splits 10 integrations each)
+_SPLIT_STEP_TOL = 1e-9
 
 
 def _hermite_root(t0: float, s0: float, c0: float, t1: float, s1: float, c1: float) -> Optional[float]:
@@ -251,7 +259,15 @@ class HybridSystem(PhaseIntegrators, Sampling, DesignGraph):
 
         Keeps a bracket [lo, hi] with g(lo) > 0 >= g(hi) and bisects when a Newton step leaves it
         or the integration fails (a collocation element across a kink). Returns (delta, state):
-        for a split, the last point before the kink, so its state carries the left-hand rates.
+        for a split, the last point before the kink, so its state carries the left-hand rates. For
+        the phase's own guard, a last Newton step within ``_EVENT_STEP_TOL`` of h is taken along
+        the flow, not integrated. A split is located when Newton's step is within ``_SPLIT_STEP_TOL``
+        of h: from a point before the kink, that point; from one past it, the point that much
+        before the crossing along the flow (its guard checked > 0). Before, the search went on to
+        1e-13 h, bisecting past the kink, and returned the last point before it, which was up to
+        the secant's error early when Newton converged from past it (then the split was found
+        again, in segments of a microsecond). Short integrations on the paper burst's 19 events:
+        66 -> 46.
         """
         rate = self._rate[(ph.name, which)]
         lo, hi, x_lo = 0.0, h, np.asarray(x_left)
@@ -260,7 +276,8 @@ class HybridSystem(PhaseIntegrators, Sampling, DesignGraph):
         for _ in range(80):
             try:
                 xe = self._integrate(ph.name, x_left, p, delta, short=True)[:, -1]
-                gv, gdot = (float(v) for v in rate(xe, p)[:2])
+                gv, gdot, f = rate(xe, p)
+                gv, gdot = float(gv), float(gdot)
             except SimulationError:
                 hi = delta
                 delta = 0.5 * (lo + hi)
@@ -272,6 +289,16 @@ class HybridSystem(PhaseIntegrators, Sampling, DesignGraph):
             best = (delta, xe)
             step = gv / gdot if gdot != 0 else np.inf
             candidate = delta - step
+            if abs(step) <= (_EVENT_STEP_TOL if which < 0 else _SPLIT_STEP_TOL) * h and 0 <= candidate <= h:
+                flow = np.asarray(f).ravel()
+                if which < 0:
+                    return candidate, xe - flow * step
+                if gv > 0:
+                    return delta, xe   # the kink within |step| after this point: the last point before it
+                # past the kink: back along the flow to just before it, where the guard is still > 0
+                back = step + _SPLIT_STEP_TOL * h
+                if 0 <= delta - back and float(ph.splits[which](xe - flow * back, p)) > 0:
+                    return delta - back, xe - flow * back
             if abs(step) <= 1e-13 * h or hi - lo <= 1e-13 * h:
                 break
             delta = candidate if lo < candidate < hi else 0.5 * (lo + hi)
