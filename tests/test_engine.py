@@ -10,7 +10,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from designopt.engine.hybrid import HybridSystem, Peak, Phase, _hermite_root
+from designopt.engine.hybrid import HybridSystem, Peak, Phase
+from designopt.engine.locate import _hermite_root
 
 OMEGA, ZETA, END_S = 2 * math.pi * 40.0, 0.05, 0.06   # 40 Hz, 5 % damping: 2.4 periods
 

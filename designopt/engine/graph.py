@@ -129,7 +129,9 @@ class DesignGraph:
                 for j in (j for j in order if peak_names[j][1] == k and from_sample(k) and j not in at_end):
                     i, n, bin_ = starts[j]   # from sample i (of this segment), or its start
                     x_from, t_from = (x, x[0]) if i < 0 else (samples_x[i], t_samples[i])
-                    assert i < 0 or first <= i < len(samples_x), (j, i)
+                    if not (i < 0 or first <= i < len(samples_x)):
+                        raise RuntimeError(f"peak {peak_names[j][0]} of segment {k}: start sample {i} is not one of "
+                                         f"the segment's samples {first}..{len(samples_x) - 1}")
                     step = x[0] + frac[j] * dur0[k] - t_from
                     xs = self._advance(name, x_from, p, step, n, bin_)
                     peaks_x[j] = ca.if_else(step > 0, xs, x_from)

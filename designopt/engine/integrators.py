@@ -40,8 +40,8 @@ class PhaseIntegrators:
             if ph.implicit_values is not None:   # its derivatives the implicit ones, as the library's
                 key = id(ph.rhs_values)   # one for the phases that share it, as their library
                 if key not in self._implicit_daes:
-                    fd = _dae_function("dae_interpreted", dae)
-                    self._implicit_daes[key] = _implicit_dae(fd, self._implicit_jacobian(ph, fd, self.n_p + 1))
+                    self._implicit_daes[key] = _implicit_dae(*self._dae_and_jacobian(ph, "dae_interpreted", dae,
+                                                                                     self.n_p + 1))
                 dae = self._implicit_daes[key]
             constants = np.concatenate([self.values, ph.values_tail, self.x_scale])
         grid = list(np.linspace(0, 1, ph.samples + 1)[1:])
@@ -202,6 +202,14 @@ class PhaseIntegrators:
         f = ph.rhs(xs * scale, p)
         return p, {"x": xs, "p": ca.vertcat(p, dur), "ode": dur * f / scale}
 
+    def _dae_and_jacobian(self, ph: Phase, name: str, dae: dict, n_diff: Optional[int]) -> tuple:
+        """(``dae`` of ``ph`` as a Function named ``name``, its implicit Jacobian or None): what a
+        library is generated from (``_compile_daes``) and what the interpreted path integrates
+        (``_compile``), made the same way, so the two take the same steps."""
+        fd = _dae_function(name, dae)
+        implicit = self.values is not None and ph.implicit_values is not None
+        return fd, (self._implicit_jacobian(ph, fd, n_diff) if implicit else None)
+
     def _implicit_jacobian(self, ph: Phase, fd: ca.Function, n_diff: int) -> ca.Function:
         """``fd.jacobian()`` (name and scheme; ``fd`` a ``_scaled_dae(ph, values=True)``) with the
         robot's accelerations a differentiated implicitly: the right-hand side and the residual
@@ -268,9 +276,8 @@ class PhaseIntegrators:
             fname, dae, implicit, out[ph.name] = shared
             if out[ph.name] is None:   # missing, or unreadable (e.g. truncated by a crash)
                 if fname not in todo:
-                    fd = _dae_function(fname, dae)
-                    todo[fname] = (fd, cache / f"{fname}.so", [], n_diff,
-                                   self._implicit_jacobian(ph, fd, n_diff) if implicit else None)
+                    fd, jac = self._dae_and_jacobian(ph, fname, dae, n_diff)
+                    todo[fname] = (fd, cache / f"{fname}.so", [], n_diff, jac)
                 todo[fname][2].append(ph.name)
         if not todo:
             return out

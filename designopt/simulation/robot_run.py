@@ -59,9 +59,7 @@ _KEPT = 8
 def _kept(cache: dict, key: str, make):
     """``cache[key]``, made by ``make()`` when missing; the ``_KEPT`` most recently used stay."""
     value = cache.pop(key, None)
-    if value is None:
-        value = make()
-    cache[key] = value   # the most recent last
+    cache[key] = value = make() if value is None else value   # the most recent last
     while len(cache) > _KEPT:
         cache.pop(next(iter(cache)))
     return value
@@ -311,15 +309,16 @@ def simulate(cfg: Config) -> RobotRun:
     return RobotRun(model, traj, signals, robot_metrics(model, traj, signals, cfg), wall)
 
 
-class Simulations(dict):
+class Simulations:
     """``simulate`` once per distinct run of a study (its reference, its report), kept by the config
     without the study sections (design, pareto), which ``simulate`` does not read."""
 
+    def __init__(self):
+        self._runs: dict[str, RobotRun] = {}
+
     def __call__(self, cfg: Config) -> RobotRun:
         key = repr(to_plain(replace(cfg, design=None, pareto=None)))
-        if key not in self:
-            self[key] = simulate(cfg)
-        return self[key]
+        return self._runs[key] if key in self._runs else self._runs.setdefault(key, simulate(cfg))
 
 
 def output_rows(run: RobotRun) -> OutputRows:
