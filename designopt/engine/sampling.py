@@ -300,7 +300,9 @@ class Sampling:
             if key not in self._runs:
                 self._runs[key] = self._factory[phase]["run"](self.phases[phase].max_duration_s / 2 ** bin_, m)
             xs = self._runs[key](x0=x / scale, p=ca.vertcat(p, step))["xf"]
-            cols = [xs[:, j] * scale for j in range(m)]
+            # one product and one split, not a slice and a product per column (the graph is rebuilt for
+            # most new designs: 599 grid columns cost 0.05 s of each rebuild in MX operations)
+            cols = ca.horzsplit(xs * ca.repmat(scale, 1, m))
             out += cols
             x, count = cols[-1], count - m
         return out
