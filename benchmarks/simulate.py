@@ -12,7 +12,8 @@ one run, with scipy's solve_ivp (its best method) on the same hybrid system,
       the fast ``Function.buffer()`` path, with the CasADi Jacobian of the rhs for the implicit
       methods.
 
-Aim: designopt >= 50x faster than (a), >= 5x faster than (b), under 1 s on a 2-core machine.
+Aims (issue 12): designopt (compiled, the default) >= 40x faster than (a) and >= 5x faster than
+(b) with LSODA; the library call <= 0.2 s warm and the whole CLI process <= 2.5 s on a 2-core machine.
 No assertion is made on any time; the numbers are printed.
 
 The scipy peer runs the same phase sequence: each phase integrated from its start state with a
@@ -557,14 +558,17 @@ def main():
         if cli_med is not None:
             line += f", {t_best / cli_med:.2f} against the whole CLI process"
         line += ")"
-        if t_best < sim_med:
-            line += f": scipy is {sim_med / t_best:.1f}x FASTER than designopt"
+        if t_best < csim_med:
+            line += f": scipy is {csim_med / t_best:.1f}x FASTER than designopt compiled"
+        elif t_best < sim_med:
+            line += f": scipy is {sim_med / t_best:.1f}x faster than designopt interpreted (not the default)"
         print(line)
         skipped = [m for (k, m), r in results.items() if k == key and r is None]
         if skipped:
             print(f"    not finished within {args.budget:g} s: {', '.join(skipped)} (lower bound on their time)")
-    print(f"under 1 s: designopt simulate {'yes' if sim_med < 1 else 'NO'} ({sim_med:.3f} s)"
-          + (f", CLI {'yes' if cli_med < 1 else 'NO'} ({cli_med:.3f} s)" if cli_med is not None else ""))
+    print(f"compiled library call <= 0.2 s: {'yes' if csim_med <= 0.2 else 'NO'} ({csim_med:.3f} s)"
+          + (f"; CLI process <= 2.5 s: {'yes' if cli_med <= 2.5 else 'NO'} ({cli_med:.3f} s)" if cli_med is not None
+             else ""))
 
 
 if __name__ == "__main__":
