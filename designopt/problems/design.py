@@ -132,30 +132,13 @@ class DesignModel:
         x_samples), so each is a smooth function of the design between events."""
         model = self.model
         rm = model.robot
-        q0 = model.index(rm.coordinates[0])
-        direction = ca.Function("e", [rm.q], [rm.barrel_direction])
         rest_loads = ca.Function("rest_loads", [rm.q, rm.qdot, model.p], [rm.wheel_load, rm.ground.k_z])
         sig = model.signals["settle"]  # robot signals are the same expressions in every phase
 
-        kinematics = dispersion.muzzle_kinematics(rm, model.p)   # the geometry may be a design parameter
-        v0 = model.index("projectile_velocity")
-
-        def impacts(x_ends, traj, rest, p):
-            """Each round's impact (H, V) on the target, then the group's mean radius (dispersion)."""
-            exits = [(x_ends[q0:q0 + rm.n, k], x_ends[q0 + rm.n:q0 + 2 * rm.n, k], x_ends[v0, k])
-                     for k in traj.phase_ends("bore_open")]
-            points = dispersion.burst_impacts(kinematics, rest, exits, self.cfg.target.range_m,
-                                              self.cfg.robot.gravity_m_s2, p)
-            radius = [dispersion.mean_radius(points)] if len(points) > 1 else []
-            return [p[0] for p in points] + [p[1] for p in points] + radius
-
-        def angles(e):
-            return ca.asin(e[2]), ca.atan2(e[1], e[0])
+        exit_fns: dict[int, ca.Function] = {}   # rounds -> exit_rows_function
 
         def outputs(x_ends, x_peaks, t_events, p, traj, x_samples=None):
             rest = self._rest(p)
-            e0 = direction(rest)
-            el0, az0 = angles(e0)
             rest_signals = sig(ca.vertcat(model.x0(p)), p)
             out, on_grid, grid_signals = [], [], None
             for d in self.extremes:
@@ -190,15 +173,15 @@ class DesignModel:
             loads, k_z = rest_loads(rest, ca.DM.zeros(rm.n), p)
             out.append((ca.fmax(loads, 0) / k_z) ** (2 / 3))
             exits = traj.phase_ends("bore_open")
-            el = [angles(direction(x_ends[q0:q0 + rm.n, k]))[0] - el0 for k in exits]
-            az = [angles(direction(x_ends[q0:q0 + rm.n, k]))[1] - az0 for k in exits]
-            hav = [dispersion.pointing_haversine(direction(x_ends[q0:q0 + rm.n, k]), e0) for k in exits]
+            if len(exits) not in exit_fns:
+                exit_fns[len(exits)] = exit_rows_function(model, self.cfg, len(exits))
+            exit_rows = exit_fns[len(exits)](x_ends[:, exits], rest, p)
             mount = []
             if "recoil" in self.extremes:
                 row, r = model.index("recoil"), rest[rm.index("recoil")]
                 # the state at each next ignition: the end of a round's last phase (its lock or wait)
                 mount = [r] + [x_ends[row, k] - r for k in traj.phase_ends(model.round_phases[-1])[:rounds - 1]]
-            return ca.vertcat(*out, *el, *az, *hav, *impacts(x_ends, traj, rest, p), *mount, *on_grid)
+            return ca.vertcat(*out, exit_rows, *mount, *on_grid)
 
         n = 0 if sample_times is None else len(sample_times)
         return HybridFunction("design_metrics", model.system, model.x0, model.schedule(rounds), outputs,
@@ -219,6 +202,31 @@ class DesignModel:
         values = ca.Function("mk_theta", [pm], [m_vec, k_vec])
         jacobians = ca.Function("mk_theta_jac", [pm], [ca.jacobian(m_vec, pm), ca.jacobian(k_vec, pm)])
         return NaturalFrequencies("natural_frequencies", values, jacobians, len(keep))
+
+
+def exit_rows_function(model: coupled.CoupledModel, cfg: Config, n: int) -> ca.Function:
+    """(the states at n rounds' muzzle exits, as columns; the rest coordinates; p) -> each round's
+    elevation and azimuth error (rad), pointing haversine, impact (H, V) on the target (m), then the
+    group's mean radius (m; none for one round; designopt.model.dispersion): the design metrics at
+    the exits as one SX Function, which every graph calls. (Their scalar algebra as MX nodes was
+    rebuilt, and differentiated, with every graph: a quarter of a flagship graph's rebuild.)"""
+    rm = model.robot
+    q0, v0 = model.index(rm.coordinates[0]), model.index("projectile_velocity")
+    direction = ca.Function("e", [rm.q], [rm.barrel_direction])
+    kinematics = dispersion.muzzle_kinematics(rm, model.p)   # the geometry may be a design parameter
+
+    def angles(e):
+        return ca.asin(e[2]), ca.atan2(e[1], e[0])
+    xs, rest, p = ca.SX.sym("x_exits", model.system.n_x, n), ca.SX.sym("rest", rm.n), ca.SX.sym("p", model.p.numel())
+    e0 = direction(rest)
+    el0, az0 = angles(e0)
+    es = [direction(xs[q0:q0 + rm.n, k]) for k in range(n)]
+    exits = [(xs[q0:q0 + rm.n, k], xs[q0 + rm.n:q0 + 2 * rm.n, k], xs[v0, k]) for k in range(n)]
+    points = dispersion.burst_impacts(kinematics, rest, exits, cfg.target.range_m, cfg.robot.gravity_m_s2, p)
+    rows = ([angles(e)[0] - el0 for e in es] + [angles(e)[1] - az0 for e in es]
+            + [dispersion.pointing_haversine(e, e0) for e in es] + [pt[0] for pt in points]
+            + [pt[1] for pt in points] + ([dispersion.mean_radius(points)] if n > 1 else []))
+    return ca.Function(f"exit_rows_{n}", [xs, rest, p], [ca.vertcat(*rows)])
 
 
 def dispersion_names(rounds: int) -> list[str]:
