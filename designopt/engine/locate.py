@@ -69,7 +69,9 @@ class Locating:
             best = (delta, xe)
             step = gv / gdot if gdot != 0 else np.inf
             candidate = delta - step
-            if abs(step) <= (_EVENT_STEP_TOL if which < 0 else _SPLIT_STEP_TOL) * h and 0 <= candidate <= h:
+            # only where the guard falls (a crossing, not a graze of zero) and Newton's step is tiny
+            tol = (_EVENT_STEP_TOL if which < 0 else _SPLIT_STEP_TOL) * h
+            if gdot < 0 and abs(step) <= tol and 0 <= candidate <= h:
                 flow = np.asarray(f).ravel()
                 if which < 0:
                     return candidate, xe - flow * step
