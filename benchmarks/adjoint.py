@@ -138,7 +138,7 @@ def graph_row(dm, grid: int):
     system._graphs.clear()
     F = dm.metric_function(1)
     names = dm.metric_names(1)
-    traj, dur, frac, _, _, _ = F._evaluate(dm.theta)
+    traj, dur, frac = F._evaluate(dm.theta)[:3]
     g = system.graph(traj.structure(), [(pk.name, pk.segment) for pk in traj.peaks], list(frac), list(dur), ())
     p, d, f = ca.MX.sym("p", system.n_p), ca.MX.sym("d", len(dur)), ca.MX.sym("f", len(frac))
     res = g(x0=F.x0_fun(p), p=p, durations=d, peak_fractions=f, sample_times=ca.DM([]))

@@ -93,3 +93,58 @@ def test_located_events_and_splits_are_the_closed_form_crossings():
     assert x_end[0] == pytest.approx(7 * math.pi / (6 * OMEGA), abs=1e-10)
     assert x_end[1] == pytest.approx(-c, abs=1e-12)
     assert x_end[2] == pytest.approx(math.cos(7 * math.pi / 6), abs=1e-8)
+
+
+def _crossing_jacobian(system: HybridSystem, times) -> tuple[np.ndarray, np.ndarray]:
+    """(outputs, exact Jacobian d/d omega) of the crossings system through HybridFunction: the event
+    times, the end state and the states at ``times``."""
+    from designopt.engine.graph import HybridFunction
+    p = ca.MX.sym("p", 1)
+    x0 = ca.Function("x0", [p], [ca.vertcat(0, 0, 1)])
+    def outputs(x_ends, x_peaks, t_events, p, traj, x_samples):
+        return ca.vertcat(t_events, x_ends[:, -1], ca.vec(x_samples))
+    n_out = 2 + 3 + 3 * len(times)
+    F = HybridFunction("crossings", system, x0, ["swing"], outputs, n_out, sample_times=times)
+    return np.asarray(F(np.array([OMEGA]))).ravel(), np.asarray(F.jacobian_at(np.array([OMEGA]))).ravel()
+
+
+def test_the_design_jacobian_is_the_closed_form_one():
+    """HybridFunction's Jacobian, whose graph pieces return the numeric pass's states (Replay) and
+    differentiate as their integrators, against d/d omega of the closed form x = sin(omega t) / omega:
+    the split and the event at t = (5, 7) pi / (6 omega) (d t / d omega = -t / omega), the end state
+    (t, -1 / (2 omega), cos(7 pi / 6)) and the states at fixed sample times before, between and
+    after the split (d x / d omega = t cos(omega t) / omega - sin(omega t) / omega^2, d v / d omega
+    = -t sin(omega t)), to 1e-7 of each entry's scale."""
+    times = np.array([1.0, 8.0, 9.5]) / 1e3    # s: before the split (8.33 ms at 40 Hz), between, before the end
+    out, J = _crossing_jacobian(_crossings(), times)
+    w = OMEGA
+    t_split, t_end = 5 * math.pi / (6 * w), 7 * math.pi / (6 * w)
+    exact = [-t_split / w, -t_end / w, -t_end / w, 0.5 / w ** 2, 0.0]
+    for t in times:
+        exact += [0.0, t * math.cos(w * t) / w - math.sin(w * t) / w ** 2, -t * math.sin(w * t)]
+    scale = np.array([t_end / w] * 3 + [0.5 / w ** 2, 1.0] + [1.0, 1 / w ** 2, t_end] * len(times))
+    assert out[:2] == pytest.approx([t_split, t_end], abs=1e-10)
+    np.testing.assert_allclose(J / scale, np.array(exact) / scale, atol=1e-7)
+
+
+def test_a_replayed_piece_differentiates_as_its_integrator_whatever_its_nominal():
+    """Replay(F)'s forward derivative is F's, and reads neither the nominal it returns nor the output
+    CasADi passes it: an integrator's forward derivative integrates the state again (were it to read
+    the given output, a wrong one would change it)."""
+    from designopt.engine.replay import Replay
+    x, p = ca.SX.sym("x", 2), ca.SX.sym("p", 1)
+    F = ca.integrator("spring", "cvodes", {"x": x, "p": p, "ode": ca.vertcat(x[1], -p[0] ** 2 * x[0])}, 0.0, [0.5, 1.0],
+                      {"reltol": 1e-10, "abstol": 1e-12})
+    R = Replay(F)
+    x0, w = np.array([1.0, 0.0]), np.array([2.0])
+    xf = np.asarray(F(x0=x0, p=w)["xf"])
+    assert np.array_equal(np.asarray(R(x0, w, xf + 1.0)), xf + 1.0)   # the value: what it is given
+    seeds_x, seeds_p = np.array([[1.0, 0.0], [0.0, 0.0]]), np.array([[0.0, 1.0]])
+    want = np.asarray(F.forward(2)(x0=x0, p=w, out_xf=xf, fwd_x0=seeds_x, fwd_p=seeds_p)["fwd_xf"])
+    for wrong in (np.zeros_like(xf), xf + 7.0):
+        got = np.asarray(R.forward(2)(x0, w, wrong, wrong, seeds_x, seeds_p, np.zeros((2, 4))))
+        np.testing.assert_array_equal(got, want)
+    # and F's own: d x(t) / d x0 = cos(w t), d x(t) / d w = -x0 t sin(w t), at t = 0.5 and 1
+    t = np.array([0.5, 1.0])
+    np.testing.assert_allclose(want[0, :2], np.cos(2 * t), atol=1e-8)
+    np.testing.assert_allclose(want[0, 2:], -t * np.sin(2 * t), atol=1e-8)

@@ -31,7 +31,8 @@ class DesignGraph:
 
     def graph(self, structure: Sequence[tuple[str, int]], peak_names: Sequence[tuple[str, int]],
               fractions: Optional[Sequence[float]] = None, durations: Optional[Sequence[float]] = None,
-              sample_plan: Sequence[tuple] = (), peak_starts: Optional[Sequence[tuple]] = None) -> ca.Function:
+              sample_plan: Sequence[tuple] = (), peak_starts: Optional[Sequence[tuple]] = None,
+              replay: bool = False):
         """MX Function (x0, p, durations, peak_fractions, sample_times) -> (x_ends, x_peaks, t_events, x_samples).
 
         ``structure``: (phase, ended_by) per segment (``Trajectory.structure``); ``peak_names``
@@ -56,6 +57,11 @@ class DesignGraph:
         (the peak grid) are one integrator call per run with an output at each sample
         (``_advance_run``): on the flagship model at 1/3 scale this halved the exact Jacobian
         (benchmarks/design_gradient.py --compare).
+
+        ``replay``: (Function, tags), the Function with a sixth input x_nominal whose columns are
+        the numeric pass's states each piece ends on (``nominal_states`` makes it from the tags),
+        which its integrator calls return as ``Replay`` calls: the same derivatives, the nominal
+        trajectory not integrated again for them (``HybridFunction``'s Jacobian).
 
         Long: a third of it is this docstring; the rest is one pass over the segments, whose chained
         pieces, samples and peaks share the running state and time.
@@ -88,7 +94,7 @@ class DesignGraph:
             n = max(1, math.ceil(length / self._chunk[phase] * (1 - 1e-9)))
             return i, n, self._bin(phase, length / n)
         starts = None if peak_starts is None else tuple(start(j, *ij) for j, ij in enumerate(peak_starts))
-        key = (tuple(structure), tuple(peak_names), order, bins, tuple(sample_plan), at_end, starts)
+        key = (tuple(structure), tuple(peak_names), order, bins, tuple(sample_plan), at_end, starts, replay)
         if key in self._graphs:
             return self._graphs[key]
         n_seg = len(structure)
@@ -98,7 +104,18 @@ class DesignGraph:
         frac = ca.MX.sym("peak_fractions", len(peak_names))
         n_samples = self.plan_samples(sample_plan)
         t_samples = ca.MX.sym("sample_times", n_samples)
-        scale = ca.DM(self.x_scale)
+        replayed = []   # (MX symbol, tags): the numeric pass's states the Replay calls return
+
+        def nominal(kind, index):   # the states of the next call(s): kind's columns from index on
+            if not replay:
+                return None
+            at = [index]
+            def take(m):
+                sym = ca.MX.sym(f"nominal_{len(replayed)}", self.n_x, m)
+                replayed.append((sym, [(kind, at[0] + c) for c in range(m)]))
+                at[0] += m
+                return sym
+            return take
         x = x0
         ends, t_events, peaks_x, samples_x = [], [], [None] * len(peak_names), []
         for k, (name, ended_by) in enumerate(structure):
@@ -109,7 +126,7 @@ class DesignGraph:
             for j in order:
                 if peak_names[j][1] == k and not from_sample(k):
                     step = frac[j] - reached
-                    xs = piece(k, m)[0](x0=x_piece / scale, p=ca.vertcat(p, step * dur0[k]))["xf"] * scale
+                    xs = self._call(piece(k, m)[0], x_piece, ca.vertcat(p, step * dur0[k]), nominal("peak", j))
                     peaks_x[j] = x_piece = ca.if_else(step > 0, xs, x_piece)
                     reached, m = frac[j], m + 1
             pieces = sample_plan[k] if k < len(sample_plan) else ()
@@ -119,13 +136,15 @@ class DesignGraph:
                 for n, bin_, reps in pieces[:-1]:
                     if reps == 1:
                         t_i = t_samples[len(samples_x)]
-                        x_at, t_at = self._advance(name, x_at, p, t_i - t_at, n, bin_), t_i
+                        x_at = self._advance(name, x_at, p, t_i - t_at, n, bin_, nominal("sample", len(samples_x)))
+                        t_at = t_i
                         samples_x.append(x_at)
                     else:   # a run of equal stretches (inner ones: from a sample, one piece each)
                         t_i = t_samples[len(samples_x) + reps - 1]
-                        samples_x += self._advance_run(name, x_at, p, (t_i - t_at) / reps, reps, bin_)
+                        samples_x += self._advance_run(name, x_at, p, (t_i - t_at) / reps, reps, bin_,
+                                                       nominal("sample", len(samples_x)))
                         x_at, t_at = samples_x[-1], t_i
-                xe = self._advance(name, x_at, p, x[0] + dur0[k] - t_at, *pieces[-1][:2])
+                xe = self._advance(name, x_at, p, x[0] + dur0[k] - t_at, *pieces[-1][:2], nominal("end", k))
                 for j in (j for j in order if peak_names[j][1] == k and from_sample(k) and j not in at_end):
                     i, n, bin_ = starts[j]   # from sample i (of this segment), or its start
                     x_from, t_from = (x, x[0]) if i < 0 else (samples_x[i], t_samples[i])
@@ -133,11 +152,11 @@ class DesignGraph:
                         raise RuntimeError(f"peak {peak_names[j][0]} of segment {k}: start sample {i} is not one of "
                                          f"the segment's samples {first}..{len(samples_x) - 1}")
                     step = x[0] + frac[j] * dur0[k] - t_from
-                    xs = self._advance(name, x_from, p, step, n, bin_)
+                    xs = self._advance(name, x_from, p, step, n, bin_, nominal("peak", j))
                     peaks_x[j] = ca.if_else(step > 0, xs, x_from)
             else:        # on from its last peak
                 rest = 1 - reached
-                xe = piece(k, m)[0](x0=x_piece / scale, p=ca.vertcat(p, rest * dur0[k]))["xf"] * scale
+                xe = self._call(piece(k, m)[0], x_piece, ca.vertcat(p, rest * dur0[k]), nominal("end", k))
             g, gdot, f = self._rate[(name, ended_by)](xe, p)
             d_dur = ca.if_else(gdot != 0, -g / gdot, 0)
             x_end = xe + f * d_dur
@@ -147,13 +166,27 @@ class DesignGraph:
             t_events.append(x_end[0])
             x = ph.transition(x_end, p) if ph.transition is not None and ended_by == -1 else x_end
             ends.append(x)
-        fn = ca.Function("hybrid_graph", [x0, p, dur0, frac, t_samples],
+        ins, names = [x0, p, dur0, frac, t_samples], ["x0", "p", "durations", "peak_fractions", "sample_times"]
+        if replay:
+            ins.append(ca.horzcat(*[sym for sym, _ in replayed]) if replayed else ca.MX.sym("x_nominal", self.n_x, 0))
+            names.append("x_nominal")
+        fn = ca.Function("hybrid_graph", ins,
                          [ca.horzcat(*ends), ca.horzcat(*peaks_x) if peaks_x else ca.MX(self.n_x, 0),
                           ca.vertcat(*t_events), ca.horzcat(*samples_x) if samples_x else ca.MX(self.n_x, 0)],
-                         ["x0", "p", "durations", "peak_fractions", "sample_times"],
-                         ["x_ends", "x_peaks", "t_events", "x_samples"])
-        self._graphs[key] = fn
-        return fn
+                         names, ["x_ends", "x_peaks", "t_events", "x_samples"])
+        self._graphs[key] = (fn, tuple(tag for _, tags in replayed for tag in tags)) if replay else fn
+        return self._graphs[key]
+
+    @staticmethod
+    def nominal_states(tags, traj: Trajectory, x_samples) -> np.ndarray:
+        """The x_nominal input of a replay ``graph`` (n_x x len(tags)): per tag the numeric pass's
+        state at that sample ("sample", index in the sample times), peak ("peak", index in
+        ``traj.peaks``) or segment end ("end", segment; the state at its event, before the
+        transition: the segment's last sample)."""
+        last = np.searchsorted(traj.phase_index, np.arange(len(traj.segments)), side="right") - 1
+        cols = [x_samples[:, i] if kind == "sample" else traj.peaks[i].x if kind == "peak" else traj.x[:, last[i]]
+                for kind, i in tags]
+        return np.column_stack(cols) if cols else np.zeros((traj.x.shape[0], 0))
 
     @staticmethod
     def peak_order(peak_names, fractions=None) -> tuple:
@@ -284,7 +317,7 @@ class HybridFunction(ExactJacobianCallback):
         self.n_p = system.n_p
         self.last_error: Optional[SimulationError] = None
         self._cache: dict[bytes, tuple] = {}
-        self._fns: dict[tuple, tuple[ca.Function, ca.Function]] = {}
+        self._fns: dict[int, tuple] = {}   # id(graph) -> (value, Jacobian, the graph's nominal tags)
         self.construct(name, opts or {})
 
     def trajectory(self, theta) -> Trajectory:
@@ -307,8 +340,8 @@ class HybridFunction(ExactJacobianCallback):
                 except ValueError as err:
                     raise SimulationError(f"sample times: {err}") from None
                 x_samples = self.system.states_at(traj, theta, self.sample_times)
-            value_fn, jac_fn = self._functions(traj, names, plan)
-            self._cache[key] = (traj, durations, fractions, value_fn, jac_fn, x_samples)
+            value_fn, jac_fn, tags = self._functions(traj, names, plan)
+            self._cache[key] = (traj, durations, fractions, value_fn, jac_fn, x_samples, tags)
         return self._cache[key]
 
     def _outputs(self, x_ends, x_peaks, t_events, p, traj, x_samples):
@@ -319,22 +352,25 @@ class HybridFunction(ExactJacobianCallback):
     def _functions(self, traj: Trajectory, names, plan=()):
         starts = (self.system.peak_starts(traj, self.sample_times)
                   if self.sample_times is not None and self.system.peaks_from_samples else None)
-        g = self.system.graph(traj.structure(), names, [pk.fraction for pk in traj.peaks],
-                              [s.duration for s in traj.segments], plan, starts)   # cached by the system
+        # the graph whose pieces return the numeric pass's states (``replay``): the Jacobian
+        # integrates each piece once, with its sensitivities (cached by the system)
+        g, tags = self.system.graph(traj.structure(), names, [pk.fraction for pk in traj.peaks],
+                                    [s.duration for s in traj.segments], plan, starts, replay=True)
         key = id(g)
         if key not in self._fns:
             p = ca.MX.sym("p", self.system.n_p)
             dur = ca.MX.sym("d", len(traj.segments))
             frac = ca.MX.sym("f", len(names))
+            xn = ca.MX.sym("x_nominal", self.system.n_x, len(tags))
             times = ca.DM([] if self.sample_times is None else self.sample_times)
-            res = g(x0=self.x0_fun(p), p=p, durations=dur, peak_fractions=frac, sample_times=times)
+            res = g(x0=self.x0_fun(p), p=p, durations=dur, peak_fractions=frac, sample_times=times, x_nominal=xn)
             out = self._outputs(res["x_ends"], res["x_peaks"], res["t_events"], p, traj, res["x_samples"])
             # forward mode, one direction per parameter (jtimes with the identity): for many
             # parameters and few outputs ca.jacobian picks the adjoint, which fails through the
             # weapon phases (NaN in CVODES's backward quadratures). Formed on first use: a problem
             # that only measures designs (the parent process of a multi-start) never needs it, and
             # forming it took 1.1 s of each scenario's first evaluation on the flagship
-            jac = _Once(lambda: ca.Function("graph_jacobian", [p, dur, frac],
+            jac = _Once(lambda: ca.Function("graph_jacobian", [p, dur, frac, xn],
                                             [ca.jtimes(out, p, ca.DM.eye(self.system.n_p))]))
             # the value needs no second integration: the same outputs of the numeric pass's states
             # (equal to the graph's to the integration tolerance; the graph is for derivatives)
@@ -343,12 +379,12 @@ class HybridFunction(ExactJacobianCallback):
             te = ca.MX.sym("t_events", len(traj.segments))
             xs = ca.MX.sym("x_samples", self.system.n_x, times.numel())
             value = ca.Function("outputs_value", [xe, xk, te, p, xs], [self._outputs(xe, xk, te, p, traj, xs)])
-            self._fns[key] = (value, jac)
+            self._fns[key] = (value, jac, tags)
         return self._fns[key]
 
     def eval(self, arg):
         try:
-            traj, dur, frac, value_fn, _, x_samples = self._evaluate(arg[0])
+            traj, dur, frac, value_fn, _, x_samples, _ = self._evaluate(arg[0])
         except SimulationError as err:
             # CasADi turns exceptions in callbacks into RuntimeErrors; keep ours for the caller
             self.last_error = err
@@ -356,5 +392,6 @@ class HybridFunction(ExactJacobianCallback):
         return [value_fn(traj.x_ends(), traj.x_peaks(), traj.event_times(), np.asarray(arg[0]).ravel(), x_samples)]
 
     def jacobian_at(self, theta):
-        _, dur, frac, _, jac_fn, _ = self._evaluate(theta)
-        return np.asarray(jac_fn()(np.asarray(theta).ravel(), dur, frac))
+        traj, dur, frac, _, jac_fn, x_samples, tags = self._evaluate(theta)
+        x_nominal = DesignGraph.nominal_states(tags, traj, x_samples)
+        return np.asarray(jac_fn()(np.asarray(theta).ravel(), dur, frac, x_nominal))

@@ -96,6 +96,7 @@ class HybridSystem(PhaseIntegrators, Locating, Sampling, DesignGraph):
         self._peak_values: Optional[ca.Function] = None   # every peak's expr stacked (``_find_peaks``)
         self._pieces: dict[tuple[str, int], ca.Function] = {}
         self._runs: dict[tuple[str, int, int], ca.Function] = {}
+        self._replays: dict[int, ca.Function] = {}   # id(integrator) -> its Replay (``_call``)
         #: ``sample_plan`` joins equal inner stretches into runs (False: one piece per sample, the
         #: path before runs, for benchmarks/design_gradient.py --compare)
         self.grid_runs = True

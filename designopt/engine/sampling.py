@@ -11,6 +11,7 @@ import numpy as np
 from designopt.engine import interrupts
 from designopt.engine.records import (_OUTPUT_NOISE, ROW_AFTER, ROW_BEFORE, ROW_EXTREMUM, ROW_SAMPLE, OutputEvent,
                                       OutputRows, PeakHit, Trajectory)
+from designopt.engine.replay import Replay
 
 
 class Sampling:
@@ -273,36 +274,49 @@ class Sampling:
             return out
         return (xf * self.x_scale[:, None]).reshape(self.n_x, n, -1)
 
-    def _advance(self, phase: str, x, p, length, pieces: int, bin_: int):
+    def _advance(self, phase: str, x, p, length, pieces: int, bin_: int, nominal=None):
         """x after ``length`` seconds of ``phase`` (MX), in ``pieces`` equal integrator calls of
-        step-bound bin ``bin_``."""
-        scale = ca.DM(self.x_scale)
+        step-bound bin ``bin_``. ``nominal``: a callable giving the (MX) state it ends on in the
+        numeric pass, which the last call returns (``_call``)."""
         F = self._piece_integrator(phase, bin_)
-        for _ in range(pieces):
-            x = F(x0=x / scale, p=ca.vertcat(p, length / pieces))["xf"] * scale
+        for i in range(pieces):
+            x = self._call(F, x, ca.vertcat(p, length / pieces), nominal if i == pieces - 1 else None)
         return x
+
+    def _call(self, F: ca.Function, x, p, nominal=None):
+        """F's end state(s) from x (MX, physical units; F integrates the scaled state). With
+        ``nominal`` (a callable of the number of output columns: their MX states in the numeric
+        pass) the call is a ``Replay``: it evaluates to those states and differentiates as F."""
+        scale = ca.DM(self.x_scale)
+        m = F.size2_out("xf")
+        if nominal is None:
+            xs = F(x0=x / scale, p=p)["xf"]
+        else:
+            if id(F) not in self._replays:
+                self._replays[id(F)] = Replay(F)
+            xs = self._replays[id(F)](x / scale, p, nominal(m) / ca.repmat(scale, 1, m))
+        return xs * (scale if m == 1 else ca.repmat(scale, 1, m))
 
     #: the longest run of equal pieces one integrator call covers; a longer run is cut into calls of
     #: power-of-two lengths (at most ~log2 calls per run, and as many integrators per phase and bin)
     _RUN_MAX = 64
 
-    def _advance_run(self, phase: str, x, p, step, count: int, bin_: int) -> list:
+    def _advance_run(self, phase: str, x, p, step, count: int, bin_: int, nominal=None) -> list:
         """The states (MX) after each of ``count`` consecutive stretches of ``step`` seconds of
         ``phase`` from x: one integrator call with an output at the end of each (a few calls for
         long runs, ``_RUN_MAX``), the steps bounded as a piece of bin ``bin_``'s. The same flow map
         as ``count`` chained pieces; CVODES restarts only between calls (measured in issue 12:
-        value + 4 forward directions of the carrier's return, 75 samples, 3125 -> 785 ms)."""
-        scale = ca.DM(self.x_scale)
+        value + 4 forward directions of the carrier's return, 75 samples, 3125 -> 785 ms).
+        ``nominal``: as ``_call``'s, called once per integrator call, in order."""
         out = []
         while count > 0:
             m = min(self._RUN_MAX, 1 << (count.bit_length() - 1))
             key = (phase, bin_, m)
             if key not in self._runs:
                 self._runs[key] = self._factory[phase]["run"](self.phases[phase].max_duration_s / 2 ** bin_, m)
-            xs = self._runs[key](x0=x / scale, p=ca.vertcat(p, step))["xf"]
             # one product and one split, not a slice and a product per column (the graph is rebuilt for
             # most new designs: 599 grid columns cost 0.05 s of each rebuild in MX operations)
-            cols = ca.horzsplit(xs * ca.repmat(scale, 1, m))
+            cols = ca.horzsplit(self._call(self._runs[key], x, ca.vertcat(p, step), nominal))
             out += cols
             x, count = cols[-1], count - m
         return out
