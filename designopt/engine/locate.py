@@ -14,6 +14,9 @@ from designopt.errors import SimulationError
 #: an extremum's time is converged when the next Newton step is below this fraction of its segment:
 #: its value is then off by |e''| dt^2 / 2 (1e-13 of it for a 0.1 ms oscillation in a 10 ms segment)
 _PEAK_TIME_TOL = 1e-9
+#: an extremum is located when the next Newton step is below this fraction of its bracket (a sample
+#: interval), and that step is taken along the flow, as an event's (``_EVENT_STEP_TOL``)
+_PEAK_STEP_TOL = 1e-5
 #: an event is located when the next Newton step is below this fraction of the sample interval h,
 #: and that step is taken along the flow: x(t - s) = x(t) - f s + O(s^2), the time's error O(s^2)
 _EVENT_STEP_TOL = 1e-6
@@ -140,15 +143,15 @@ class Locating:
         so Newton alone is not safe: each step is Newton's on the slope (its derivative, the
         second derivative of expr along the flow, comes with it) where that stays inside the
         bracket and the slope falls, else Illinois (modified regula falsi) on the bracket. The
-        first point is the root of the slope's cubic Hermite interpolant on the bracket (slope
-        and its rate at both ends: no integration), and the search stops when the Newton step
-        from the last point is within ``_PEAK_TIME_TOL`` of the segment: on the flagship's 21
-        peaks 98 -> 53 short integrations a simulation (Newton from the better end, stopping on
-        a step below 1e-13; Illinois alone took 9 a peak). Returns the bracket end when the
-        maximum is at a boundary.
+        first point is the root of the slope's cubic Hermite interpolant on the bracket (no
+        integration); a Newton step within ``_PEAK_STEP_TOL`` of the bracket is taken along the
+        flow, x(t + s) = x(t) + f s + O(s^2), and the search stops there, or when the step is within
+        ``_PEAK_TIME_TOL`` of the segment. Short integrations a simulation of the flagship's design
+        model (21 peaks): Illinois alone 9 a peak; Newton from the better end to a 1e-13 step 98;
+        the Hermite guess and the segment's tolerance 53; the step along the flow 38 (its outputs
+        within 1e-14 of the largest). Returns the bracket end when the maximum is at a boundary.
         """
         rate = self._peak_rate[(pk.name, seg.phase)]
-
         t0, states = lo, {lo: np.asarray(x_lo), hi: np.asarray(x_hi)}
 
         def slope(t_local):
@@ -180,6 +183,7 @@ class Locating:
         t_n, s_n, c_n = (lo, s_lo, c_lo) if abs(s_lo) <= abs(s_hi) else (hi, s_hi, c_hi)
         guess = _hermite_root(lo, s_lo, c_lo, hi, s_hi, c_hi)
         tol = _PEAK_TIME_TOL * max(seg.duration, 1e-300)
+        step_tol = _PEAK_STEP_TOL * (hi - lo)
         for _ in range(60):
             newton = t_n - s_n / c_n if c_n < 0 else None
             if guess is not None:
@@ -189,6 +193,10 @@ class Locating:
             else:
                 mid = hi - s_hi * (hi - lo) / (s_hi - s_lo)
             s_mid, c_mid = slope(mid)
+            step = -s_mid / c_mid if c_mid < 0 else np.inf
+            if abs(step) <= step_tol and lo <= mid + step <= hi:   # the last step, along the flow
+                flow = np.asarray(self._rhs_fn(seg.phase)(states[mid], p)).ravel()
+                return mid + step, states[mid] + flow * step
             # converged: the next Newton step, or the last one, is within the tolerance
             if (c_mid < 0 and abs(s_mid / c_mid) <= tol) or (previous is not None and abs(mid - previous) <= tol):
                 return at(mid)
