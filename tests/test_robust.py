@@ -400,3 +400,35 @@ def test_the_report_reuses_the_reference_runs_of_the_problem(tmp_path, monkeypat
         assert run.metrics["pitch_max_rad"] == problem.scenarios[sc.name].reference["pitch_max_rad"]
     assert problem.simulations(cfg).metrics["pitch_max_rad"] == problem.nominal.reference["pitch_max_rad"]
     assert len(calls) == runs
+
+
+@pytest.mark.slow
+def test_the_runs_made_while_the_nominal_problem_runs_are_the_reports(tmp_path, monkeypatch):
+    """Companion.meanwhile (the robust starts done, the nominal problem's still running) simulates
+    what the report will: the report's check then simulates only the nominal optimum in every
+    scenario, the one design it could not know. A design that is neither the start nor the
+    reference, and a check case, so that every kind of run the report makes is among them."""
+    from designopt.problems.optimize import DesignProblem
+    from designopt.problems.results import StartResult
+    from designopt.problems.solve import Companion, _design_result
+    from designopt.simulation import robot_run
+    calls, real = [], robot_run.simulate
+    monkeypatch.setattr(robot_run, "simulate", lambda cfg: calls.append(cfg) or real(cfg))
+    text = TINY + "  reference: {name: stiff_mount, set: {robot.mount.damping_N_s_m: 2000.0}}\n" + \
+        "  checks: [{name: level, set: {aim.elevation_deg: 0.0}}]\n"
+    cfg = load_config(_config(tmp_path, text))[0]
+    problem = RobustDesignProblem(cfg)
+    def start(theta):
+        return StartResult(start=problem.theta0, theta=np.array(theta, float), objective=1.0, status="Solve_Succeeded",
+                           success=True, iterations=1, wall_time_s=0.0, feasible=True)
+    robust = [start([800.0])]
+    Companion(without_scenarios(cfg), None, "nominal problem, ", "").meanwhile(problem, robust, lambda *_: None)
+    nominal_problem = DesignProblem(without_scenarios(cfg))
+    nominal = _design_result(nominal_problem, [start([650.0])], None, 0.0)
+    result = _design_result(problem, robust, None, 0.0, nominal)
+    before = len(calls)
+    result.check()
+    made = calls[before:]
+    assert len(made) == len(cfg.design.scenarios), [c.robot.mount.damping_N_s_m for c in made]
+    assert {c.robot.mount.damping_N_s_m for c in made} == {650.0}
+    assert sorted(c.ground.k_z_N_m1_5 for c in made) == [1.5e5, 1.5e6]

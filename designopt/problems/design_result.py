@@ -14,6 +14,7 @@ from designopt.io import plots, progress, study_plots
 from designopt.io.reports import (ROBUST_DESIGNS, check_table_md, comparison_images, design_table_md, metrics_table_md,
                                   scenario_table_md, unit_of)
 from designopt.io.rundir import RunDir
+from designopt.problems.design_config import check_case_config, scenario_config
 from designopt.problems.robust import check_cases, compare_designs
 from designopt.problems.terms import SIMULATED_METRIC
 from designopt.schema import replace_path, to_plain, with_values
@@ -85,10 +86,7 @@ class DesignResult:
                 out["scenarios"], out["worst_case_runs"] = robust_comparison(self, say)
             if cfg.design.checks:
                 say(f"designopt optimize: re-simulating {len(cfg.design.checks)} check case(s)")
-                designs = {"start": self.config(theta=self.initial), "optimized": self.config()}
-                if cfg.design.reference is not None:
-                    designs = {"reference": reference_config(cfg), **designs}
-                out["checks"] = check_cases(cfg, designs, sim)
+                out["checks"] = check_cases(cfg, check_designs(cfg, self.config(theta=self.initial), self.config()), sim)
             self._checked = out
         return self._checked
 
@@ -252,6 +250,26 @@ def round_trip(design_metrics: dict, simulated: dict) -> dict:
             a, b = design_metrics[key], simulated[sim_key]
         out[key] = {"optimizer": float(a), "simulate": float(b), "relative": abs(a - b) / max(abs(b), 1e-300)}
     return out
+
+
+def check_designs(cfg: Config, start: Config, optimum: Config) -> dict:
+    """The designs a report re-simulates in each check case (design.checks), label -> config."""
+    designs = {"start": start, "optimized": optimum}
+    return designs if cfg.design.reference is None else {"reference": reference_config(cfg), **designs}
+
+
+def report_configs(cfg: Config, paths, initial, final) -> list[Config]:
+    """The configs a DesignResult's report (``check`` and its figures) simulates that the start and
+    the optimum alone decide: the start and the optimum, the reference design, the start and the
+    optimum in every scenario, every check case of the ``check_designs``. (A robust report's
+    nominal optimum in every scenario is not among them.) Simulated into a ``Simulations`` before
+    the report, they are the report's runs."""
+    start, optimum = with_values(cfg, paths, initial), with_values(cfg, paths, final)
+    out = [start, optimum] + ([] if cfg.design.reference is None else [reference_config(cfg)])
+    for i in range(len(cfg.design.scenarios)):
+        out += [with_values(scenario_config(cfg, i), paths, theta) for theta in (initial, final)]
+    designs = check_designs(cfg, start, optimum)
+    return out + [check_case_config(cfg, d, i) for i in range(len(cfg.design.checks)) for d in designs.values()]
 
 
 def _jsonable(metrics: dict) -> dict:

@@ -17,7 +17,7 @@ from designopt.engine.executors import ProcessExecutor
 from designopt.io.progress import WorkerProgress
 from designopt.problems.collocation import solve_collocation
 from designopt.problems.design_config import without_scenarios
-from designopt.problems.design_result import DesignResult
+from designopt.problems.design_result import DesignResult, report_configs
 from designopt.problems.optimize import DesignProblem
 from designopt.problems.results import StartResult
 from designopt.problems.robust import RobustDesignProblem
@@ -91,6 +91,21 @@ class Companion:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         return _start_log(self.log_dir, k)
 
+    def meanwhile(self, problem, starts: list, say) -> None:
+        """While the companion's last starts run (a core idle), what the report of ``problem``'s
+        best start will simulate without the companion's optimum (``report_configs``), and the
+        best design's metrics, each kept for the report (``problem.simulations``, the metric
+        function's cache). A failure is left for the report to meet and say."""
+        best = _best_start(starts)
+        say(f"designopt optimize: re-simulating the start and the optimum for the report while the "
+            f"{self.label.rstrip(', ')}'s starts run")
+        try:
+            problem.evaluate(best.theta)
+            for case in report_configs(problem.cfg, problem.paths, problem.theta0, best.theta):
+                problem.simulations(case)
+        except Exception:   # noqa: BLE001 - the report simulates it again and reports the failure there
+            pass
+
     def solve(self, say) -> "DesignResult":
         """The companion's DesignResult: of the starts that ran beside the design's, else solved now."""
         if self.starts is None:
@@ -121,7 +136,9 @@ def _run_starts(problem: DesignProblem, points: np.ndarray, *, echo, log_dir, sa
                 companion: Optional[Companion] = None) -> list[StartResult]:
     """The multi-start runs: in this process (the first's IPOPT log on the terminal if ``echo``, its
     iterations to the ``progress`` sinks) or in worker processes (each reporting as
-    ``worker_progress`` says), with a ``companion``'s starts queued behind them there.
+    ``worker_progress`` says), with a ``companion``'s starts queued behind them there. When the
+    design's starts have ended and the companion's still run, this process makes the report's runs
+    meanwhile (``Companion.meanwhile``).
 
     Long: the worker path waits on both problems' futures and, interrupted, stops them all.
     """
@@ -171,6 +188,8 @@ def _run_starts(problem: DesignProblem, points: np.ndarray, *, echo, log_dir, sa
                     own_say(_start_line("", k, len(points), results[k]))
                     if companion is not None and all(r is not None for r in results):
                         companion.design_done_at = time.perf_counter()
+                        if any(not f.done() for f in pending):
+                            companion.meanwhile(problem, results, say)
                 else:
                     k = queued[fut]
                     companion.starts[k] = fut.result()
