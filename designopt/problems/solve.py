@@ -103,8 +103,10 @@ class Companion:
             problem.evaluate(best.theta)
             for case in report_configs(problem.cfg, problem.paths, problem.theta0, best.theta):
                 problem.simulations(case)
-        except Exception:   # noqa: BLE001 - the report simulates it again and reports the failure there
-            pass
+        except Exception as err:   # noqa: BLE001 - the report simulates it again and reports the failure there
+            interrupt = interrupts.as_interrupt(err)   # unless a signal aborted it: the run stops
+            if interrupt is not None:
+                raise interrupt from None
 
     def solve(self, say) -> "DesignResult":
         """The companion's DesignResult: of the starts that ran beside the design's, else solved now."""
