@@ -165,26 +165,6 @@ def test_a_worker_rebuilds_the_problem_from_its_normalization_without_simulating
                                                                      rel=1e-12)
 
 
-@pytest.mark.slow
-def test_a_warmed_worker_builds_its_problem_without_deriving_the_model(problem, monkeypatch):
-    """solve._warm_worker, a worker's first task while the parent builds its problem: after it the
-    worker's robust problem (every scenario and the nominal case) derives no model structure
-    (coupled.derive not called); from a cleared cache the same build derives one."""
-    from designopt.model import coupled
-    from designopt.problems.solve import _warm_worker
-    from designopt.simulation import robot_run
-    calls, real = [], coupled.derive
-    monkeypatch.setattr(coupled, "derive", lambda *a, **k: calls.append(1) or real(*a, **k))
-    monkeypatch.setattr(robot_run, "_STRUCTURES", {})
-    RobustDesignProblem(problem.cfg, problem.worker_norm)
-    assert len(calls) >= 1   # a cold worker derives
-    monkeypatch.setattr(robot_run, "_STRUCTURES", {})
-    _warm_worker(problem.cfg)
-    warmed = len(calls)
-    RobustDesignProblem(problem.cfg, problem.worker_norm)
-    assert len(calls) == warmed
-
-
 @pytest.fixture(scope="module")
 def nlp_differences(problem):
     """The robust NLP's [f; g] Jacobian column of the design variable (AD, exact) and its

@@ -16,8 +16,7 @@ from designopt.engine import interrupts
 from designopt.engine.executors import ProcessExecutor
 from designopt.io.progress import WorkerProgress
 from designopt.problems.collocation import solve_collocation
-from designopt.problems.design import DesignModel
-from designopt.problems.design_config import scenario_config, without_scenarios
+from designopt.problems.design_config import without_scenarios
 from designopt.problems.design_result import DesignResult, report_configs
 from designopt.problems.optimize import DesignProblem
 from designopt.problems.results import StartResult
@@ -135,13 +134,13 @@ def _start_line(label: str, k: int, n: int, result: StartResult) -> str:
 
 
 def _run_starts(problem: DesignProblem, points: np.ndarray, *, echo, log_dir, say, progress=(),
-                worker_progress: Optional[WorkerProgress] = None, companion: Optional[Companion] = None,
-                executor: Optional[ProcessExecutor] = None) -> list[StartResult]:
+                worker_progress: Optional[WorkerProgress] = None,
+                companion: Optional[Companion] = None) -> list[StartResult]:
     """The multi-start runs: in this process (the first's IPOPT log on the terminal if ``echo``, its
     iterations to the ``progress`` sinks) or in worker processes (each reporting as
     ``worker_progress`` says), with a ``companion``'s starts queued behind them there. When the
     design's starts have ended and the companion's still run, this process makes the report's runs
-    meanwhile (``Companion.meanwhile``). ``executor``: the worker pool to use (``warmed_pool``).
+    meanwhile (``Companion.meanwhile``).
 
     Long: the worker path waits on both problems' futures and, interrupted, stops them all.
     """
@@ -160,7 +159,7 @@ def _run_starts(problem: DesignProblem, points: np.ndarray, *, echo, log_dir, sa
             raise _interrupted_starts(err, None, {}, results, points) from None
         return results
     n_companion = 0 if companion is None else companion.cfg.design.multistart.starts
-    executor = executor or ProcessExecutor(min(workers, len(points) + n_companion))
+    executor = ProcessExecutor(min(workers, len(points) + n_companion))
     futures: dict = {}
     t0 = time.perf_counter()
     try:
@@ -238,13 +237,12 @@ class Shooting:
     ``design.multistart.starts - 1`` more, solved in worker processes."""
 
     def solve(self, problem, *, echo, log_file, say, progress, notice, worker_progress,
-              companion: Optional[Companion] = None, executor: Optional[ProcessExecutor] = None) -> tuple[list, None]:
+              companion: Optional[Companion] = None) -> tuple[list, None]:
         """(every start's StartResult, no transcription report); a ``companion``'s starts queued
-        behind them in the worker pool (``executor`` when given) when there is one."""
+        behind them in the worker pool when there is one."""
         points = _start_points(problem)
         return _run_starts(problem, points, echo=echo, log_dir=None if log_file is None else log_file.parent,
-                           say=say, progress=progress, worker_progress=worker_progress, companion=companion,
-                           executor=executor), None
+                           say=say, progress=progress, worker_progress=worker_progress, companion=companion), None
 
 
 class Collocation:
@@ -253,7 +251,7 @@ class Collocation:
     one start."""
 
     def solve(self, problem, *, echo, log_file, say, progress, notice, worker_progress,
-              companion: Optional[Companion] = None, executor=None) -> tuple[list, dict]:
+              companion: Optional[Companion] = None) -> tuple[list, dict]:
         """([the StartResult], the passes, the NLP's size and the reduction's error); no companion
         (robust design is shooting only)."""
         col = solve_collocation(problem.cfg, problem.paths, theta0=problem.theta0, scale=problem.scale,
@@ -278,60 +276,21 @@ def optimize(cfg: Config, *, log_file=None, echo=True, say=print, progress=(), n
     ``progress``: sinks of the first start's iterations when it runs in this process (shooting;
     designopt.io.progress); ``worker_progress``: the same for starts in worker processes;
     ``notice``: where the collocation's pass lines go (default: stdout if ``echo``)."""
+    problem = design_problem(cfg)
+    t0 = time.perf_counter()
     companion = None
     if cfg.design.scenarios:
         companion = Companion(without_scenarios(cfg), None if log_file is None else Path(log_file).parent / "nominal",
                               "nominal problem, ", "the nominal problem (the config's own case, for comparison)")
-    executor = warmed_pool(cfg, companion)
-    try:
-        problem = design_problem(cfg)
-    except BaseException:   # a config error or an interrupt before the starts: the workers go at once
-        if executor is not None:
-            executor.interrupt(signal.SIGTERM, 0.0)
-        raise
-    t0 = time.perf_counter()
-    try:
-        starts, collocation_report = TRANSCRIPTIONS[cfg.design.transcription].solve(
-            problem, echo=echo, log_file=log_file, say=say, progress=progress, notice=notice,
-            worker_progress=worker_progress, companion=companion, executor=executor)
-    finally:
-        if executor is not None:   # as _run_starts does (for a failure before it took the pool)
-            executor.close()
+    starts, collocation_report = TRANSCRIPTIONS[cfg.design.transcription].solve(
+        problem, echo=echo, log_file=log_file, say=say, progress=progress, notice=notice,
+        worker_progress=worker_progress, companion=companion)
     # the design's own time: to its last start's end, not its companion's beside it
     wall = (companion.design_done_at if companion is not None and companion.design_done_at is not None
             else time.perf_counter()) - t0
     best = _best_start(starts)
     nominal = None if companion is None else _nominal_optimum(companion, best, say)
     return _design_result(problem, starts, collocation_report, wall, nominal)
-
-
-def warmed_pool(cfg: Config, companion: Optional[Companion] = None) -> Optional[ProcessExecutor]:
-    """The worker pool of ``cfg``'s multi-start (None: its starts run in this process), started now
-    with each worker deriving the model structures of every case of the design (``_warm_worker``)
-    while this process builds its problem and simulates the reference: on the flagship that
-    derivation was 4.5 s of each fresh worker's 7 s before its first evaluation, after the
-    parent's 7.4 s."""
-    ms = cfg.design.multistart
-    workers = ms.workers or os.cpu_count() or 1
-    n = ms.starts + (0 if companion is None else companion.cfg.design.multistart.starts)
-    if cfg.design.transcription != "shooting" or ms.starts <= 1 or workers <= 1:
-        return None
-    executor = ProcessExecutor(min(workers, n))
-    for _ in range(executor.workers):   # one each: a worker is spawned per task while none is idle
-        executor.submit(_warm_worker, cfg)
-    return executor
-
-
-def _warm_worker(cfg: Config) -> None:
-    """A worker's first task: the model structure of the design's every case (the config's own,
-    each scenario's) derived into this process's cache (robot_run's), where the design problem it
-    is then given finds it. Never raises: a case that fails fails again where it is solved."""
-    paths = [v.path for v in cfg.design.variables]
-    for case in [cfg] + [scenario_config(cfg, i) for i in range(len(cfg.design.scenarios))]:
-        try:
-            DesignModel.build(case, paths)
-        except Exception:   # noqa: BLE001 - reported by the start that meets it
-            return
 
 
 def _best_start(starts: list) -> StartResult:
