@@ -504,6 +504,45 @@ def test_peak_grid_runs_are_the_chained_pieces_flow_map(tmp_path):
 
 
 @pytest.mark.slow
+def test_the_numeric_grid_states_and_their_replayed_jacobian_are_the_graphs(tmp_path):
+    """``states_at`` (the value of every grid output, and the states the replay graph linearizes
+    each piece at) equals the graph's x_samples in every state, velocities and the weapon's
+    included, to the integration tolerance; and the replay graph fed those states has the plain
+    graph's Jacobian. Interpolating everywhere (the Hermite-Simpson check off) left the states
+    9.7e-4 of their scale off at the carrier's impacts (measured 2026-12-24: 4e-5 with it; on a
+    stiffer mount's Pareto point 0.4, and its wheel-load rows' Jacobian 25 % off, IPOPT stalling)."""
+    import designopt.engine.sampling as sampling
+    model, theta, grid, traj, (durations, fractions, names), plan = _grid_run(tmp_path)
+    system = model.system
+    th = ca.MX.sym("theta", theta.size)
+    args = dict(x0=model.x0(th), p=th, durations=durations, peak_fractions=fractions, sample_times=grid)
+    xs = ca.vec(system.graph(traj.structure(), names, fractions, durations, plan)(**args)["x_samples"])
+    replay, tags = system.graph(traj.structure(), names, fractions, durations, plan, replay=True)
+    x_nominal = ca.MX.sym("x_nominal", system.n_x, len(tags))
+    xr = ca.vec(replay(**args, x_nominal=x_nominal)["x_samples"])
+    x_graph, J_graph = (np.asarray(v) for v in ca.Function("f", [th], [xs, ca.jacobian(xs, th)])(theta))
+    J_replay = ca.Function("r", [th, x_nominal], [ca.jacobian(xr, th)])
+
+    def off(x_num):   # the largest state difference in units of its scale, and the replayed Jacobian
+        rel = np.abs(x_graph.reshape(grid.size, system.n_x).T - x_num) / system.x_scale[:, None]
+        return rel.max(), np.asarray(J_replay(theta, system.nominal_states(tags, traj, x_num)))
+    checked, J_checked = off(system.states_at(traj, theta, grid))
+    assert checked <= 2e-4
+    # each state's sensitivity to the damper, in units of its largest along the grid
+    J_graph = J_graph.reshape(grid.size, system.n_x)
+    scale = np.abs(J_graph).max(axis=0)
+    moved = scale > 1e-9 * scale.max()
+
+    def error(J):
+        return np.max(np.abs(J.reshape(grid.size, system.n_x) - J_graph)[:, moved] / scale[moved])
+    assert error(J_checked) <= 3e-4   # measured 9.5e-5; 8.0e-4 linearized at the unchecked states
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(sampling, "_HERMITE_DEFECT", np.inf)
+        unchecked, J_unchecked = off(system.states_at(traj, theta, grid))
+    assert unchecked > 5 * checked   # the check is what makes them agree here: not a test of a smooth run
+
+
+@pytest.mark.slow
 def test_peak_grid_epigraph_reaches_the_located_peak_optimum(small_optimum):
     """The same small design problem with the epigraph on the peak grid instead of on the located
     extrema: IPOPT converges to the same design, and the objective (re-evaluated on the located

@@ -13,6 +13,20 @@ from designopt.engine.records import (_OUTPUT_NOISE, ROW_AFTER, ROW_BEFORE, ROW_
                                       OutputRows, PeakHit, Trajectory)
 from designopt.engine.replay import Replay
 
+#: how many integration tolerances (rtol |x| + atol scale) an interval's Hermite-Simpson defect may
+#: reach for ``states_at`` to interpolate in it. Measured on the flagship's 599 grid times: 10, 100 and
+#: 1000 integrate again at 158, 100 and 58 of them and all leave the states 3e-5 of their scale from
+#: the graph's (the two integrations' own disagreement), against 2.3e-3 interpolating everywhere
+_HERMITE_DEFECT = 100
+
+
+def _hermite(s, h, x0, f0, x1, f1):
+    """The cubic Hermite interpolant at fractions ``s`` of intervals of lengths ``h`` (s) with
+    states x0, x1 and rates f0, f1 at their ends (columns)."""
+    h00, h10 = 2 * s ** 3 - 3 * s ** 2 + 1, s ** 3 - 2 * s ** 2 + s
+    h01, h11 = -2 * s ** 3 + 3 * s ** 2, s ** 3 - s ** 2
+    return h00 * x0 + h10 * h * f0 + h01 * x1 + h11 * h * f1
+
 
 class Sampling:
     """HybridSystem's sampling of a trajectory (a mixin)."""
@@ -85,14 +99,19 @@ class Sampling:
         Cubic Hermite interpolation between the dense samples that bracket each time within its
         segment (states and their rates f(x, p) at both ends), instead of one restarted
         integration per time (the flagship's 600 grid times cost 44 % of a design evaluation
-        that way). The samples are at most max_duration / (samples * 10) apart (0.15 ms on the
-        carrier's return), so the interpolation error of the robot's motion (modes below 40 Hz)
-        is ~(omega h)^4 / 384 < 1e-11 relative; only the weapon's fast internal states (carrier
-        impacts) are interpolated less accurately, and no design output reads them at a sample.
+        that way), where the interpolant is as accurate as the integration: where the interval's
+        Hermite-Simpson defect, x_j+1 - x_j - h (f_j + 4 f(x_mid) + f_j+1) / 6 with x_mid the
+        interpolant's midpoint (the local error of the cubic, zero for a cubic flow), is within
+        ``_HERMITE_DEFECT`` (rtol |x| + atol scale) in every state. Elsewhere (a carrier impact of
+        ~0.1 ms between 0.125 ms samples: the interpolated velocities were 0.4 of their scale off
+        on a Pareto point, and the design Jacobian, linearized there by ``replay``, 25 % off in a
+        wheel-load row) the time is integrated to from the sample before it.
         """
         times = np.asarray(times, dtype=float).ravel()
+        p = np.asarray(p, dtype=float).ravel()
         out = np.zeros((self.n_x, times.size))
         seg_of = self.sample_segments(traj, times)
+        scale = self.x_scale[:, None]
         for k in np.unique(seg_of):
             seg = traj.segments[k]
             cols = np.nonzero(traj.phase_index == k)[0]
@@ -101,22 +120,43 @@ class Sampling:
             x_nodes = np.hstack([seg.x_start[:, None], traj.x[:, cols]])
             keep = np.concatenate([[True], np.diff(t_nodes) > 0])
             t_nodes, x_nodes = t_nodes[keep], x_nodes[:, keep]
-            rhs = self._rhs_fn(seg.phase).map(t_nodes.size)
-            f_nodes = np.asarray(rhs(x_nodes, p))
             mine = np.nonzero(seg_of == k)[0]
-            for i in mine:
-                t = times[i]
-                j = int(np.clip(np.searchsorted(t_nodes, t, side="right") - 1, 0, max(t_nodes.size - 2, 0)))
-                if t_nodes.size == 1 or t <= t_nodes[j]:
-                    out[:, i] = x_nodes[:, j]
-                    continue
-                h = t_nodes[j + 1] - t_nodes[j]
-                s = (t - t_nodes[j]) / h
-                h00, h10 = 2 * s ** 3 - 3 * s ** 2 + 1, s ** 3 - 2 * s ** 2 + s
-                h01, h11 = -2 * s ** 3 + 3 * s ** 2, s ** 3 - s ** 2
-                out[:, i] = (h00 * x_nodes[:, j] + h10 * h * f_nodes[:, j]
-                             + h01 * x_nodes[:, j + 1] + h11 * h * f_nodes[:, j + 1])
+            if t_nodes.size == 1:
+                out[:, mine] = x_nodes[:, :1]
+                continue
+            rhs = self._rhs_fn(seg.phase)
+            f_nodes = np.asarray(rhs.map(t_nodes.size)(x_nodes, p))
+            j = np.clip(np.searchsorted(t_nodes, times[mine], side="right") - 1, 0, t_nodes.size - 2)
+            h = t_nodes[j + 1] - t_nodes[j]
+            s = np.clip((times[mine] - t_nodes[j]) / h, 0.0, 1.0)
+            out[:, mine] = _hermite(s, h, x_nodes[:, j], f_nodes[:, j], x_nodes[:, j + 1], f_nodes[:, j + 1])
+            # the Hermite-Simpson defect of each interval holding a time
+            used = np.unique(j)
+            hu = t_nodes[used + 1] - t_nodes[used]
+            x0, x1, f0, f1 = x_nodes[:, used], x_nodes[:, used + 1], f_nodes[:, used], f_nodes[:, used + 1]
+            f_mid = np.asarray(rhs.map(used.size)(_hermite(0.5, hu, x0, f0, x1, f1), p))
+            defect = np.abs(x1 - x0 - hu * (f0 + 4 * f_mid + f1) / 6)
+            noise = _HERMITE_DEFECT * (self.rtol * np.maximum(np.abs(x0), np.abs(x1)) + self.atol * scale)
+            rough = np.isin(j, used[np.any(defect > noise, axis=0)]) & (s > 0) & (s < 1)
+            if rough.any():
+                jr, ir = j[rough], mine[rough]
+                out[:, ir] = self._integrate_short(seg.phase, x_nodes[:, jr], p, times[ir] - t_nodes[jr])
         return out
+
+    def _integrate_short(self, name: str, x0s, p, durations) -> np.ndarray:
+        """States (n_x, J) of phase ``name`` after durations[j] (s, each within one search sample)
+        from x0s[:, j]: one mapped call of its short integrator, column by column (with its finer
+        fallbacks, ``_integrate``) if that fails."""
+        n = durations.size
+        interrupts.check()
+        try:
+            p_n = np.vstack([np.repeat(p[:, None], n, axis=1), durations[None, :]])
+            xf = self._short[name][0].map(n)(x0=x0s / self.x_scale[:, None], p=p_n)["xf"]
+            return np.asarray(xf) * self.x_scale[:, None]
+        except RuntimeError:
+            interrupts.check()
+            return np.column_stack([self._integrate(name, x0s[:, i], p, durations[i], short=True)[:, -1]
+                                    for i in range(n)])
 
     # -- output rows ---------------------------------------------------------------------------
     def output_rows(self, traj: Trajectory, p, resolve: Sequence[int] = (), *, rtol: float = 3e-5,
