@@ -61,7 +61,9 @@ class DesignGraph:
         ``replay``: (Function, tags), the Function with a sixth input x_nominal whose columns are
         the numeric pass's states each piece ends on (``nominal_states`` makes it from the tags),
         which its integrator calls return as ``Replay`` calls: the same derivatives, the nominal
-        trajectory not integrated again for them (``HybridFunction``'s Jacobian).
+        trajectory not integrated again for them (``HybridFunction``'s Jacobian), as long as those
+        states are the flow map's to the integration tolerance (each piece is linearized at the
+        state it is given: ``states_at`` checks its interpolant for that).
 
         Long: a third of it is this docstring; the rest is one pass over the segments, whose chained
         pieces, samples and peaks share the running state and time.
