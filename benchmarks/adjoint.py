@@ -16,8 +16,11 @@ output interval (``max_num_steps`` is the forward's only), so an integrator with
 time fails its backward solve with CV_TOO_MUCH_WORK in the carrier's strokes; ``--grid N``
 output times (default 400; the value read at the last) is the workaround measured here.
 ``--graph``: also the adjoint of one output (peak pitch) through the whole hybrid graph with
-gridded pieces (it failed here: CV_CONV_FAILURE at the first backward step of the first in-bore
-piece, although that piece's adjoint alone passes from any seed tried).
+gridded pieces. It failed once (CV_CONV_FAILURE at the first backward step of the first in-bore
+piece, although that piece's adjoint alone passed from any seed tried); on 2026-12-24 (3617fca,
+``--graph --grid 100``) it passed: d pitch_below / d c_mount -2.72251e-07 against the forward
+direction's -2.72277e-07 (1e-5 apart), 3.08 s against 2.44 s, while the return stroke's segment
+alone still failed its backward solve (CV_TOO_MUCH_WORK) at 1 and 100 outputs.
 
 No assertion on any time; a JSON record goes to results/benchmarks/adjoint-<UTC>.json.
 """
@@ -129,11 +132,12 @@ def graph_row(dm, grid: int):
         _, dae = system._scaled_dae(ph)
         opts = cvodes_options(system)
         times = list(np.linspace(0, 1, grid + 1)[1:])
-        system._end[name] = last_output(ca.integrator(f"{name}_end", "cvodes", dae, 0.0, times, dict(
-            opts, max_step_size=ph.max_step_s / ph.max_duration_s)), f"{name}_end_last")
-        system._piece_factory[name] = (lambda span, name=name, dae=dae, ph=ph, opts=opts, times=times: last_output(
+        system._end[name]   # the phase's integrators' factory made (HybridSystem._compile), then its pieces replaced
+        system._factory[name]["piece"] = (lambda span, name=name, dae=dae, ph=ph, opts=opts, times=times: last_output(
             ca.integrator(f"{name}_piece", "cvodes", dae, 0.0, times, dict(opts, max_step_size=ph.max_step_s / span)),
             f"{name}_piece_last"))
+        system._end[name] = last_output(ca.integrator(f"{name}_end", "cvodes", dae, 0.0, times, dict(
+            opts, max_step_size=ph.max_step_s / ph.max_duration_s)), f"{name}_end_last")
     system._pieces.clear()
     system._graphs.clear()
     F = dm.metric_function(1)
