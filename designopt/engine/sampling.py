@@ -14,9 +14,11 @@ from designopt.engine.records import (_OUTPUT_NOISE, ROW_AFTER, ROW_BEFORE, ROW_
 from designopt.engine.replay import Replay
 
 #: how many integration tolerances (rtol |x| + atol scale) an interval's Hermite-Simpson defect may
-#: reach for ``states_at`` to interpolate in it. Measured on the flagship's 599 grid times: 10, 100 and
-#: 1000 integrate again at 158, 100 and 58 of them and all leave the states 3e-5 of their scale from
-#: the graph's (the two integrations' own disagreement), against 2.3e-3 interpolating everywhere
+#: reach for ``states_at`` to interpolate in it. Measured at the start of configs/burst3_optimize.yaml
+#: (599 grid times): 10, 100 and 1000 integrate again at 158, 100 and 58 of them and all leave the
+#: states 3e-5 of their scale from the graph's (the two integrations' own disagreement), against
+#: 2.3e-3 interpolating everywhere; on burst3_optimize_rigid.yaml at 172, 121 and 82, leaving 1.4e-3
+#: (the in-bore phase's integrations' own disagreement, the same unchecked) against 0.025
 _HERMITE_DEFECT = 100
 
 
