@@ -1,7 +1,7 @@
 """designopt's Pareto study: its 2-worker speed-up, and against NSGA-II on the same simulate.
 
 Run: python benchmarks/pareto.py [--config CONFIG] [--points N] [--pop 12] [--gens 8] [--budget-ratio 10]
-     [--skip-serial] [--skip-nsga]   (pymoo: pip install -e ".[bench]")
+     [--skip-serial] [--skip-nsga] [--stop-when-decided]   (pymoo: pip install -e ".[bench]")
 
 Issue 5's and issue 12's acceptance:
 
@@ -120,14 +120,15 @@ class _Budget(Exception):
     """NSGA-II's wall-time budget is spent (raised before a generation's evaluations)."""
 
 
-def nsga2(config: Path, summary: dict, pop: int, gens: int, seed: int, budget_s: float):
+def nsga2(config: Path, summary: dict, pop: int, gens: int, seed: int, budget_s: float, stop_at=None):
     """pymoo's NSGA-II on ``evaluate`` (2 worker processes) for ``gens`` generations or until
     ``budget_s`` of wall time, whichever comes first. Returns (the archive's non-dominated
     feasible objectives (every design it evaluated, not only its last population), the wall time,
     the evaluations, the archive's history ((seconds, evaluations, hypervolume) after each
     generation's evaluations), its answer's history ((seconds, hypervolume, designs) of the
     population's feasible non-dominated designs after each generation)), both against the study's
-    reference point."""
+    reference point. ``stop_at``: a hypervolume at which it stops as soon as both its answer and its
+    archive have reached it (the aim is then decided: ``verdict``)."""
     from pymoo.algorithms.moo.nsga2 import NSGA2
     from pymoo.core.problem import Problem
     from pymoo.optimize import minimize
@@ -152,6 +153,8 @@ def nsga2(config: Path, summary: dict, pop: int, gens: int, seed: int, budget_s:
 
         def _evaluate(self, U, out, *args, **kwargs):
             if time.perf_counter() - t0 > budget_s:
+                raise _Budget
+            if stop_at is not None and history and answer and min(history[-1][2], answer[-1][1]) >= stop_at:
                 raise _Budget
             thetas = [to_theta(u) for u in U]
             n = len(thetas)
@@ -214,6 +217,8 @@ def main():
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--skip-serial", action="store_true", help="no 1-worker run (no speed-up measured)")
     ap.add_argument("--skip-nsga", action="store_true")
+    ap.add_argument("--stop-when-decided", action="store_true",
+                    help="stop NSGA-II once its answer and its archive reach designopt's hypervolume")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="designopt-pareto-bench-"))
     config, points = args.config, args.points
@@ -242,7 +247,8 @@ def main():
             print("NSGA-II: pymoo is not installed (pip install -e '.[bench]'); skipped")
         else:
             budget = min(args.budget_ratio * wall2, args.max_nsga_s or np.inf)
-            F, wall_n, n_eval, history, answer = nsga2(config, s2, args.pop, args.gens, args.seed, budget)
+            F, wall_n, n_eval, history, answer = nsga2(config, s2, args.pop, args.gens, args.seed, budget,
+                                                       s2["hypervolume"] if args.stop_when_decided else None)
             hv = hypervolume_2d(F, np.asarray(s2["reference_point"])) if len(F) else 0.0
             hv_answer = answer[-1][1] if answer else 0.0
             print(f"NSGA-II (pymoo, pop {args.pop}, at most {args.gens} generations or {budget:.0f} s, {n_eval} "
