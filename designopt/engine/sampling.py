@@ -152,9 +152,7 @@ class Sampling:
         n = durations.size
         interrupts.check()
         try:
-            p_n = np.vstack([np.repeat(p[:, None], n, axis=1), durations[None, :]])
-            xf = self._short[name][0].map(n)(x0=x0s / self.x_scale[:, None], p=p_n)["xf"]
-            return np.asarray(xf) * self.x_scale[:, None]
+            return self._mapped(self._short[name][0], x0s, p, durations)
         except RuntimeError:
             interrupts.check()
             return np.column_stack([self._integrate(name, x0s[:, i], p, durations[i], short=True)[:, -1]
@@ -297,12 +295,10 @@ class Sampling:
         each from its start state x0s[:, j] over durations[j] (s), by the phase's ``dense``
         integrator: the search's grid, the step bounded by a sixteenth of the stretch only (the
         stretch is a few samples inside the phase; its pulses began at the phase's start)."""
-        F = self._dense[name]
         n = durations.size
         interrupts.check()
-        args = dict(x0=x0s / self.x_scale[:, None], p=np.vstack([np.repeat(p[:, None], n, axis=1), durations[None, :]]))
         try:
-            xf = np.asarray(F.map(n)(**args)["xf"])
+            xf = self._mapped(self._dense[name], x0s, p, durations)
         except RuntimeError:
             interrupts.check()
             # e.g. a stretch that needs more steps than the integrator allows: sample by sample, by
@@ -314,7 +310,14 @@ class Sampling:
                 for i in range(samples):
                     xj = out[:, j, i] = self._integrate(name, xj, p, durations[j] / samples, short=True)[:, -1]
             return out
-        return (xf * self.x_scale[:, None]).reshape(self.n_x, n, -1)
+        return xf.reshape(self.n_x, n, -1)
+
+    def _mapped(self, F: ca.Function, x0s, p, durations) -> np.ndarray:
+        """F (a phase integrator of the scaled state, its duration after p) mapped over the columns
+        x0s[:, j] (physical units) and durations[j] (s): its outputs side by side, in physical units."""
+        n = durations.size
+        p_n = np.vstack([np.repeat(p[:, None], n, axis=1), durations[None, :]])
+        return np.asarray(F.map(n)(x0=x0s / self.x_scale[:, None], p=p_n)["xf"]) * self.x_scale[:, None]
 
     def _advance(self, phase: str, x, p, length, pieces: int, bin_: int, nominal=None):
         """x after ``length`` seconds of ``phase`` (MX), in ``pieces`` equal integrator calls of
