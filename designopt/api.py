@@ -80,11 +80,13 @@ class Simulation:
     def summary(self) -> dict:
         return dict(self.run.metrics, wall_time_s=self.run.wall_time_s)
 
-    def save(self, run_dir, *, say=lambda *_: None, force: bool = False, config_name: str = "config.yaml") -> dict:
+    def save(self, run_dir, *, say=lambda *_: None, force: bool = False, config_name: str = "config.yaml",
+             figures=None) -> dict:
         """Write what `designopt simulate` writes (history.csv, events.csv, the plots, summary.json,
-        report.md) into ``run_dir`` (a path, or a command's RunDir); returns the summary."""
+        report.md) into ``run_dir`` (a path, or a command's RunDir); returns the summary.
+        ``figures``: an executor that draws the plots meanwhile (designopt.io.simulation_outputs.figure_worker)."""
         rundir = RunDir.for_result(run_dir, to_plain(self.cfg), force=force)
-        return save_simulation(self.run, self.cfg, rundir, say=say, config_name=config_name)
+        return save_simulation(self.run, self.cfg, rundir, say=say, config_name=config_name, figures=figures)
 
 
 def simulate(cfg: Config) -> Simulation:

@@ -272,3 +272,42 @@ def test_robot_plots_mark_zero_dofs_signs_and_equal_wheel_loads():
     styles = {ln.get_label(): ln.get_linestyle() for ln in lines}
     assert styles["rear_left"] != styles["rear_right"] and "lift-off (0 N)" in styles
     plots.close(figs)
+
+
+# --------------------------------------------------------------------------- the plots' worker
+
+
+@pytest.fixture(scope="module")
+def single_shot():
+    """The library API's simulation of the single shot (designopt.api.Simulation)."""
+    from designopt.api import simulate
+    return simulate(replace_path(load_config(SINGLE)[0], "simulation.duration_s", DURATION_S))
+
+
+def test_the_figure_worker_writes_what_this_process_writes(single_shot, tmp_path):
+    """`designopt simulate` draws its plots in a worker process while it writes history.csv
+    (designopt.io.simulation_outputs.figure_worker): the run directory holds the same files, byte
+    for byte (plots included; the manifest apart), as one whose plots this process drew."""
+    from designopt.io.simulation_outputs import figure_worker
+    single_shot.save(tmp_path / "here")
+    with figure_worker() as figures:
+        single_shot.save(tmp_path / "worker", figures=figures)
+    here = sorted(p.name for p in (tmp_path / "here").iterdir())
+    assert {"dofs.png", "wheel_loads.png", "force.png", "target.png", "history.csv", "report.md"} <= set(here)
+    assert sorted(p.name for p in (tmp_path / "worker").iterdir()) == here
+    for name in set(here) - {"manifest.json"}:   # the manifest holds the time each run started
+        assert (tmp_path / "worker" / name).read_bytes() == (tmp_path / "here" / name).read_bytes(), name
+
+
+def test_a_killed_figure_worker_leaves_the_plots_to_this_process(single_shot, tmp_path):
+    """A plotting worker killed from outside (the OOM killer) breaks its pool: the run draws the
+    plots itself and its run directory is complete."""
+    from designopt.io.simulation_outputs import figure_worker
+    with figure_worker() as figures:
+        for proc in list(figures.pool._processes.values()):
+            proc.kill()
+            proc.join(10)
+        single_shot.save(tmp_path / "run", figures=figures)
+    for png in ("dofs.png", "wheel_loads.png", "force.png", "target.png"):
+        assert (tmp_path / "run" / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "dofs.png" in (tmp_path / "run" / "report.md").read_text()

@@ -18,6 +18,11 @@ def _pyplot():
     return plt
 
 
+def import_pyplot() -> None:
+    """Import matplotlib.pyplot now (a plotting worker's first task, while its run simulates)."""
+    _pyplot()
+
+
 def _figure(rows=1, cols=1, height=3.2):
     fig, axes = _pyplot().subplots(rows, cols, figsize=(7.0 * cols if cols > 1 else 7.0, height * rows), squeeze=False)
     return fig, axes.ravel()

@@ -2,7 +2,12 @@
 events.csv (every event a row, the contacts resolved), the plots, summary.json and report.md."""
 from __future__ import annotations
 
+import signal
+from concurrent.futures.process import BrokenProcessPool
+from contextlib import contextmanager
+
 from designopt.config import Config
+from designopt.engine.executors import ProcessExecutor
 from designopt.io import plots
 from designopt.io.rundir import RunDir
 from designopt.model import robot as robot_model
@@ -10,37 +15,28 @@ from designopt.model import weapon as wm
 from designopt.simulation.robot_run import RobotRun, history, output_rows, stop_warnings
 from designopt.version import __version__
 
+#: the plots' resolution [dots per inch]
+DPI = 110
+
 
 def save_simulation(run: RobotRun, cfg: Config, rundir: RunDir, *, say=lambda *_: None,
-                    config_name: str = "config.yaml") -> dict:
+                    config_name: str = "config.yaml", figures=None) -> dict:
     """Write ``run``'s files into ``rundir`` (its config.yaml written already); returns the
-    summary. ``config_name``: the config as report.md names it."""
+    summary. ``config_name``: the config as report.md names it; ``figures``: the executor that draws
+    the plots while history.csv is written (``figure_worker``), else this process, after it."""
     summary = dict(run.metrics)
     summary.update({"wall_time_s": run.wall_time_s, "config_sha256": rundir.config_sha256(),
                     "designopt_version": __version__})
     rows = output_rows(run)   # the events before and after, the extrema, the contacts resolved
     header, table = history(run, rows)
+    data = figure_data(run, cfg, rows, header, table)
+    drawing = _start(figures, write_figures, str(rundir.path), data)
     rundir.write_csv("history.csv", header, table)
     rundir.write_text("events.csv", rows.event_table(wm.EVENT_NAMES, wm.SPLIT_NAMES))
-    model = run.model
-    rm = model.robot
-    # the plots draw the rows of history.csv, event rows included
-    column = dict(zip((h.rsplit(" [", 1)[0] for h in header), table.T))
-    dofs = {c: column[c] for c in rm.coordinates if not c.endswith("_hub")}
-    rest = {c: model.q_rest[rm.index(c)] for c in rm.coordinates}
-    # the paper simulated 15 deg elevation and 15 deg azimuth (its Figs. 12-13; NOTES.md)
-    note = "cf. paper Figs. 12-13" if (cfg.aim.elevation_deg, cfg.aim.azimuth_deg) == (15.0, 15.0) else ""
-    figs = plots.robot_plots(rows.t, dofs, rest, {w: column[f"{w}_load"] for w in robot_model.WHEELS},
-                             column["F_sum"], run.metrics["shot_exit_times_s"], figures_note=note)
+    names = _finish(drawing) or write_figures(rundir.path, data)
     m = run.metrics
-    figs.update(plots.target_plot(m["dispersion_impact_horizontal_m"], m["dispersion_impact_vertical_m"],
-                                  m["dispersion_range_m"], m["dispersion_extreme_spread_mm"],
-                                  m["dispersion_mean_radius_mm"]))
-    for name, fig in figs.items():
-        rundir.save_figure(name, fig, dpi=110)
-    plots.close(figs)
     rundir.write_json("summary.json", summary)
-    rundir.write_text("report.md", report_md(cfg, config_name, m, sorted(figs), stop_warnings(m)))
+    rundir.write_text("report.md", report_md(cfg, config_name, m, names, stop_warnings(m)))
     say(f"designopt simulate: {m['rounds']} round(s), {cfg.integration.method}, {run.wall_time_s:.2f} s; "
         f"run directory {rundir.path}",
         f"  peaks from the equilibrium: x {1e3 * m['x_max_m']:.4f} mm, z {1e3 * m['z_max_m']:.4f} mm, "
@@ -62,6 +58,73 @@ def save_simulation(run: RobotRun, cfg: Config, rundir: RunDir, *, say=lambda *_
     for line in stop_warnings(m):
         say(f"designopt simulate: {line}")
     return summary
+
+
+def figure_data(run: RobotRun, cfg: Config, rows, header: list, table) -> dict:
+    """What the plots draw, as arrays and numbers (they cross to a worker process): the rows of
+    history.csv, event rows included, and the impacts on the target."""
+    model = run.model
+    rm = model.robot
+    column = dict(zip((h.rsplit(" [", 1)[0] for h in header), table.T))
+    m = run.metrics
+    # the paper simulated 15 deg elevation and 15 deg azimuth (its Figs. 12-13; NOTES.md)
+    note = "cf. paper Figs. 12-13" if (cfg.aim.elevation_deg, cfg.aim.azimuth_deg) == (15.0, 15.0) else ""
+    robot = {"t": rows.t, "dofs": {c: column[c] for c in rm.coordinates if not c.endswith("_hub")},
+             "rest": {c: float(model.q_rest[rm.index(c)]) for c in rm.coordinates},
+             "loads": {w: column[f"{w}_load"] for w in robot_model.WHEELS}, "force": column["F_sum"],
+             "shot_times": list(m["shot_exit_times_s"]), "figures_note": note}
+    target = tuple(m[k] for k in ("dispersion_impact_horizontal_m", "dispersion_impact_vertical_m", "dispersion_range_m",
+                                  "dispersion_extreme_spread_mm", "dispersion_mean_radius_mm"))
+    return {"robot": robot, "target": target}
+
+
+def write_figures(path, data: dict, dpi: float = DPI) -> list:
+    """Draw the plots of ``data`` (``figure_data``) and write them into the run directory ``path``
+    (atomically, each file); their file names, sorted. Runs in ``figure_worker``'s process too."""
+    figs = plots.robot_plots(**data["robot"])
+    figs.update(plots.target_plot(*data["target"]))
+    rundir = RunDir(path)
+    try:
+        for name, fig in figs.items():
+            rundir.save_figure(name, fig, dpi=dpi)
+    finally:
+        plots.close(figs)
+    return sorted(figs)
+
+
+def _start(executor, fn, *args):
+    """``executor.submit(fn, *args)``; None without an executor or if its worker died (killed from
+    outside), when this process does the work instead."""
+    try:
+        return None if executor is None else executor.submit(fn, *args)
+    except BrokenProcessPool:
+        return None
+
+
+def _finish(future):
+    """``future``'s result; None without one or if its worker died before it was done."""
+    try:
+        return None if future is None else future.result()
+    except BrokenProcessPool:
+        return None
+
+
+@contextmanager
+def figure_worker():
+    """An executor of one worker process that draws a simulation's plots (``save_simulation``'s
+    ``figures``). Started before the run, it imports matplotlib (0.2-0.4 s) while this process
+    simulates, and it draws (0.4 s) while this process writes history.csv (0.3 s): on two cores
+    `designopt simulate` ends that much sooner. The worker dies with this process
+    (designopt.engine.workers); a run that stops on an exception or an interrupt kills it."""
+    executor = ProcessExecutor(1)
+    executor.submit(plots.import_pyplot)
+    try:
+        yield executor
+    except BaseException:
+        executor.interrupt(signal.SIGTERM, grace_s=0.0)
+        raise
+    finally:
+        executor.close()
 
 
 #: report.md's table: (metric, label, scale to the engineering unit, unit)
