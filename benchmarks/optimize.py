@@ -32,7 +32,10 @@ points (a minimum wheel load on the uniform grid), refined by a bounded scalar s
 dense output around the grid's extreme (designopt locates each extremum by Newton's method on its rate). solve_ivp's
 method: LSODA (the fastest in benchmarks/simulate.py), same rtol and per-state atol as designopt;
 LSODA can stall (ever smaller steps: on the small config it does in bore_open at a point on
-SLSQP's path), so a simulation longer than ``--stall-factor`` times the baseline's is stopped and
+SLSQP's path, and over the NumPy right-hand side, its Jacobian by LSODA's own differences, on the
+baseline itself), so each peer's method is chosen on the baseline first (``choose_method``: LSODA
+unless it takes over ``--stall-factor`` times BDF's time there; untimed, as designopt's library
+build), and a later simulation longer than ``--stall-factor`` times the baseline's is stopped and
 redone with BDF (the time lost counted, the number reported). SLSQP stops by
 ``ftol = design.tol`` and ``maxiter = design.max_iter``; its objective and constraint share one
 simulation per design point (cached), so a 2-point gradient costs n simulations.
@@ -247,14 +250,41 @@ class PeerProblem:
         return bool(np.all(self.constraints(s) >= -1e-4))
 
 
+def choose_method(cfg, build_point, args, atol_vec):
+    """(the solve_ivp method of a peer, what decided it): ``--method`` unless it stalls on the baseline,
+    taking longer than ``--stall-factor`` times ``--fallback``'s run there, else the faster of the two;
+    what a user does after one hang (LSODA with the NumPy right-hand side and its own difference
+    Jacobian ran 120 s on the small problem's baseline without finishing, 423,800 right-hand sides;
+    BDF took 2.5 s). Untimed setup, as designopt's library build is timed apart."""
+    if args.method == args.fallback:
+        return args.method, f"{args.method} (no fallback to compare)"
+    pt = build_point(cfg)
+    def run(method, budget_s):
+        t0 = time.perf_counter()
+        S.scipy_hybrid(pt["peer"], pt["x0"], pt["schedule"], pt["horizons"], method, cfg.integration.rtol, atol_vec,
+                       use_jac=pt["use_jac"], budget_s=budget_s)
+        return time.perf_counter() - t0
+    t_fallback = run(args.fallback, args.budget)
+    cap = args.stall_factor * t_fallback
+    try:
+        t_method = run(args.method, cap)
+    except S.OverBudget:
+        return args.fallback, (f"{args.method} stalled on the baseline (over {cap:.1f} s, {args.stall_factor:g} x "
+                               f"{args.fallback}'s {t_fallback:.2f} s): {args.fallback} throughout")
+    best = args.method if t_method <= t_fallback else args.fallback
+    return best, f"baseline {args.method} {t_method:.2f} s, {args.fallback} {t_fallback:.2f} s: {best}"
+
+
 def run_slsqp(label, cfg, problem, build_point, args, atol_vec):
     """One SLSQP run; returns a report dict (over budget / failed: the best feasible point so far)."""
     design = cfg.design
+    method, why = choose_method(cfg, build_point, args, atol_vec)
+    print(f"  {label}: solve_ivp method {why}")
     t0 = time.perf_counter()
     deadline = t0 + args.budget
     pp, res, status = None, None, None
     try:
-        pp = PeerProblem(cfg, problem, build_point, args.method, atol_vec, deadline, fallback=args.fallback,
+        pp = PeerProblem(cfg, problem, build_point, method, atol_vec, deadline, fallback=args.fallback,
                          stall_factor=args.stall_factor, say=print if args.verbose else None)
         bounds = list(zip(problem.lower / problem.scale, problem.upper / problem.scale))
         res = minimize(pp.objective, np.ones(len(problem.paths)), method="SLSQP", bounds=bounds,
@@ -266,7 +296,8 @@ def run_slsqp(label, cfg, problem, build_point, args, atol_vec):
     except Exception as err:  # noqa: BLE001 - report and go on
         status = f"failed: {type(err).__name__}: {str(err).splitlines()[0][:80] if str(err) else ''}"
     wall = time.perf_counter() - t0
-    out = dict(label=label, wall_s=wall, status=status, over_budget=status.startswith("over budget"),
+    out = dict(label=label, method=method, method_choice=why, wall_s=wall, status=status,
+               over_budget=status.startswith("over budget"),
                success=bool(res is not None and res.success), simulations=len(pp.cache) if pp else 0,
                fallbacks=pp.fallbacks if pp else 0,
                build_s=pp.build_s if pp else None, integrate_s=pp.integrate_s if pp else None,
@@ -274,7 +305,7 @@ def run_slsqp(label, cfg, problem, build_point, args, atol_vec):
     if pp is None:
         return out
     if pp.fallbacks:
-        out["status"] += (f"; {pp.fallbacks} {args.method} stall(s) redone by {args.fallback}, "
+        out["status"] += (f"; {pp.fallbacks} {method} stall(s) redone by {args.fallback}, "
                           f"{pp.stall_lost_s:.0f} s lost")
     out["stall_lost_s"] = pp.stall_lost_s
     if res is not None:
