@@ -311,3 +311,16 @@ def test_a_killed_figure_worker_leaves_the_plots_to_this_process(single_shot, tm
     for png in ("dofs.png", "wheel_loads.png", "force.png", "target.png"):
         assert (tmp_path / "run" / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "dofs.png" in (tmp_path / "run" / "report.md").read_text()
+
+
+def test_on_one_core_this_process_draws_the_plots(monkeypatch):
+    """With one core there is no plotting worker (it would only take turns with the run)."""
+    import os
+
+    from designopt.io.simulation_outputs import figure_worker
+    monkeypatch.setattr(os, "cpu_count", lambda: 1)
+    with figure_worker() as figures:
+        assert figures is None
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    with figure_worker() as figures:
+        assert figures is not None and figures.workers == 1

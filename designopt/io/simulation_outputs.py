@@ -7,7 +7,7 @@ from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
 
 from designopt.config import Config
-from designopt.engine.executors import ProcessExecutor
+from designopt.engine.executors import ProcessExecutor, default_workers
 from designopt.io import plots
 from designopt.io.rundir import RunDir
 from designopt.model import robot as robot_model
@@ -115,7 +115,11 @@ def figure_worker():
     ``figures``). Started before the run, it imports matplotlib (0.2-0.4 s) while this process
     simulates, and it draws (0.4 s) while this process writes history.csv (0.3 s): on two cores
     `designopt simulate` ends that much sooner. The worker dies with this process
-    (designopt.engine.workers); a run that stops on an exception or an interrupt kills it."""
+    (designopt.engine.workers); a run that stops on an exception or an interrupt kills it. With one
+    core it yields None (this process draws): a worker would only take turns with the run."""
+    if default_workers(None) < 2:
+        yield None
+        return
     executor = ProcessExecutor(1)
     executor.submit(plots.import_pyplot)
     try:
