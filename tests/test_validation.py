@@ -5,7 +5,6 @@ the exit status, the one-line message and that no run directory was made.
 """
 from __future__ import annotations
 
-import time
 import tracemalloc
 from pathlib import Path
 
@@ -151,17 +150,17 @@ def _bomb(levels: int, key_text: str) -> str:
 
 
 @pytest.mark.parametrize("key_text", ["robot", "firing"])
-def test_an_alias_bomb_is_refused_within_a_second_and_100_MB(tmp_path, key_text):
+def test_an_alias_bomb_is_refused_within_100_MB(tmp_path, key_text):
+    """Refused before it is expanded: 387 million strings would take gigabytes (a bound on memory,
+    not on time: the suite makes no timing assertions)."""
     path = tmp_path / "bomb.yaml"
     path.write_text(_bomb(9, key_text))   # 9^9 = 387 million strings once expanded, 500 bytes
     tracemalloc.start()
-    started = time.perf_counter()
     with pytest.raises(ConfigError) as err:
         load_yaml(path)
-    elapsed = time.perf_counter() - started
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
-    assert "aliases expand" in str(err.value) and elapsed < 1.0 and peak < 100e6, (elapsed, peak)
+    assert "aliases expand" in str(err.value) and peak < 100e6, peak
 
 
 def test_a_bad_value_is_reported_in_bounded_size(capsys, tmp_path):
@@ -170,9 +169,12 @@ def test_a_bad_value_is_reported_in_bounded_size(capsys, tmp_path):
     value = ["lol"] * 9
     for _ in range(8):
         value = [value] * 9
-    started = time.perf_counter()
+    tracemalloc.start()
     text = str(ConfigError("c.yaml", "aim.elevation_deg", value, "a number in [-30, 60] deg"))
-    assert time.perf_counter() - started < 0.1 and len(text) < 300 and "aim.elevation_deg" in text
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    # rendered whole it would be 2.7 GB of text: a bounded part allocates far below 10 MB
+    assert peak < 10e6 and len(text) < 300 and "aim.elevation_deg" in text, peak
     # and through the command line: a typed key holding a small aliased value, one short line
     row = "[" + ", ".join(["1.0"] * 9) + "]"
     path = tmp_path / "wide.yaml"
