@@ -324,3 +324,27 @@ def test_on_one_core_this_process_draws_the_plots(monkeypatch):
     monkeypatch.setattr(os, "cpu_count", lambda: 2)
     with figure_worker() as figures:
         assert figures is not None and figures.workers == 1
+
+
+def test_a_run_that_fails_kills_its_figure_worker_and_no_other_process():
+    """An exception inside ``figure_worker`` kills the plotting worker (its plots would be of a run
+    that did not finish) and signals no other child of this process."""
+    import multiprocessing
+    import time
+
+    from designopt.io.simulation_outputs import figure_worker
+    bystander = multiprocessing.get_context("spawn").Process(target=time.sleep, args=(30,))
+    bystander.start()
+    try:
+        with pytest.raises(RuntimeError, match="the run failed"):
+            with figure_worker() as figures:
+                figures.submit(time.sleep, 0).result(timeout=60)   # the worker is up
+                workers = list(figures.pool._processes.values())
+                raise RuntimeError("the run failed")
+        for proc in workers:
+            proc.join(10)
+            assert proc.exitcode is not None
+        assert bystander.is_alive()
+    finally:
+        bystander.kill()
+        bystander.join(10)

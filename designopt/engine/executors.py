@@ -61,14 +61,22 @@ class ProcessExecutor:
         ``STOP_GRACE_S``) to stop (the signal stops IPOPT at once; a stopped solve hands back its
         last iterate through its future), then kill the workers: the pool would otherwise hold
         this process's exit until its running tasks end and its workers have exited."""
-        processes = list((getattr(self.pool, "_processes", None) or {}).values())
+        processes = self._processes()
         interrupts.forward_to_workers(signum)
         running = [fut for fut in list(self.submitted) if not fut.cancel()]
         self.pool.shutdown(wait=False, cancel_futures=True)
         futures_wait(running, timeout=self.STOP_GRACE_S if grace_s is None else grace_s)
-        for proc in processes:
-            if proc.exitcode is None:
-                proc.kill()
+        _kill(processes)
+
+    def kill(self):
+        """Stop at once: the queued tasks cancelled, this pool's workers killed (and no other process
+        of this one signalled), what they were doing lost."""
+        processes = self._processes()
+        self.pool.shutdown(wait=False, cancel_futures=True)
+        _kill(processes)
+
+    def _processes(self) -> list:
+        return list((getattr(self.pool, "_processes", None) or {}).values())
 
     def submit(self, fn, *args):
         fut = self.pool.submit(fn, *args)
@@ -85,6 +93,12 @@ class ProcessExecutor:
 
     def close(self):
         self.pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _kill(processes) -> None:
+    for proc in processes:
+        if proc.exitcode is None:
+            proc.kill()
 
 
 class DaskExecutor:

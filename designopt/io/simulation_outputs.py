@@ -2,7 +2,6 @@
 events.csv (every event a row, the contacts resolved), the plots, summary.json and report.md."""
 from __future__ import annotations
 
-import signal
 from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
 
@@ -125,7 +124,7 @@ def figure_worker():
     try:
         yield executor
     except BaseException:
-        executor.interrupt(signal.SIGTERM, grace_s=0.0)
+        executor.kill()   # its plots are of a run that did not finish
         raise
     finally:
         executor.close()
