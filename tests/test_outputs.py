@@ -341,9 +341,12 @@ def test_a_run_that_fails_kills_its_figure_worker_and_no_other_process():
                 figures.submit(time.sleep, 0).result(timeout=60)   # the worker is up
                 workers = list(figures.pool._processes.values())
                 raise RuntimeError("the run failed")
-        for proc in workers:
-            proc.join(10)
-            assert proc.exitcode is not None
+        # the pool's own thread reaps its workers too: exitcode can read None for a moment while it
+        # does (a waitpid that finds the child reaped), so the test waits for it rather than joins
+        deadline = time.monotonic() + 30
+        while any(proc.exitcode is None for proc in workers) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert all(proc.exitcode is not None for proc in workers)
         assert bystander.is_alive()
     finally:
         bystander.kill()
