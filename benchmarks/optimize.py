@@ -278,7 +278,10 @@ def choose_method(cfg, build_point, args, atol_vec):
 def run_slsqp(label, cfg, problem, build_point, args, atol_vec):
     """One SLSQP run; returns a report dict (over budget / failed: the best feasible point so far)."""
     design = cfg.design
-    method, why = choose_method(cfg, build_point, args, atol_vec)
+    try:
+        method, why = choose_method(cfg, build_point, args, atol_vec)
+    except Exception as err:  # noqa: BLE001 - OverBudget or a failure: the run below meets it again and reports it
+        method, why = args.method, f"{args.method}: not compared on the baseline ({type(err).__name__})"
     print(f"  {label}: solve_ivp method {why}")
     t0 = time.perf_counter()
     deadline = t0 + args.budget

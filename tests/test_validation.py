@@ -152,7 +152,7 @@ def _bomb(levels: int, key_text: str) -> str:
 @pytest.mark.parametrize("key_text", ["robot", "firing"])
 def test_an_alias_bomb_is_refused_within_100_MB(tmp_path, key_text):
     """Refused before it is expanded: 387 million strings would take gigabytes (a bound on memory,
-    not on time: the suite makes no timing assertions)."""
+    which does not depend on how fast the machine is, not on wall time)."""
     path = tmp_path / "bomb.yaml"
     path.write_text(_bomb(9, key_text))   # 9^9 = 387 million strings once expanded, 500 bytes
     tracemalloc.start()
