@@ -14,6 +14,7 @@ import csv
 import json
 import subprocess
 import sys
+import textwrap
 from pathlib import Path
 
 import casadi as ca
@@ -351,3 +352,42 @@ def test_a_run_that_fails_kills_its_figure_worker_and_no_other_process():
     finally:
         bystander.kill()
         bystander.join(10)
+
+
+_EXIT_RACE = textwrap.dedent("""
+    import sys, time
+    from concurrent.futures import process
+    from designopt.engine.executors import ProcessExecutor
+
+    # the race made certain: the manager thread is slow to close the pipe, and the exit hook's
+    # wakeup slow between its check and its write
+    close, wakeup = process._ThreadWakeup.close, process._ThreadWakeup.wakeup
+    def slow_close(self):
+        time.sleep(0.2)
+        close(self)
+    def slow_wakeup(self):
+        if not self._closed:
+            time.sleep(0.5)
+            self._writer.send_bytes(b"")
+    process._ThreadWakeup.close, process._ThreadWakeup.wakeup = slow_close, slow_wakeup
+    if __name__ == "__main__":
+        executor = ProcessExecutor(1)
+        executor.submit(time.sleep, 0).result(timeout=60)
+        executor.STOP()
+        print("the run failed: its reason", file=sys.stderr)
+""")
+
+
+@pytest.mark.parametrize("stop", ["kill", "close"])
+def test_a_process_that_stops_its_pool_and_exits_prints_no_traceback(tmp_path, stop):
+    """A process that stops its pool (``kill``: a failed run's figure worker; ``close``) and exits
+    at once prints its own message and nothing else. In CPython 3.11 the exit hook wakes the pool's
+    manager thread through a pipe the thread closes as it ends, nothing ordering the two; a failed
+    `designopt simulate` printed "Bad file descriptor" with a traceback after its reason once, under
+    load. Here both sides are slowed, so that the race is certain where the pool does not wait for
+    its thread (the code before failed both cases with "OSError: handle is closed")."""
+    script = tmp_path / "race.py"
+    script.write_text(_EXIT_RACE.replace("STOP", stop))
+    r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert r.stderr.strip() == "the run failed: its reason", r.stderr

@@ -64,16 +64,25 @@ class ProcessExecutor:
         processes = self._processes()
         interrupts.forward_to_workers(signum)
         running = [fut for fut in list(self.submitted) if not fut.cancel()]
-        self.pool.shutdown(wait=False, cancel_futures=True)
+        manager = self._shutdown()
         futures_wait(running, timeout=self.STOP_GRACE_S if grace_s is None else grace_s)
         _kill(processes)
+        _join(manager)
 
     def kill(self):
         """Stop at once: the queued tasks cancelled, this pool's workers killed (and no other process
         of this one signalled), what they were doing lost."""
         processes = self._processes()
-        self.pool.shutdown(wait=False, cancel_futures=True)
+        manager = self._shutdown()
         _kill(processes)
+        _join(manager)
+
+    def _shutdown(self):
+        """The pool shut down without waiting, its queued tasks cancelled; its manager thread (None
+        if it never started), which the shutdown forgets."""
+        manager = getattr(self.pool, "_executor_manager_thread", None)
+        self.pool.shutdown(wait=False, cancel_futures=True)
+        return manager
 
     def _processes(self) -> list:
         return list((getattr(self.pool, "_processes", None) or {}).values())
@@ -88,17 +97,33 @@ class ProcessExecutor:
         return futures_wait(pending, return_when=FIRST_COMPLETED)[0]
 
     def restart(self):
-        self.pool.shutdown(wait=False, cancel_futures=True)
+        self._shutdown()
         self.pool = self._new_pool()
 
     def close(self):
-        self.pool.shutdown(wait=False, cancel_futures=True)
+        """The queued tasks cancelled; the workers exit when their running tasks end (this returns
+        at once then), else before this returns."""
+        manager = self._shutdown()
+        if all(fut.done() for fut in list(self.submitted)):   # a copy: done callbacks discard from it
+            _join(manager)
 
 
 def _kill(processes) -> None:
     for proc in processes:
         if proc.exitcode is None:
             proc.kill()
+
+
+def _join(manager, timeout_s: float = 5.0) -> None:
+    """Wait (at most ``timeout_s``) for a shut-down pool's manager thread to end. As it ends it
+    closes the pipe by which Python's exit hook wakes it, and in CPython 3.11 nothing orders the two
+    (python/cpython#125451 later gave the pipe its own lock): a process that exits while the thread
+    closes it prints "OSError: [Errno 9] Bad file descriptor" with a traceback, as a failed
+    `designopt simulate` did after saying why it failed (once in a suite run under load). Waiting
+    costs nothing at exit, where the hook joins the thread anyway; elsewhere it is the workers' own
+    exit, a fraction of a second."""
+    if manager is not None and manager.is_alive():
+        manager.join(timeout_s)
 
 
 class DaskExecutor:
